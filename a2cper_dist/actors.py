@@ -1,0 +1,197 @@
+"""The only module that applies ``ray.remote``: thin shells over the plain classes.
+
+Each shell's long-running loop runs in a daemon thread started by its
+constructor, so a restarted actor (Ray re-runs ``__init__``) resumes by itself
+and the actor's methods stay free for stats and weight requests.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import os
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import ray
+
+from a2cper_dist.config import Config
+from a2cper_dist.learner import Learner
+from a2cper_dist.replay import PrioritizedReplay
+from a2cper_dist.types import EpisodeStats, SampledBatch, TransitionBatch, Weights
+from a2cper_dist.worker import EnvWorker
+
+WAIT_SLICE_S = 0.5
+
+
+class ReplayShell:
+    """Async actor: waiting inserts and samples park on a condition, not in a poll loop."""
+
+    def __init__(self, cfg: Config, obs_dim: int) -> None:
+        self.replay = PrioritizedReplay(cfg.replay, obs_dim, cfg.learner.batch_size, cfg.learner.replay_ratio,
+                                        cfg.run.total_env_steps, seed=cfg.run.seed)
+        self._cond: asyncio.Condition | None = None
+
+    def _condition(self) -> asyncio.Condition:
+        if self._cond is None:
+            self._cond = asyncio.Condition()
+        return self._cond
+
+    async def add(self, batch: TransitionBatch) -> int:
+        cond = self._condition()
+        async with cond:
+            if not self.replay.limiter.can_insert():
+                self.replay.limiter.insert_waits += 1
+                await cond.wait_for(self.replay.limiter.can_insert)
+            self.replay.add(batch)
+            cond.notify_all()
+        return self.replay.inserted
+
+    async def sample(self, num_batches: int) -> SampledBatch:
+        cond = self._condition()
+        async with cond:
+            if not self.replay.limiter.can_sample(num_batches):
+                self.replay.limiter.sample_waits += 1
+                await cond.wait_for(lambda: self.replay.limiter.can_sample(num_batches))
+            out = self.replay.sample(num_batches)
+            cond.notify_all()
+        return out
+
+    async def update_priorities(self, indices: np.ndarray, generations: np.ndarray, priorities: np.ndarray) -> int:
+        return self.replay.update_priorities(indices, generations, priorities)
+
+    async def stats(self) -> dict[str, float]:
+        return self.replay.stats()
+
+
+class LearnerShell:
+    """Trains in a thread: one sample request stays in flight while the current batch trains."""
+
+    def __init__(self, cfg: Config, obs_dim: int, num_actions: int, replay: Any) -> None:
+        self.cfg = cfg
+        self.learner = Learner(cfg, obs_dim, num_actions)
+        self.replay = replay
+        self._latest: tuple[int, int, ray.ObjectRef] | None = None
+        self._publish()
+        self._stop = threading.Event()
+        self._error: str | None = None
+        self.started = time.perf_counter()
+        self._thread = threading.Thread(target=self._loop, name="learner", daemon=True)
+        self._thread.start()
+
+    def _publish(self) -> None:
+        w = self.learner.publish()
+        self._latest = (w.version, w.updates, ray.put(w))
+
+    def _loop(self) -> None:
+        try:
+            k = self.cfg.learner.batches_per_call
+            next_sample = self.replay.sample.remote(k)
+            priority_pushes: collections.deque = collections.deque()
+            while not self._stop.is_set():
+                ready, _ = ray.wait([next_sample], timeout=WAIT_SLICE_S)
+                if not ready:
+                    continue
+                sampled = ray.get(next_sample)
+                next_sample = self.replay.sample.remote(k)
+                before = self.learner.updates
+                prios = self.learner.update(sampled)
+                priority_pushes.append(self.replay.update_priorities.remote(sampled.indices, sampled.generations, prios))
+                if len(priority_pushes) > 2:
+                    ray.wait([priority_pushes.popleft()])
+                if self.learner.should_publish(before):
+                    self._publish()
+        except Exception as exc:  # reported through stats(); the driver decides
+            self._error = f"{type(exc).__name__}: {exc}"
+            raise
+
+    def latest_weights(self, have_version: int) -> list[ray.ObjectRef] | None:
+        """The newest weights as ``[ref]`` when newer than ``have_version``, else None."""
+        assert self._latest is not None
+        version, _, ref = self._latest
+        return [ref] if version > have_version else None
+
+    def stats(self) -> dict[str, Any]:
+        lr = self.learner
+        wall = time.perf_counter() - self.started
+        return {"updates": lr.updates, "weights_version": lr.weights_version, "busy_seconds": lr.busy_seconds,
+                "wall_seconds": wall, "device": str(lr.device), "error": self._error, **lr.metrics}
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+
+class EnvWorkerShell:
+    """Steps its envs in a thread until its share of the env-step budget is spent."""
+
+    def __init__(self, cfg: Config, index: int, replay: Any, learner: Any, max_env_steps: int) -> None:
+        self.cfg = cfg
+        self.worker = EnvWorker(cfg, index)
+        self.replay, self.learner = replay, learner
+        self.max_env_steps = max_env_steps
+        self._stop = threading.Event()
+        self._error: str | None = None
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._loop, name=f"worker-{index}", daemon=True)
+        self._thread.start()
+
+    def _adopt(self, refs: list[ray.ObjectRef] | None) -> None:
+        if refs:
+            weights: Weights = ray.get(refs[0])
+            with self._lock:
+                self.worker.set_weights(weights)
+
+    def _loop(self) -> None:
+        try:
+            wc = self.cfg.worker
+            self._adopt(ray.get(self.learner.latest_weights.remote(-1)))
+            pushes: collections.deque = collections.deque()
+            poll = None
+            while not self._stop.is_set() and self.worker.env_steps < self.max_env_steps:
+                for _ in range(wc.weights_poll_steps):
+                    with self._lock:
+                        self.worker.step()
+                        chunks = self.worker.take_chunks()
+                    for chunk in chunks:
+                        while len(pushes) >= wc.max_pushes_in_flight and not self._stop.is_set():
+                            ready, _ = ray.wait([pushes[0]], timeout=WAIT_SLICE_S)
+                            if ready:
+                                pushes.popleft()
+                        pushes.append(self.replay.add.remote(chunk))
+                if poll is None:
+                    poll = self.learner.latest_weights.remote(self.worker.weights_version)
+                elif ray.wait([poll], timeout=0)[0]:
+                    self._adopt(ray.get(poll))
+                    poll = None
+        except Exception as exc:
+            self._error = f"{type(exc).__name__}: {exc}"
+            raise
+
+    def stats(self) -> tuple[EpisodeStats, str | None, bool]:
+        """(episode stats, error or None, whether the loop is still running)."""
+        with self._lock:
+            return self.worker.stats(), self._error, self._thread.is_alive()
+
+    def node_id(self) -> str:
+        return ray.get_runtime_context().get_node_id()
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+
+def remote_classes(cfg: Config) -> tuple[Any, Any, Any]:
+    """The three shells as Ray actor classes with the configured resources."""
+    res = cfg.resources
+    replay = ray.remote(num_cpus=res.replay_cpus, max_concurrency=1000)(ReplayShell)
+    custom = dict(res.learner_resources)
+    gpus = custom.pop("GPU", 0.0)
+    learner = ray.remote(num_cpus=res.learner_cpus, num_gpus=gpus, resources=custom or None)(LearnerShell)
+    worker = ray.remote(num_cpus=res.worker_cpus, max_restarts=3)(EnvWorkerShell)
+    return replay, learner, worker

@@ -1,0 +1,184 @@
+"""Two ways to run the same wiring: Ray actors, or everything in this process.
+
+The driver sees only this interface: ``advance`` lets training progress for a
+moment, ``poll`` returns counters, ``latest_weights`` the newest actor.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from typing import Any, NamedTuple
+
+from a2cper_dist.config import Config
+from a2cper_dist.envs import EnvInfo
+from a2cper_dist.learner import Learner
+from a2cper_dist.replay import PrioritizedReplay
+from a2cper_dist.types import EpisodeStats, Weights
+from a2cper_dist.worker import EnvWorker
+
+POLL_INTERVAL_S = 0.25
+
+
+class Snapshot(NamedTuple):
+    workers: list[EpisodeStats]
+    learner: dict[str, Any]
+    replay: dict[str, Any]
+    worker_errors: list[str]
+    workers_running: int
+
+
+class BackendError(RuntimeError):
+    """An actor failed in a way the run cannot continue from."""
+
+
+def worker_budget(cfg: Config) -> int:
+    return math.ceil(cfg.run.total_env_steps / cfg.worker.num_workers)
+
+
+class InProcessBackend:
+    """Workers, replay and learner as plain objects, interleaved by the rate limiter."""
+
+    def __init__(self, cfg: Config, info: EnvInfo) -> None:
+        self.cfg = cfg
+        dim = info.encoder.dim
+        self.workers = [EnvWorker(cfg, i) for i in range(cfg.worker.num_workers)]
+        self.replay = PrioritizedReplay(cfg.replay, dim, cfg.learner.batch_size, cfg.learner.replay_ratio,
+                                        cfg.run.total_env_steps, seed=cfg.run.seed)
+        self.learner = Learner(cfg, dim, info.num_actions)
+        self.budget = worker_budget(cfg)
+        self.started = time.perf_counter()
+        self._weights = self.learner.publish()
+        for w in self.workers:
+            w.set_weights(self._weights)
+
+    def advance(self) -> None:
+        end = time.perf_counter() + POLL_INTERVAL_S
+        k = self.cfg.learner.batches_per_call
+        while time.perf_counter() < end:
+            progressed = False
+            for w in self.workers:
+                if w.env_steps < self.budget and self.replay.limiter.can_insert():
+                    w.step()
+                    for chunk in w.take_chunks():
+                        self.replay.add(chunk)
+                    progressed = True
+            while self.replay.limiter.can_sample(k):
+                before = self.learner.updates
+                sampled = self.replay.sample(k)
+                self.replay.update_priorities(sampled.indices, sampled.generations, self.learner.update(sampled))
+                if self.learner.should_publish(before):
+                    self._weights = self.learner.publish()
+                    for w in self.workers:
+                        w.set_weights(self._weights)
+                progressed = True
+            if not progressed:
+                return
+
+    def poll(self) -> Snapshot:
+        lr = self.learner
+        learner = {"updates": lr.updates, "weights_version": lr.weights_version, "busy_seconds": lr.busy_seconds,
+                   "wall_seconds": time.perf_counter() - self.started, "device": str(lr.device), **lr.metrics}
+        running = sum(w.env_steps < self.budget for w in self.workers)
+        return Snapshot([w.stats() for w in self.workers], learner, self.replay.stats(), [], running)
+
+    def latest_weights(self) -> Weights:
+        return self._weights
+
+    def describe(self) -> str:
+        return "in-process (no Ray)"
+
+    def stop(self) -> None:
+        for w in self.workers:
+            w.close()
+
+
+class RayBackend:
+    """Replay, learner and env workers as Ray actors; the driver stays out of the data path."""
+
+    def __init__(self, cfg: Config, info: EnvInfo, address: str | None, node_ip: str) -> None:
+        import ray
+
+        from a2cper_dist.actors import remote_classes
+
+        self.ray = ray
+        self.cfg = cfg
+        self.owns_ray = address is None
+        res = cfg.resources
+        if address is None:
+            need = res.learner_cpus + res.replay_cpus + cfg.worker.num_workers * res.worker_cpus
+            ray.init(address="local", _node_ip_address=node_ip, num_cpus=max(os.cpu_count() or 1, math.ceil(need)),
+                     include_dashboard=False, logging_level="warning", log_to_driver=True)
+        else:
+            ray.init(address=address, logging_level="warning", log_to_driver=True)
+        Replay, Learner_, Worker = remote_classes(cfg)
+        dim = info.encoder.dim
+        self.replay = Replay.remote(cfg, dim)
+        self.learner = Learner_.remote(cfg, dim, info.num_actions, self.replay)
+        budget = worker_budget(cfg)
+        self.workers = [Worker.options(scheduling_strategy="SPREAD").remote(cfg, i, self.replay, self.learner, budget)
+                        for i in range(cfg.worker.num_workers)]
+        self._weights: Weights | None = None
+        self._steps_offset = [0] * len(self.workers)
+        self._last_steps = [0] * len(self.workers)
+
+    def advance(self) -> None:
+        time.sleep(POLL_INTERVAL_S)
+
+    def poll(self) -> Snapshot:
+        ray = self.ray
+        learner_ref, replay_ref = self.learner.stats.remote(), self.replay.stats.remote()
+        worker_refs = [w.stats.remote() for w in self.workers]
+        try:
+            learner = ray.get(learner_ref, timeout=30)
+            replay = ray.get(replay_ref, timeout=30)
+        except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
+            raise BackendError(f"learner or replay actor failed: {exc}") from None
+        if learner.get("error"):
+            raise BackendError(f"learner failed: {learner['error']}")
+        stats, errors, running = [], [], 0
+        for i, ref in enumerate(worker_refs):
+            try:
+                s, err, alive = ray.get(ref, timeout=30)
+            except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
+                errors.append(f"worker {i}: {type(exc).__name__}")
+                s = EpisodeStats(self._last_steps[i], 0, [], [], -1, 0)
+                alive = False
+            else:
+                if s.env_steps < self._last_steps[i]:  # the actor restarted; its counter began again
+                    self._steps_offset[i] += self._last_steps[i]
+                self._last_steps[i] = s.env_steps
+                s = s._replace(env_steps=s.env_steps + self._steps_offset[i])
+                if err:
+                    errors.append(f"worker {i}: {err}")
+            stats.append(s)
+            running += bool(alive)
+        return Snapshot(stats, learner, replay, errors, running)
+
+    def latest_weights(self) -> Weights:
+        ray = self.ray
+        have = -1 if self._weights is None else self._weights.version
+        refs = ray.get(self.learner.latest_weights.remote(have), timeout=30)
+        if refs:
+            self._weights = ray.get(refs[0], timeout=30)
+        assert self._weights is not None
+        return self._weights
+
+    def node_ids(self) -> list[str]:
+        return self.ray.get([w.node_id.remote() for w in self.workers], timeout=30)
+
+    def describe(self) -> str:
+        nodes = len({n for n in self.node_ids()})
+        return f"Ray {self.ray.__version__}, {len(self.workers)} env workers on {nodes} node(s)"
+
+    def stop(self) -> None:
+        ray = self.ray
+        try:
+            for actor in [*self.workers, self.learner]:
+                actor.stop.remote()
+            for actor in [*self.workers, self.learner, self.replay]:
+                ray.kill(actor)
+        except Exception:
+            pass
+        ray.shutdown()

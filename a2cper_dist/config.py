@@ -1,0 +1,331 @@
+"""One typed config tree: defaults < YAML file < ``--set section.field=value``.
+
+Every section is a frozen dataclass and every field has a one-line docstring
+(the string literal under it), which ``describe()`` and the README reuse.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import textwrap
+import typing
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A user mistake in a config file or override; the message names the field."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    env_id: str = "CartPole-v1"
+    """Gymnasium id, or ``module:EnvId`` to import ``module`` first (it registers the env)."""
+    algo: str = "a2cper"
+    """Algorithm; only ``a2cper`` so far."""
+    seed: int = 0
+    """Base seed: networks, env workers (``seed + worker index``), evaluation."""
+    total_env_steps: int = 100_000
+    """Budget of environment steps over all workers."""
+    early_stop: bool = True
+    """Stop as soon as a greedy evaluation reaches the env's reward threshold."""
+    in_process: bool = False
+    """Run the same wiring without Ray, in one process (debugging)."""
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    encoder: str = "attention"
+    """``attention`` (feature tokens + self-attention) or ``mlp`` (the no-attention ablation)."""
+    d_model: int = 32
+    """Token width of the attention encoder."""
+    num_heads: int = 4
+    """Attention heads; must divide ``d_model``."""
+    hidden: int = 64
+    """Width of the MLP head after pooling (and of the ``mlp`` encoder)."""
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    gamma: float = 0.99
+    """Discount factor, in [0, 1]."""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor (> 0)."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the critic (> 0)."""
+    batch_size: int = 128
+    """Transitions per update."""
+    replay_ratio: float = 0.5
+    """Updates per env step that the rate limiter holds the learner to (> 0)."""
+    tau: float = 0.01
+    """Polyak rate of the target networks, in (0, 1]; 1 with ``target_update_period`` K is a hard update."""
+    target_update_period: int = 1
+    """Updates between target-network updates."""
+    max_grad_norm: float = 10.0
+    """Global-norm gradient clip per network; 0 disables clipping."""
+    entropy_coef: float = 0.01
+    """Entropy bonus of the actor loss (>= 0)."""
+    critic_loss: str = "huber"
+    """``huber`` or ``mse``."""
+    actor_loss: str = "all_actions"
+    """``all_actions`` (sum over actions of pi * advantage) or ``sampled`` (paper eq. 6-7, truncated ratio)."""
+    ratio_clip: float = 10.0
+    """Truncation ``c`` of the importance ratio in the ``sampled`` actor loss."""
+    publish_every: int = 10
+    """Updates between actor-weight publications to the env workers."""
+    batches_per_call: int = 4
+    """Batches fetched from the replay per request (fewer round trips)."""
+    device: str = "auto"
+    """``auto`` (CUDA when present), ``cpu`` or ``cuda``."""
+    torch_threads: int = 1
+    """Torch intra-op threads of the learner."""
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    capacity: int = 100_000
+    """Transitions held; the oldest are overwritten."""
+    prioritized: bool = True
+    """Prioritized sampling; false is the uniform-replay ablation."""
+    alpha: float = 0.6
+    """Priority exponent (>= 0): ``p = (|delta| + eps) ** alpha``."""
+    beta0: float = 0.4
+    """Initial importance-weight exponent, in [0, 1], annealed to 1 over ``total_env_steps``."""
+    eps: float = 1e-3
+    """Added to ``|delta|`` so no transition has zero priority (> 0)."""
+    min_size: int = 1_000
+    """Transitions stored before the first sample."""
+    rate_tolerance: float = 200.0
+    """Updates the learner may run ahead of or behind ``replay_ratio * inserts`` before one side waits."""
+
+
+@dataclass(frozen=True)
+class WorkerConfig:
+    num_workers: int = 2
+    """Env-worker actors (>= 1)."""
+    envs_per_worker: int = 4
+    """Env copies each worker steps together with one batched inference."""
+    n_step: int = 3
+    """Steps summed into one transition's return (>= 1)."""
+    chunk_size: int = 64
+    """Transitions per push to the replay."""
+    max_pushes_in_flight: int = 2
+    """Pushes a worker may have unacknowledged before it waits."""
+    weights_poll_steps: int = 16
+    """Vector steps between checks for newer weights."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    episodes: int = 20
+    """Greedy episodes per evaluation."""
+    every_env_steps: int = 2_500
+    """Env steps between evaluations."""
+    seed_offset: int = 10_000
+    """Eval episode i uses seed ``seed_offset + 100 * seed + i``; far from the workers' seeds."""
+
+
+@dataclass(frozen=True)
+class ResourceConfig:
+    learner_cpus: float = 1.0
+    """Logical CPUs requested by the learner actor."""
+    replay_cpus: float = 0.5
+    """Logical CPUs requested by the replay actor."""
+    worker_cpus: float = 0.25
+    """Logical CPUs requested by each env worker."""
+    learner_resources: Mapping[str, float] = field(default_factory=dict)
+    """Custom Ray resources the learner needs (e.g. ``{"GPU": 1}``) to pin it to a node."""
+
+
+@dataclass(frozen=True)
+class Config:
+    run: RunConfig = RunConfig()
+    network: NetworkConfig = NetworkConfig()
+    learner: LearnerConfig = LearnerConfig()
+    replay: ReplayConfig = ReplayConfig()
+    worker: WorkerConfig = WorkerConfig()
+    eval: EvalConfig = EvalConfig()
+    resources: ResourceConfig = ResourceConfig()
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        return {f.name: {k: _plain(v) for k, v in dataclasses.asdict(getattr(self, f.name)).items()} for f in fields(self)}
+
+
+def _plain(v: Any) -> Any:
+    return dict(v) if isinstance(v, Mapping) else v
+
+
+SECTIONS: dict[str, type] = {
+    "run": RunConfig,
+    "network": NetworkConfig,
+    "learner": LearnerConfig,
+    "replay": ReplayConfig,
+    "worker": WorkerConfig,
+    "eval": EvalConfig,
+    "resources": ResourceConfig,
+}
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of a dataclass, read from its source."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs: dict[str, str] = {}
+    for node, nxt in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+            docs[node.target.id] = " ".join(str(nxt.value.value).split())  # type: ignore[attr-defined]
+    return docs
+
+
+def describe() -> str:
+    """Every section.field with its default and docstring, for ``--help``."""
+    lines = []
+    for name, cls in SECTIONS.items():
+        docs = field_docs(cls)
+        for f in fields(cls):
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            lines.append(f"  {name}.{f.name} = {_plain(default)!r}: {docs.get(f.name, '')}")
+    return "\n".join(lines)
+
+
+def _coerce(section: str, name: str, annotation: Any, value: Any) -> Any:
+    where = f"{section}.{name}"
+    kind = typing.get_origin(annotation) or annotation
+    if isinstance(kind, str):
+        kind = {"int": int, "float": float, "bool": bool, "str": str}.get(kind.split("[")[0], kind)
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{where} must be true or false, got {value!r}")
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        return int(value)
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if kind is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}")
+        return value
+    if kind in (Mapping, dict) or str(kind).startswith("Mapping"):
+        if not isinstance(value, Mapping) or not all(isinstance(v, (int, float)) for v in value.values()):
+            raise ConfigError(f"{where} must be a mapping of resource names to numbers, got {value!r}")
+        return {str(k): float(v) for k, v in value.items()}
+    return value
+
+
+def merge(cfg: Config, updates: Mapping[str, Any], origin: str) -> Config:
+    """Applies ``{section: {field: value}}`` to ``cfg``, checking names and types."""
+    if not isinstance(updates, Mapping):
+        raise ConfigError(f"{origin}: expected a mapping of sections, got {type(updates).__name__}")
+    sections = {}
+    for section, values in updates.items():
+        if section not in SECTIONS:
+            raise ConfigError(f"{origin}: unknown config section {section!r} (known: {', '.join(SECTIONS)})")
+        if values is None:
+            continue
+        if not isinstance(values, Mapping):
+            raise ConfigError(f"{origin}: section {section!r} must be a mapping")
+        cls = SECTIONS[section]
+        hints = typing.get_type_hints(cls)
+        known = {f.name for f in fields(cls)}
+        changes = {}
+        for name, value in values.items():
+            if name not in known:
+                raise ConfigError(f"{origin}: unknown config key {section}.{name} (known: {', '.join(sorted(known))})")
+            changes[name] = _coerce(section, name, hints[name], value)
+        sections[section] = replace(getattr(cfg, section), **changes)
+    return replace(cfg, **sections)
+
+
+def parse_override(text: str) -> dict[str, dict[str, Any]]:
+    """``"learner.gamma=0.98"`` -> ``{"learner": {"gamma": 0.98}}`` (value parsed as YAML)."""
+    key, sep, raw = text.partition("=")
+    section, dot, name = key.strip().partition(".")
+    if not sep or not dot or not section or not name:
+        raise ConfigError(f"--set {text!r}: expected section.field=value, e.g. learner.gamma=0.98")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {text!r}: cannot parse value: {exc}") from None
+    return {section: {name: value}}
+
+
+def load_yaml(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file not found: {p}")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{p}: not valid YAML: {exc}") from None
+    return data or {}
+
+
+def load(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Defaults, then the YAML file (if any), then ``--set`` overrides; validated."""
+    cfg = Config()
+    if path is not None:
+        cfg = merge(cfg, load_yaml(path), str(path))
+    for text in overrides:
+        cfg = merge(cfg, parse_override(text), "--set")
+    validate(cfg)
+    return cfg
+
+
+def _check(ok: bool, message: str) -> None:
+    if not ok:
+        raise ConfigError(message)
+
+
+def validate(cfg: Config) -> None:
+    """Range checks; each message names the field and the allowed range."""
+    r, n, lr, rp, w, e, res = cfg.run, cfg.network, cfg.learner, cfg.replay, cfg.worker, cfg.eval, cfg.resources
+    _check(r.algo == "a2cper", f"run.algo must be 'a2cper', got {r.algo!r}")
+    _check(r.total_env_steps >= 1, f"run.total_env_steps must be >= 1, got {r.total_env_steps}")
+    _check(n.encoder in ("attention", "mlp"), f"network.encoder must be 'attention' or 'mlp', got {n.encoder!r}")
+    for name in ("d_model", "num_heads", "hidden"):
+        _check(getattr(n, name) >= 1, f"network.{name} must be >= 1, got {getattr(n, name)}")
+    _check(n.d_model % n.num_heads == 0, f"network.num_heads ({n.num_heads}) must divide network.d_model ({n.d_model})")
+    _check(0.0 <= lr.gamma <= 1.0, f"learner.gamma must be in [0, 1], got {lr.gamma}")
+    _check(lr.actor_lr > 0, f"learner.actor_lr must be > 0, got {lr.actor_lr}")
+    _check(lr.critic_lr > 0, f"learner.critic_lr must be > 0, got {lr.critic_lr}")
+    _check(lr.batch_size >= 1, f"learner.batch_size must be >= 1, got {lr.batch_size}")
+    _check(lr.replay_ratio > 0, f"learner.replay_ratio must be > 0, got {lr.replay_ratio}")
+    _check(0.0 < lr.tau <= 1.0, f"learner.tau must be in (0, 1], got {lr.tau}")
+    _check(lr.target_update_period >= 1, f"learner.target_update_period must be >= 1, got {lr.target_update_period}")
+    _check(lr.max_grad_norm >= 0, f"learner.max_grad_norm must be >= 0 (0 disables), got {lr.max_grad_norm}")
+    _check(lr.entropy_coef >= 0, f"learner.entropy_coef must be >= 0, got {lr.entropy_coef}")
+    _check(lr.critic_loss in ("huber", "mse"), f"learner.critic_loss must be 'huber' or 'mse', got {lr.critic_loss!r}")
+    _check(lr.actor_loss in ("all_actions", "sampled"), f"learner.actor_loss must be 'all_actions' or 'sampled', got {lr.actor_loss!r}")
+    _check(lr.ratio_clip > 0, f"learner.ratio_clip must be > 0, got {lr.ratio_clip}")
+    _check(lr.publish_every >= 1, f"learner.publish_every must be >= 1, got {lr.publish_every}")
+    _check(lr.batches_per_call >= 1, f"learner.batches_per_call must be >= 1, got {lr.batches_per_call}")
+    _check(lr.device in ("auto", "cpu", "cuda"), f"learner.device must be 'auto', 'cpu' or 'cuda', got {lr.device!r}")
+    _check(lr.torch_threads >= 1, f"learner.torch_threads must be >= 1, got {lr.torch_threads}")
+    _check(rp.capacity >= 1, f"replay.capacity must be >= 1, got {rp.capacity}")
+    _check(rp.alpha >= 0, f"replay.alpha must be >= 0, got {rp.alpha}")
+    _check(0.0 <= rp.beta0 <= 1.0, f"replay.beta0 must be in [0, 1], got {rp.beta0}")
+    _check(rp.eps > 0, f"replay.eps must be > 0, got {rp.eps}")
+    _check(lr.batch_size <= rp.capacity, f"learner.batch_size ({lr.batch_size}) must be <= replay.capacity ({rp.capacity})")
+    _check(lr.batch_size <= rp.min_size <= rp.capacity,
+           f"replay.min_size ({rp.min_size}) must be in [learner.batch_size, replay.capacity] = [{lr.batch_size}, {rp.capacity}]")
+    _check(rp.rate_tolerance >= lr.batches_per_call,
+           f"replay.rate_tolerance ({rp.rate_tolerance}) must be >= learner.batches_per_call ({lr.batches_per_call}), or both sides could wait")
+    _check(w.num_workers >= 1, f"worker.num_workers (--workers) must be >= 1, got {w.num_workers}")
+    _check(w.envs_per_worker >= 1, f"worker.envs_per_worker (--envs-per-worker) must be >= 1, got {w.envs_per_worker}")
+    _check(w.n_step >= 1, f"worker.n_step must be >= 1, got {w.n_step}")
+    _check(w.chunk_size >= 1, f"worker.chunk_size must be >= 1, got {w.chunk_size}")
+    _check(w.max_pushes_in_flight >= 1, f"worker.max_pushes_in_flight must be >= 1, got {w.max_pushes_in_flight}")
+    _check(w.weights_poll_steps >= 1, f"worker.weights_poll_steps must be >= 1, got {w.weights_poll_steps}")
+    _check(e.episodes >= 1, f"eval.episodes must be >= 1, got {e.episodes}")
+    _check(e.every_env_steps >= 1, f"eval.every_env_steps must be >= 1, got {e.every_env_steps}")
+    for name in ("learner_cpus", "replay_cpus", "worker_cpus"):
+        _check(getattr(res, name) >= 0, f"resources.{name} must be >= 0, got {getattr(res, name)}")

@@ -1,0 +1,146 @@
+"""The driver: wiring, supervision, evaluation, progress and the run directory.
+
+It never touches transitions: it reads counters, fetches the newest weights
+for evaluation, and decides when the run ends.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from a2cper_dist.backends import BackendError, InProcessBackend, RayBackend, Snapshot
+from a2cper_dist.config import Config
+from a2cper_dist.envs import EnvInfo
+from a2cper_dist.evaluation import Evaluator
+from a2cper_dist.policy import ActingPolicy, build_actor, load_numpy_state
+from a2cper_dist.rundir import RunDir
+
+RECENT_EPISODES = 100
+
+
+class Driver:
+    def __init__(self, cfg: Config, info: EnvInfo, run_dir: str | Path, *, address: str | None = None,
+                 node_ip: str = "127.0.0.2", launched_at: float | None = None,
+                 echo: Callable[[str], None] = print) -> None:
+        self.cfg, self.info = cfg, info
+        self.run_dir = RunDir(run_dir)
+        self.address, self.node_ip = address, node_ip
+        self.t0 = launched_at if launched_at is not None else time.time()
+        self.echo = echo
+        self.recent_returns: deque[float] = deque(maxlen=RECENT_EPISODES)
+        actor = build_actor(cfg.network, info.encoder.dim, info.num_actions)
+        self.eval_policy = ActingPolicy(actor, cfg.run.seed)
+        self.evaluator = Evaluator(info, cfg.eval.episodes, cfg.eval.seed_offset + 100 * cfg.run.seed)
+
+    def elapsed(self) -> float:
+        return time.time() - self.t0
+
+    def run(self) -> dict[str, Any]:
+        cfg = self.cfg
+        self.run_dir.write_config(cfg, {"reward_threshold": self.info.reward_threshold,
+                                        "address": self.address or "embedded"})
+        backend = InProcessBackend(cfg, self.info) if cfg.run.in_process else \
+            RayBackend(cfg, self.info, self.address, self.node_ip)
+        summary: dict[str, Any] = {}
+        status = "failed"
+        try:
+            self.echo(f"a2cper_dist: {cfg.run.env_id}, {backend.describe()}, budget {cfg.run.total_env_steps:,} "
+                      f"env steps, run dir {self.run_dir.path}")
+            summary = self._train(backend)
+            status = "solved" if summary["solved"] else "budget spent"
+        except KeyboardInterrupt:
+            status = "interrupted"
+            raise
+        finally:
+            backend.stop()
+            self.evaluator.close()
+            summary = {**self._summary_base(), **summary, "status": status}
+            self.run_dir.write_summary(summary)
+            self.run_dir.write_curve(cfg.run.env_id, self.info.reward_threshold)
+        return summary
+
+    def _summary_base(self) -> dict[str, Any]:
+        cfg = self.cfg
+        last = self.run_dir.rows[-1] if self.run_dir.rows else {}
+        return {
+            "env_id": cfg.run.env_id, "algo": cfg.run.algo, "seed": cfg.run.seed, "workers": cfg.worker.num_workers,
+            "envs_per_worker": cfg.worker.envs_per_worker, "solved": False, "solved_at_env_steps": None,
+            "solved_at_seconds": None, "env_steps": last.get("env_steps", 0), "updates": last.get("updates", 0),
+            "wall_seconds": round(self.elapsed(), 2), "eval_return_mean": last.get("eval_return_mean"),
+            "eval_return_std": last.get("eval_return_std"), "eval_episodes": cfg.eval.episodes,
+            "reward_threshold": self.info.reward_threshold,
+        }
+
+    def _train(self, backend: InProcessBackend | RayBackend) -> dict[str, Any]:
+        cfg = self.cfg
+        threshold = self.info.reward_threshold
+        total = cfg.run.total_env_steps
+        next_eval = min(cfg.eval.every_env_steps, total)
+        train_t0 = time.time()
+        last = (train_t0, 0, 0)  # time, env_steps, updates of the previous row
+        solved_at: tuple[int, float] | None = None
+        snap = backend.poll()
+        while True:
+            backend.advance()
+            snap = backend.poll()
+            env_steps = sum(s.env_steps for s in snap.workers)
+            self._collect(snap)
+            if snap.workers_running == 0 and env_steps < total:
+                raise BackendError("every env worker stopped: " + "; ".join(snap.worker_errors or ["no error given"]))
+            if env_steps < next_eval:
+                continue
+            weights = backend.latest_weights()
+            load_numpy_state(self.eval_policy.actor, weights.state)
+            result = self.evaluator.run(self.eval_policy)
+            now = time.time()
+            dt = max(now - last[0], 1e-9)
+            lag = float(np.mean([snap.learner["updates"] - s.weights_updates for s in snap.workers]))
+            row = {
+                "env_steps": env_steps, "updates": snap.learner["updates"], "wall_seconds": round(self.elapsed(), 2),
+                "eval_return_mean": result.mean, "eval_return_std": result.std,
+                "train_return_mean": float(np.mean(self.recent_returns)) if self.recent_returns else float("nan"),
+                "env_steps_per_second": round((env_steps - last[1]) / dt, 1),
+                "updates_per_second": round((snap.learner["updates"] - last[2]) / dt, 1),
+                "policy_lag": round(lag, 1),
+            }
+            last = (now, env_steps, snap.learner["updates"])
+            self.run_dir.append_progress(row)
+            self.echo(self._progress_line(row, snap))
+            if threshold is not None and result.mean >= threshold and solved_at is None:
+                solved_at = (env_steps, self.elapsed())
+                if cfg.run.early_stop:
+                    break
+            if env_steps >= total:
+                break
+            next_eval = min(env_steps + cfg.eval.every_env_steps, total)
+        train_seconds = max(time.time() - train_t0, 1e-9)
+        final = self.run_dir.rows[-1]
+        return {
+            "solved": solved_at is not None,
+            "solved_at_env_steps": solved_at[0] if solved_at else None,
+            "solved_at_seconds": round(solved_at[1], 2) if solved_at else None,
+            "env_steps": final["env_steps"], "updates": final["updates"],
+            "wall_seconds": round(self.elapsed(), 2), "train_seconds": round(train_seconds, 2),
+            "eval_return_mean": final["eval_return_mean"], "eval_return_std": final["eval_return_std"],
+            "env_steps_per_second": round(final["env_steps"] / train_seconds, 1),
+            "updates_per_second": round(final["updates"] / train_seconds, 1),
+            "learner_busy_fraction": round(snap.learner["busy_seconds"] / max(snap.learner["wall_seconds"], 1e-9), 3),
+            "episodes": sum(s.episodes for s in snap.workers),
+            "learner_device": snap.learner.get("device"),
+            "replay": snap.replay,
+        }
+
+    def _collect(self, snap: Snapshot) -> None:
+        for s in snap.workers:
+            self.recent_returns.extend(s.returns)
+
+    def _progress_line(self, row: dict[str, Any], snap: Snapshot) -> str:
+        return (f"[{row['wall_seconds']:7.1f}s] env_steps {row['env_steps']:>8,}  updates {row['updates']:>7,}  "
+                f"{row['env_steps_per_second']:>7.0f} steps/s  {row['updates_per_second']:>6.0f} upd/s  "
+                f"lag {row['policy_lag']:>5.1f}  eval {row['eval_return_mean']:8.2f} ± {row['eval_return_std']:6.2f}  "
+                f"train {row['train_return_mean']:8.2f}  replay {snap.replay['size']:,}")

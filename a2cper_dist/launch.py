@@ -1,0 +1,141 @@
+"""``python -m a2cper_dist.launch``: the command line.
+
+Flags map onto the config tree; precedence is defaults < the env's file in
+``configs/`` (or ``--config``) < these flags < ``--set``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import signal
+import sys
+import time
+from pathlib import Path
+
+from a2cper_dist import config as config_mod
+from a2cper_dist.config import Config, ConfigError
+
+LAUNCHED_AT = time.time()
+REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = Config()
+    p = argparse.ArgumentParser(
+        prog="python -m a2cper_dist.launch",
+        description="Train A2CPER (attention actor-critic with prioritized replay) with Ray env workers, "
+                    "a replay actor and a learner actor. Stops when the greedy evaluation reaches the env's "
+                    "reward threshold, or when the env-step budget is spent.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="config fields for --set (section.field = default: meaning):\n" + config_mod.describe(),
+    )
+    p.add_argument("--env", default=None, help=f"gymnasium env id, or module:EnvId to import module first "
+                                                f"(default: {d.run.env_id})")
+    p.add_argument("--workers", type=int, default=None, help=f"env-worker actors (default: {d.worker.num_workers})")
+    p.add_argument("--envs-per-worker", type=int, default=None,
+                   help=f"env copies per worker, stepped with one batched inference (default: {d.worker.envs_per_worker})")
+    p.add_argument("--config", default=None, help="YAML config file (default: configs/<env>.yaml when it exists)")
+    p.add_argument("--seed", type=int, default=None, help=f"base seed (default: {d.run.seed})")
+    p.add_argument("--total-env-steps", type=int, default=None,
+                   help=f"env-step budget over all workers (default: {d.run.total_env_steps:,}, or the env's config)")
+    p.add_argument("--address", default=None,
+                   help="join an existing Ray cluster at this address (e.g. 127.0.0.2:6379 or 'auto'); "
+                        "default: start an embedded local Ray")
+    p.add_argument("--node-ip", default="127.0.0.2",
+                   help="node IP of the embedded Ray; a loopback address keeps it off the network (default: 127.0.0.2)")
+    p.add_argument("--run-dir", default=None, help="where the run writes its files (default: runs/<env>-<timestamp>)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override any config field (repeatable), e.g. --set learner.gamma=0.98")
+    p.add_argument("--no-early-stop", action="store_true", help="run the whole budget even once solved")
+    p.add_argument("--in-process", action="store_true", help="run the same wiring without Ray, in this process")
+    return p
+
+
+def env_config_name(env_id: str) -> str:
+    """``CartPole-v1`` -> ``cartpole``; ``mod:My-Env-v0`` -> ``myenv``."""
+    name = env_id.split(":")[-1].split("/")[-1]
+    name = re.sub(r"-v\d+$", "", name)
+    return re.sub(r"[^a-z0-9]", "", name.lower())
+
+
+def default_config_file(env_id: str) -> Path | None:
+    for root in (Path.cwd() / "configs", REPO_CONFIGS):
+        path = root / f"{env_config_name(env_id)}.yaml"
+        if path.is_file():
+            return path
+    return None
+
+
+def resolve_config(args: argparse.Namespace) -> tuple[Config, Path | None]:
+    env_id = args.env or Config().run.env_id
+    path = Path(args.config) if args.config else default_config_file(env_id)
+    flags = [f"run.env_id={env_id}"] if args.env or path is None else []
+    for flag, key in (("workers", "worker.num_workers"), ("envs_per_worker", "worker.envs_per_worker"),
+                      ("seed", "run.seed"), ("total_env_steps", "run.total_env_steps")):
+        value = getattr(args, flag)
+        if value is not None:
+            flags.append(f"{key}={value}")
+    if args.no_early_stop:
+        flags.append("run.early_stop=false")
+    if args.in_process:
+        flags.append("run.in_process=true")
+    cfg = config_mod.load(path, flags + list(args.overrides))
+    if args.env and cfg.run.env_id != args.env:
+        raise ConfigError(f"--env {args.env} disagrees with run.env_id={cfg.run.env_id} set in the config")
+    return cfg, path
+
+
+def default_run_dir(env_id: str) -> Path:
+    safe = re.sub(r"[^A-Za-z0-9_.-]", "_", env_id)
+    return Path("runs") / f"{safe}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def _terminate(signum, frame):  # SIGTERM ends the run like Ctrl-C, with its own exit code
+    raise SystemExit(143)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from a2cper_dist.envs import EnvError, check_env
+
+    try:
+        cfg, path = resolve_config(args)
+        info = check_env(cfg.run.env_id)
+        if cfg.network.encoder == "attention" and info.encoder.dim < 2:
+            raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more "
+                              "tokens: use --set network.encoder=mlp")
+    except (ConfigError, EnvError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(cfg.run.env_id)
+    from a2cper_dist.backends import BackendError
+    from a2cper_dist.driver import Driver
+
+    signal.signal(signal.SIGTERM, _terminate)
+    if path is not None:
+        print(f"config: {path}")
+    try:
+        summary = Driver(cfg, info, run_dir, address=args.address, node_ip=args.node_ip,
+                         launched_at=LAUNCHED_AT).run()
+    except KeyboardInterrupt:
+        print(f"interrupted; run dir: {run_dir}", file=sys.stderr)
+        return 130
+    except BackendError as exc:
+        print(f"error: {exc}; run dir: {run_dir}", file=sys.stderr)
+        return 1
+    except ConnectionError as exc:
+        print(f"error: cannot reach the Ray cluster at {args.address}: {exc}", file=sys.stderr)
+        return 1
+    if summary["solved"]:
+        result = (f"solved at {summary['solved_at_env_steps']:,} env steps in {summary['solved_at_seconds']:.1f} s "
+                  f"(eval {summary['eval_return_mean']:.1f} >= {summary['reward_threshold']:g})")
+    else:
+        result = (f"not solved: {summary['env_steps']:,} env steps in {summary['wall_seconds']:.1f} s, "
+                  f"last eval {summary['eval_return_mean']}")
+    print(f"run dir: {run_dir} | {result}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""Learner: the A2CPER update on prioritized batches, priorities out, weights published. No Ray."""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import numpy as np
+import torch
+
+from a2cper_dist import losses
+from a2cper_dist.config import Config
+from a2cper_dist.policy import build_actor, build_critic, state_to_numpy
+from a2cper_dist.types import SampledBatch, TransitionBatch, Weights
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("learner.device is 'cuda' but torch sees no CUDA device")
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    return torch.device(name)
+
+
+class Learner:
+    """Owns actor, critic, their Polyak targets and the optimizer."""
+
+    def __init__(self, cfg: Config, obs_dim: int, num_actions: int) -> None:
+        self.cfg = cfg
+        lc = cfg.learner
+        torch.set_num_threads(lc.torch_threads)
+        torch.manual_seed(cfg.run.seed)
+        self.device = pick_device(lc.device)
+        self.actor = build_actor(cfg.network, obs_dim, num_actions).to(self.device)
+        self.critic = build_critic(cfg.network, obs_dim, num_actions).to(self.device)
+        self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
+        self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_params = list(self.actor.parameters())
+        self.critic_params = list(self.critic.parameters())
+        # One Adam with a group per network: Adam is per-parameter, so this is two optimizers
+        # that share one step call.
+        self.optimizer = torch.optim.Adam(
+            [{"params": self.actor_params, "lr": lc.actor_lr}, {"params": self.critic_params, "lr": lc.critic_lr}],
+            foreach=True,
+        )
+        self.updates = 0
+        self.weights_version = 0
+        self.busy_seconds = 0.0
+        self.metrics: dict[str, float] = {}
+
+    def _tensors(self, data: TransitionBatch) -> TransitionBatch:
+        return TransitionBatch(*(torch.as_tensor(a, device=self.device) for a in data))
+
+    def update(self, sampled: SampledBatch) -> np.ndarray:
+        """Runs one update per batch in ``sampled``; returns new priorities [K, B]."""
+        t0 = time.perf_counter()
+        lc, rc = self.cfg.learner, self.cfg.replay
+        data = self._tensors(sampled.data)
+        weights = torch.as_tensor(sampled.weights, device=self.device)
+        deltas = []
+        sums = np.zeros(4)
+        for k in range(weights.shape[0]):
+            batch = TransitionBatch(*(a[k] for a in data))
+            delta, stats = self._update_one(batch, weights[k])
+            deltas.append(delta)
+            sums += stats
+        delta = torch.stack(deltas).cpu().numpy()
+        k = weights.shape[0]
+        self.metrics = {"critic_loss": sums[0] / k, "actor_loss": sums[1] / k, "entropy": sums[2] / k,
+                        "q_mean": sums[3] / k, "importance_weight_mean": float(sampled.weights.mean())}
+        self.busy_seconds += time.perf_counter() - t0
+        return losses.priorities(delta, rc.eps, rc.alpha)
+
+    def _update_one(self, b: TransitionBatch, w: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
+        lc = self.cfg.learner
+        with torch.no_grad():
+            next_probs = self.target_actor(b.next_obs).softmax(dim=-1)
+            y = losses.expected_sarsa_target(b.reward, b.discount, b.terminated, next_probs, self.target_critic(b.next_obs))
+        q = self.critic(b.obs)  # [B, A]
+        q_a = q.gather(1, b.action.unsqueeze(1)).squeeze(1)
+        delta = y - q_a
+        critic_loss = losses.critic_loss(delta, w, lc.critic_loss)
+        logits = self.actor(b.obs)
+        if lc.actor_loss == "all_actions":
+            actor_loss, ent = losses.actor_loss_all_actions(logits, q, w, lc.entropy_coef)
+        else:
+            actor_loss, ent = losses.actor_loss_sampled(logits, b.action, q, b.behaviour_prob, w,
+                                                        lc.entropy_coef, lc.ratio_clip)
+        self.optimizer.zero_grad(set_to_none=True)
+        (critic_loss + actor_loss).backward()
+        if lc.max_grad_norm > 0:
+            torch.nn.utils.clip_grad_norm_(self.actor_params, lc.max_grad_norm, foreach=True)
+            torch.nn.utils.clip_grad_norm_(self.critic_params, lc.max_grad_norm, foreach=True)
+        self.optimizer.step()
+        self.updates += 1
+        if self.updates % lc.target_update_period == 0:
+            losses.polyak_update(self.actor_params, self.target_actor.parameters(), lc.tau)
+            losses.polyak_update(self.critic_params, self.target_critic.parameters(), lc.tau)
+        stats = torch.stack([critic_loss.detach(), actor_loss.detach(), ent.detach(), q_a.detach().mean()])
+        return delta.detach(), stats.cpu().numpy()
+
+    def publish(self) -> Weights:
+        """The current actor as a new weights version (CPU numpy arrays)."""
+        self.weights_version += 1
+        return Weights(self.weights_version, self.updates, state_to_numpy(self.actor))
+
+    def should_publish(self, updates_before: int) -> bool:
+        every = self.cfg.learner.publish_every
+        return self.updates // every > updates_before // every

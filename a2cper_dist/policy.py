@@ -1,0 +1,59 @@
+"""Building the networks for an env, and acting with an actor copy. No Ray."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from a2cper_dist.config import NetworkConfig
+from a2cper_dist.networks import Actor, QCritic, make_encoder
+
+
+def build_actor(cfg: NetworkConfig, obs_dim: int, num_actions: int) -> Actor:
+    encoder = _encoder(cfg, obs_dim)
+    return Actor(encoder, num_actions)
+
+
+def build_critic(cfg: NetworkConfig, obs_dim: int, num_actions: int) -> QCritic:
+    return QCritic(_encoder(cfg, obs_dim), num_actions)
+
+
+def _encoder(cfg: NetworkConfig, obs_dim: int) -> torch.nn.Module:
+    kind = cfg.encoder
+    if kind == "attention" and obs_dim < 2:
+        raise ValueError("the attention encoder needs at least 2 observation features; set network.encoder=mlp")
+    return make_encoder(kind, obs_dim, cfg.d_model, cfg.num_heads, cfg.hidden)
+
+
+def state_to_numpy(module: torch.nn.Module) -> dict[str, np.ndarray]:
+    return {k: v.detach().cpu().numpy().copy() for k, v in module.state_dict().items()}
+
+
+def load_numpy_state(module: torch.nn.Module, state: dict[str, np.ndarray]) -> None:
+    module.load_state_dict({k: torch.from_numpy(np.asarray(v)) for k, v in state.items()})
+
+
+class ActingPolicy:
+    """An actor copy for batched inference: samples actions or acts greedily."""
+
+    def __init__(self, actor: Actor, seed: int) -> None:
+        self.actor = actor.eval()
+        self.rng = np.random.default_rng(seed)
+
+    def probs(self, obs: np.ndarray) -> np.ndarray:
+        """[E, F] -> [E, A] float64 action probabilities."""
+        with torch.inference_mode():
+            logits = self.actor(torch.from_numpy(obs))
+            return logits.softmax(dim=-1).double().numpy()
+
+    def sample(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Returns actions [E] int64 and their probabilities mu(a|s) [E] float32."""
+        p = self.probs(obs)
+        cum = np.cumsum(p, axis=1)
+        u = self.rng.random((p.shape[0], 1)) * cum[:, -1:]
+        actions = np.minimum((cum <= u).sum(axis=1), p.shape[1] - 1)
+        return actions, p[np.arange(p.shape[0]), actions].astype(np.float32)
+
+    def greedy(self, obs: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            return self.actor(torch.from_numpy(obs)).argmax(dim=-1).numpy()

@@ -1,0 +1,137 @@
+"""Ring storage with prioritized sampling and a samples-per-insert rate limiter. No Ray."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from a2cper_dist.config import ReplayConfig
+from a2cper_dist.losses import importance_weights, linear_schedule
+from a2cper_dist.replay.sumtree import SumTree
+from a2cper_dist.types import SampledBatch, TransitionBatch
+
+
+class RateLimiter:
+    """Keeps ``updates`` within ``tolerance`` of ``ratio * (inserts - min_size)``.
+
+    Inserts wait when the learner lags too far behind, samples wait when it
+    runs too far ahead. With ``tolerance >= batches per request`` at least
+    one side can always proceed.
+    """
+
+    def __init__(self, ratio: float, min_size: int, tolerance: float) -> None:
+        self.ratio = ratio
+        self.min_size = min_size
+        self.tolerance = tolerance
+        self.inserts = 0
+        self.updates = 0
+        self.insert_waits = 0
+        self.sample_waits = 0
+
+    def _lead(self) -> float:
+        """How many updates the learner is ahead of where the ratio puts it."""
+        return self.updates - self.ratio * max(0, self.inserts - self.min_size)
+
+    def can_insert(self) -> bool:
+        return self.inserts < self.min_size or self._lead() >= -self.tolerance
+
+    def can_sample(self, num_batches: int) -> bool:
+        return self.inserts >= self.min_size and self._lead() + num_batches <= self.tolerance
+
+
+class PrioritizedReplay:
+    """Preallocated numpy ring of n-step transitions with a sum-tree over priorities.
+
+    Priorities are stored already raised to ``alpha``; new transitions enter
+    at the largest priority seen so far.
+    """
+
+    def __init__(self, cfg: ReplayConfig, obs_dim: int, batch_size: int, replay_ratio: float,
+                 total_env_steps: int, seed: int = 0) -> None:
+        self.cfg = cfg
+        self.batch_size = batch_size
+        self.total_env_steps = total_env_steps
+        cap = cfg.capacity
+        self.storage = TransitionBatch(
+            obs=np.zeros((cap, obs_dim), np.float32),
+            action=np.zeros(cap, np.int64),
+            reward=np.zeros(cap, np.float32),
+            next_obs=np.zeros((cap, obs_dim), np.float32),
+            discount=np.zeros(cap, np.float32),
+            terminated=np.zeros(cap, np.float32),
+            behaviour_prob=np.zeros(cap, np.float32),
+        )
+        self.generation = np.full(cap, -1, np.int64)
+        self.tree = SumTree(cap)
+        self.limiter = RateLimiter(replay_ratio, cfg.min_size, cfg.rate_tolerance)
+        self.rng = np.random.default_rng(seed)
+        self.max_priority = 1.0
+        self.inserted = 0
+        self.sampled = 0
+        self.stale_updates = 0
+
+    @property
+    def size(self) -> int:
+        return min(self.inserted, self.cfg.capacity)
+
+    @property
+    def beta(self) -> float:
+        return linear_schedule(self.cfg.beta0, 1.0, self.total_env_steps, self.inserted)
+
+    def add(self, batch: TransitionBatch) -> None:
+        n = len(batch)
+        if n > self.cfg.capacity:
+            batch = batch.slice(n - self.cfg.capacity, n)
+            self.inserted += n - self.cfg.capacity
+            n = self.cfg.capacity
+        slots = (self.inserted + np.arange(n)) % self.cfg.capacity
+        for dst, src in zip(self.storage, batch):
+            dst[slots] = src
+        self.generation[slots] = self.inserted + np.arange(n)
+        self.tree.update(slots, np.full(n, self.max_priority))
+        self.inserted += n
+        self.limiter.inserts += n
+
+    def sample(self, num_batches: int = 1) -> SampledBatch:
+        """K batches of ``batch_size``; indices and weights are [K, B]."""
+        k, b = num_batches, self.batch_size
+        if self.cfg.prioritized:
+            idx = np.stack([self.tree.sample(b, self.rng) for _ in range(k)])
+            probs = self.tree.get(idx) / self.tree.total
+            weights = np.stack([importance_weights(p, self.size, self.beta) for p in probs])
+        else:
+            idx = self.rng.integers(0, self.size, size=(k, b))
+            weights = np.ones((k, b), np.float32)
+        self.limiter.updates += k
+        self.sampled += k * b
+        data = TransitionBatch(*(a[idx] for a in self.storage))
+        return SampledBatch(data, idx, self.generation[idx], weights)
+
+    def update_priorities(self, indices: np.ndarray, generations: np.ndarray, priorities: np.ndarray) -> int:
+        """Sets new priorities (already ``(|delta| + eps) ** alpha``); returns how many were applied.
+
+        Updates for slots overwritten since they were sampled are dropped.
+        """
+        if not self.cfg.prioritized:
+            return 0
+        indices, generations = np.ravel(indices), np.ravel(generations)
+        priorities = np.ravel(priorities).astype(np.float64)
+        keep = (self.generation[indices] == generations) & np.isfinite(priorities) & (priorities > 0)
+        self.stale_updates += int(np.count_nonzero(~keep))
+        if np.any(keep):
+            self.tree.update(indices[keep], priorities[keep])
+            self.max_priority = max(self.max_priority, float(priorities[keep].max()))
+        return int(np.count_nonzero(keep))
+
+    def stats(self) -> dict[str, float]:
+        return {
+            "size": self.size,
+            "capacity": self.cfg.capacity,
+            "inserted": self.inserted,
+            "sampled": self.sampled,
+            "priority_sum": self.tree.total,
+            "priority_max": self.max_priority,
+            "beta": self.beta,
+            "insert_waits": self.limiter.insert_waits,
+            "sample_waits": self.limiter.sample_waits,
+            "stale_updates": self.stale_updates,
+        }

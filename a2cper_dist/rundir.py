@@ -1,0 +1,89 @@
+"""The run directory: resolved config, progress rows, the curve and the summary."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from a2cper_dist.config import Config
+
+PROGRESS_FIELDS = [
+    "env_steps", "updates", "wall_seconds", "eval_return_mean", "eval_return_std", "train_return_mean",
+    "env_steps_per_second", "updates_per_second", "policy_lag",
+]
+PACKAGES = ["a2cper_dist", "ray", "torch", "gymnasium", "numpy", "msgpack", "prometheus-client", "pyyaml"]
+
+
+def versions() -> dict[str, str]:
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class RunDir:
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.rows: list[dict[str, Any]] = []
+
+    def write_config(self, cfg: Config, extra: dict[str, Any]) -> None:
+        doc = {**cfg.to_dict(), "versions": versions(), **extra}
+        atomic_write(self.path / "config.yaml", yaml.safe_dump(doc, sort_keys=False))
+
+    def append_progress(self, row: dict[str, Any]) -> None:
+        path = self.path / "progress.csv"
+        new = not path.exists()
+        with open(path, "a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=PROGRESS_FIELDS)
+            if new:
+                writer.writeheader()
+            writer.writerow({k: row[k] for k in PROGRESS_FIELDS})
+        self.rows.append(row)
+
+    def write_summary(self, summary: dict[str, Any]) -> None:
+        atomic_write(self.path / "summary.json", json.dumps(summary, indent=2) + "\n")
+
+    def write_curve(self, env_id: str, threshold: float | None) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+        if self.rows:
+            x = [r["env_steps"] for r in self.rows]
+            mean = [r["eval_return_mean"] for r in self.rows]
+            std = [r["eval_return_std"] for r in self.rows]
+            ax.plot(x, mean, color="#0072B2", label="greedy eval (mean of episodes)")
+            ax.fill_between(x, [m - s for m, s in zip(mean, std)], [m + s for m, s in zip(mean, std)],
+                            color="#0072B2", alpha=0.2, linewidth=0)
+        if threshold is not None:
+            ax.axhline(threshold, color="#D55E00", linestyle="--", label=f"reward threshold {threshold:g}")
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("episode return")
+        ax.set_title(env_id)
+        ax.legend(loc="best")
+        fig.tight_layout()
+        fig.savefig(self.path / "curve.png")
+        plt.close(fig)

@@ -1,0 +1,72 @@
+"""The data that crosses between actors: named tuples of numpy arrays."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class TransitionBatch(NamedTuple):
+    """N n-step transitions, as a worker pushes them to the replay.
+
+    obs, next_obs: [N, F] float32, encoded observations.
+    action: [N] int64.
+    reward: [N] float32, discounted sum of up to n rewards.
+    discount: [N] float32, ``gamma ** h`` for the h steps actually taken.
+    terminated: [N] float32, 1.0 when the episode terminated inside those steps
+        (a time-limit truncation is 0.0: it still bootstraps).
+    behaviour_prob: [N] float32, mu(a|s) of the policy that acted.
+    """
+
+    obs: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    next_obs: np.ndarray
+    discount: np.ndarray
+    terminated: np.ndarray
+    behaviour_prob: np.ndarray
+
+    def __len__(self) -> int:  # type: ignore[override]
+        return int(self.action.shape[0])
+
+    @staticmethod
+    def concat(batches: list["TransitionBatch"]) -> "TransitionBatch":
+        return TransitionBatch(*(np.concatenate(parts) for parts in zip(*batches)))
+
+    def slice(self, start: int, stop: int) -> "TransitionBatch":
+        return TransitionBatch(*(a[start:stop] for a in self))
+
+
+class SampledBatch(NamedTuple):
+    """K prioritized batches of B transitions each, fetched in one replay call.
+
+    data: TransitionBatch whose arrays are [K, B, ...].
+    indices: [K, B] int64 replay slots.
+    generations: [K, B] int64 insert counters of those slots (to drop stale priority updates).
+    weights: [K, B] float32 importance weights, max 1 within each batch.
+    """
+
+    data: TransitionBatch
+    indices: np.ndarray
+    generations: np.ndarray
+    weights: np.ndarray
+
+
+class Weights(NamedTuple):
+    """A published actor: ``version`` counts publications, ``updates`` is the learner's count then."""
+
+    version: int
+    updates: int
+    state: dict[str, np.ndarray]
+
+
+class EpisodeStats(NamedTuple):
+    """What a worker reports between two polls."""
+
+    env_steps: int
+    episodes: int
+    returns: list[float]
+    lengths: list[int]
+    weights_version: int
+    weights_updates: int

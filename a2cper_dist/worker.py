@@ -1,0 +1,104 @@
+"""EnvWorker: steps a vector env with batched inference, emits n-step chunks. No Ray."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from a2cper_dist.config import Config
+from a2cper_dist.envs import check_env, make_vector_env
+from a2cper_dist.nstep import NStepBuilder
+from a2cper_dist.policy import ActingPolicy, build_actor, load_numpy_state
+from a2cper_dist.types import EpisodeStats, TransitionBatch, Weights
+
+
+class EnvWorker:
+    """One worker's envs, its actor copy and its n-step builder.
+
+    ``step`` advances every env by one step; ``take_chunks`` hands out the
+    finished transitions in chunks of exactly ``chunk_size``.
+    """
+
+    def __init__(self, cfg: Config, worker_index: int) -> None:
+        torch.set_num_threads(1)
+        self.cfg = cfg
+        self.index = worker_index
+        info = check_env(cfg.run.env_id)
+        self.encode = info.encoder
+        self.action_start = info.action_start
+        e = cfg.worker.envs_per_worker
+        self.seed = cfg.run.seed + worker_index
+        self.envs = make_vector_env(cfg.run.env_id, e)
+        torch.manual_seed(self.seed)
+        self.policy = ActingPolicy(build_actor(cfg.network, info.encoder.dim, info.num_actions), self.seed)
+        self.builder = NStepBuilder(e, info.encoder.dim, cfg.worker.n_step, cfg.learner.gamma)
+        first_seed = cfg.run.seed * 1_000 + worker_index * e
+        raw, _ = self.envs.reset(seed=[first_seed + j for j in range(e)])
+        self.obs = self.encode(raw)
+        self.just_ended = np.zeros(e, bool)
+        self.episode_return = np.zeros(e)
+        self.episode_length = np.zeros(e, np.int64)
+        self.pending: list[TransitionBatch] = []
+        self.pending_len = 0
+        self.env_steps = 0
+        self.weights_version = -1
+        self.weights_updates = 0
+        self._returns: list[float] = []
+        self._lengths: list[int] = []
+        self._episodes = 0
+
+    def set_weights(self, weights: Weights) -> bool:
+        """Adopts ``weights`` if newer than the current ones; returns whether it did."""
+        if weights.version <= self.weights_version:
+            return False
+        load_numpy_state(self.policy.actor, weights.state)
+        self.weights_version, self.weights_updates = weights.version, weights.updates
+        return True
+
+    def step(self) -> int:
+        """One step of every env; returns the env steps that were transitions."""
+        actions, mu = self.policy.sample(self.obs)
+        raw, reward, terminated, truncated, _ = self.envs.step(actions + self.action_start)
+        next_obs = self.encode(raw)
+        valid = ~self.just_ended
+        batch = self.builder.add(self.obs, actions, reward, next_obs, terminated, truncated, mu, valid)
+        if batch is not None:
+            self.pending.append(batch)
+            self.pending_len += len(batch)
+        self.episode_return += np.where(valid, reward, 0.0)
+        self.episode_length += valid
+        done = valid & (terminated | truncated)
+        for e in np.flatnonzero(done):
+            self._returns.append(float(self.episode_return[e]))
+            self._lengths.append(int(self.episode_length[e]))
+        self._episodes += int(done.sum())
+        self.episode_return[done] = 0.0
+        self.episode_length[done] = 0
+        self.just_ended = done
+        self.obs = next_obs
+        steps = int(valid.sum())
+        self.env_steps += steps
+        return steps
+
+    def take_chunks(self) -> list[TransitionBatch]:
+        """Finished transitions in chunks of exactly ``chunk_size``; the rest waits."""
+        size = self.cfg.worker.chunk_size
+        if self.pending_len < size:
+            return []
+        data = TransitionBatch.concat(self.pending)
+        whole = (len(data) // size) * size
+        chunks = [data.slice(i, i + size) for i in range(0, whole, size)]
+        rest = data.slice(whole, len(data))
+        self.pending = [rest] if len(rest) else []
+        self.pending_len = len(rest)
+        return chunks
+
+    def stats(self) -> EpisodeStats:
+        """Counters and the episodes finished since the last call."""
+        out = EpisodeStats(self.env_steps, self._episodes, self._returns, self._lengths,
+                           self.weights_version, self.weights_updates)
+        self._returns, self._lengths = [], []
+        return out
+
+    def close(self) -> None:
+        self.envs.close()
