@@ -41,7 +41,7 @@ class Learner:
         # that share one step call.
         self.optimizer = torch.optim.Adam(
             [{"params": self.actor_params, "lr": lc.actor_lr}, {"params": self.critic_params, "lr": lc.critic_lr}],
-            foreach=True,
+            fused=True,
         )
         self.updates = 0
         self.weights_version = 0

@@ -33,7 +33,12 @@ class FeatureTokenizer(nn.Module):
 
 
 class SelfAttention(nn.Module):
-    """Multi-head scaled dot-product self-attention, Xavier-initialised (paper eq. 2-3)."""
+    """Multi-head scaled dot-product self-attention, Xavier-initialised (paper eq. 2-3).
+
+    ``softmax((X Wq)(X Wk)^T / sqrt(d_k)) (X Wv)`` per head, then an output
+    projection. The products are broadcast multiply-and-sum rather than
+    batched matmuls: with a handful of tokens that is faster on a CPU.
+    """
 
     def __init__(self, d_model: int, num_heads: int) -> None:
         super().__init__()
@@ -41,23 +46,26 @@ class SelfAttention(nn.Module):
             raise ValueError(f"d_model={d_model} is not divisible by num_heads={num_heads}")
         self.num_heads = num_heads
         self.head_dim = d_model // num_heads
-        self.qkv = nn.Linear(d_model, 3 * d_model)
+        self.scale = 1.0 / math.sqrt(self.head_dim)
+        self.query = nn.Linear(d_model, d_model)
+        self.key = nn.Linear(d_model, d_model)
+        self.value = nn.Linear(d_model, d_model)
         self.out = nn.Linear(d_model, d_model)
-        for w in self.qkv.weight.chunk(3, dim=0):
-            nn.init.xavier_uniform_(w)
-        nn.init.zeros_(self.qkv.bias)
-        nn.init.xavier_uniform_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
+        for layer in (self.query, self.key, self.value, self.out):
+            nn.init.xavier_uniform_(layer.weight)
+            nn.init.zeros_(layer.bias)
 
     def forward(self, x: torch.Tensor, return_weights: bool = False):
         """[B, T, D] -> [B, T, D] (and the weights [B, H, T, T] if asked)."""
         b, t, d = x.shape
-        q, k, v = self.qkv(x).view(b, t, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4)
-        scores = q @ k.transpose(-2, -1) / math.sqrt(self.head_dim)  # [B, H, T, T]
-        weights = scores.softmax(dim=-1)
-        y = (weights @ v).transpose(1, 2).reshape(b, t, d)
+        h, dh = self.num_heads, self.head_dim
+        q = self.query(x).view(b, t, 1, h, dh)
+        k = self.key(x).view(b, 1, t, h, dh)
+        v = self.value(x).view(b, 1, t, h, dh)
+        weights = ((q * k).sum(-1) * self.scale).softmax(dim=2)  # [B, T_query, T_key, H]
+        y = (weights.unsqueeze(-1) * v).sum(2).reshape(b, t, d)
         y = self.out(y)
-        return (y, weights) if return_weights else y
+        return (y, weights.permute(0, 3, 1, 2)) if return_weights else y
 
 
 class AttentionEncoder(nn.Module):
