@@ -65,6 +65,9 @@ class ReplayShell:
     async def stats(self) -> dict[str, float]:
         return self.replay.stats()
 
+    async def ready(self) -> bool:
+        return True
+
 
 class LearnerShell:
     """Trains in a thread: one sample request stays in flight while the current batch trains."""
@@ -123,6 +126,9 @@ class LearnerShell:
         self._stop.set()
         self._thread.join(timeout=5)
 
+    def ready(self) -> bool:
+        return True
+
 
 class EnvWorkerShell:
     """Steps its envs in a thread until its share of the env-step budget is spent."""
@@ -174,6 +180,9 @@ class EnvWorkerShell:
         """(episode stats, error or None, whether the loop is still running)."""
         with self._lock:
             return self.worker.stats(), self._error, self._thread.is_alive()
+
+    def ready(self) -> bool:
+        return True
 
     def node_id(self) -> str:
         return ray.get_runtime_context().get_node_id()

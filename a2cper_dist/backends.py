@@ -19,6 +19,7 @@ from a2cper_dist.types import EpisodeStats, Weights
 from a2cper_dist.worker import EnvWorker
 
 POLL_INTERVAL_S = 0.25
+STARTUP_TIMEOUT_S = 180.0
 
 
 class Snapshot(NamedTuple):
@@ -104,9 +105,11 @@ class RayBackend:
 
         self.ray = ray
         self.cfg = cfg
-        self.owns_ray = address is None
         res = cfg.resources
-        if address is None:
+        self.owns_ray = not ray.is_initialized()
+        if not self.owns_ray:
+            pass  # a caller (a test, a notebook) already connected this process to a cluster
+        elif address is None:
             need = res.learner_cpus + res.replay_cpus + cfg.worker.num_workers * res.worker_cpus
             ray.init(address="local", _node_ip_address=node_ip, num_cpus=max(os.cpu_count() or 1, math.ceil(need)),
                      include_dashboard=False, logging_level="warning", log_to_driver=True)
@@ -119,9 +122,24 @@ class RayBackend:
         budget = worker_budget(cfg)
         self.workers = [Worker.options(scheduling_strategy="SPREAD").remote(cfg, i, self.replay, self.learner, budget)
                         for i in range(cfg.worker.num_workers)]
+        self._wait_ready([self.replay, self.learner, *self.workers])
         self._weights: Weights | None = None
         self._steps_offset = [0] * len(self.workers)
         self._last_steps = [0] * len(self.workers)
+
+    def _wait_ready(self, actors: list[Any]) -> None:
+        ray = self.ray
+        refs = [a.ready.remote() for a in actors]
+        try:
+            ray.get(refs, timeout=STARTUP_TIMEOUT_S)
+        except ray.exceptions.GetTimeoutError:
+            need = self.cfg.resources
+            raise BackendError(
+                f"actors not running after {STARTUP_TIMEOUT_S:.0f} s; the cluster may lack resources "
+                f"(learner {need.learner_cpus} CPU {dict(need.learner_resources) or ''}, replay {need.replay_cpus} CPU, "
+                f"{self.cfg.worker.num_workers} workers x {need.worker_cpus} CPU): {ray.cluster_resources()}") from None
+        except ray.exceptions.RayActorError as exc:
+            raise BackendError(f"an actor failed to start: {exc}") from None
 
     def advance(self) -> None:
         time.sleep(POLL_INTERVAL_S)
@@ -181,4 +199,5 @@ class RayBackend:
                 ray.kill(actor)
         except Exception:
             pass
-        ray.shutdown()
+        if self.owns_ray:
+            ray.shutdown()

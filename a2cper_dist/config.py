@@ -7,8 +7,10 @@ Every section is a frozen dataclass and every field has a one-line docstring
 from __future__ import annotations
 
 import ast
+import collections.abc
 import dataclasses
 import inspect
+import math
 import textwrap
 import typing
 from dataclasses import dataclass, field, fields, replace
@@ -203,18 +205,24 @@ def _coerce(section: str, name: str, annotation: Any, value: Any) -> Any:
             return value
         raise ConfigError(f"{where} must be true or false, got {value!r}")
     if kind is int:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+        if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+                or int(value) != value):
             raise ConfigError(f"{where} must be an integer, got {value!r}")
         return int(value)
     if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} must be a number, got {value!r}")
+        if isinstance(value, str):  # YAML 1.1 reads "1e-3" (no dot) as a string
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{where} must be a finite number, got {value!r}")
         return float(value)
     if kind is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where} must be a string, got {value!r}")
         return value
-    if kind in (Mapping, dict) or str(kind).startswith("Mapping"):
+    if kind in (Mapping, dict, collections.abc.Mapping):
         if not isinstance(value, Mapping) or not all(isinstance(v, (int, float)) for v in value.values()):
             raise ConfigError(f"{where} must be a mapping of resource names to numbers, got {value!r}")
         return {str(k): float(v) for k, v in value.items()}

@@ -79,6 +79,7 @@ class PrioritizedReplay:
 
     def add(self, batch: TransitionBatch) -> None:
         n = len(batch)
+        self.limiter.inserts += n
         if n > self.cfg.capacity:
             batch = batch.slice(n - self.cfg.capacity, n)
             self.inserted += n - self.cfg.capacity
@@ -89,7 +90,6 @@ class PrioritizedReplay:
         self.generation[slots] = self.inserted + np.arange(n)
         self.tree.update(slots, np.full(n, self.max_priority))
         self.inserted += n
-        self.limiter.inserts += n
 
     def sample(self, num_batches: int = 1) -> SampledBatch:
         """K batches of ``batch_size``; indices and weights are [K, B]."""

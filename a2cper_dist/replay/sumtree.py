@@ -34,8 +34,13 @@ class SumTree:
             return
         if np.any(values < 0) or not np.all(np.isfinite(values)):
             raise ValueError("sum-tree values must be finite and >= 0")
-        nodes = self.size + indices
-        self.nodes[nodes] = values
+        if indices.min() < 0 or indices.max() >= self.capacity:
+            raise IndexError(f"sum-tree indices must be in [0, {self.capacity})")
+        # NumPy does not promise which of repeated indices a fancy assignment keeps: keep the last.
+        _, last_from_end = np.unique(indices[::-1], return_index=True)
+        keep = indices.size - 1 - last_from_end
+        nodes = self.size + indices[keep]
+        self.nodes[nodes] = values[keep]
         nodes = np.unique(nodes >> 1)
         while nodes[0] >= 1:
             self.nodes[nodes] = self.nodes[2 * nodes] + self.nodes[2 * nodes + 1]

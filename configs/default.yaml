@@ -1,0 +1,62 @@
+# Every config field with its default. Precedence: these defaults < configs/<env>.yaml (or --config)
+# < launch flags (--env, --workers, --seed, ...) < --set section.field=value.
+
+run:
+  env_id: CartPole-v1  # Gymnasium id, or module:EnvId to import module first (it registers the env).
+  algo: a2cper  # Algorithm; only a2cper so far.
+  seed: 0  # Base seed: networks, env workers (seed + worker index), evaluation.
+  total_env_steps: 100000  # Budget of environment steps over all workers.
+  early_stop: true  # Stop as soon as a greedy evaluation reaches the env's reward threshold.
+  in_process: false  # Run the same wiring without Ray, in one process (debugging).
+
+network:
+  encoder: attention  # attention (feature tokens + self-attention) or mlp (the no-attention ablation).
+  d_model: 32  # Token width of the attention encoder.
+  num_heads: 4  # Attention heads; must divide d_model.
+  hidden: 64  # Width of the MLP head after pooling (and of the mlp encoder).
+
+learner:
+  gamma: 0.99  # Discount factor, in [0, 1].
+  actor_lr: 0.0003  # Adam learning rate of the actor (> 0).
+  critic_lr: 0.001  # Adam learning rate of the critic (> 0).
+  batch_size: 128  # Transitions per update.
+  replay_ratio: 0.5  # Updates per env step that the rate limiter holds the learner to (> 0).
+  tau: 0.01  # Polyak rate of the target networks, in (0, 1]; 1 with target_update_period K is a hard update.
+  target_update_period: 1  # Updates between target-network updates.
+  max_grad_norm: 10.0  # Global-norm gradient clip per network; 0 disables clipping.
+  entropy_coef: 0.01  # Entropy bonus of the actor loss (>= 0).
+  critic_loss: huber  # huber or mse.
+  actor_loss: all_actions  # all_actions (sum over actions of pi * advantage) or sampled (paper eq. 6-7, truncated ratio).
+  ratio_clip: 10.0  # Truncation c of the importance ratio in the sampled actor loss.
+  publish_every: 10  # Updates between actor-weight publications to the env workers.
+  batches_per_call: 4  # Batches fetched from the replay per request (fewer round trips).
+  device: auto  # auto (CUDA when present), cpu or cuda.
+  torch_threads: 1  # Torch intra-op threads of the learner.
+
+replay:
+  capacity: 100000  # Transitions held; the oldest are overwritten.
+  prioritized: true  # Prioritized sampling; false is the uniform-replay ablation.
+  alpha: 0.6  # Priority exponent (>= 0): p = (|delta| + eps) ** alpha.
+  beta0: 0.4  # Initial importance-weight exponent, in [0, 1], annealed to 1 over total_env_steps.
+  eps: 0.001  # Added to |delta| so no transition has zero priority (> 0).
+  min_size: 1000  # Transitions stored before the first sample.
+  rate_tolerance: 200.0  # Updates the learner may run ahead of or behind replay_ratio * inserts before one side waits.
+
+worker:
+  num_workers: 2  # Env-worker actors (>= 1).
+  envs_per_worker: 4  # Env copies each worker steps together with one batched inference.
+  n_step: 3  # Steps summed into one transition's return (>= 1).
+  chunk_size: 64  # Transitions per push to the replay.
+  max_pushes_in_flight: 2  # Pushes a worker may have unacknowledged before it waits.
+  weights_poll_steps: 16  # Vector steps between checks for newer weights.
+
+eval:
+  episodes: 20  # Greedy episodes per evaluation.
+  every_env_steps: 2500  # Env steps between evaluations.
+  seed_offset: 10000  # Eval episode i uses seed seed_offset + 100 * seed + i; far from the workers' seeds.
+
+resources:
+  learner_cpus: 1.0  # Logical CPUs requested by the learner actor.
+  replay_cpus: 0.5  # Logical CPUs requested by the replay actor.
+  worker_cpus: 0.25  # Logical CPUs requested by each env worker.
+  learner_resources: {}  # Custom Ray resources the learner needs (e.g. {"GPU": 1}) to pin it to a node.

@@ -1,0 +1,77 @@
+"""The real command line in a subprocess: a short run's files, and one-line errors for bad input."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.e2e
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def launch(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.run([sys.executable, "-m", "a2cper_dist.launch", *args], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_short_run_writes_the_run_directory(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = launch("--workers", "2", "--total-env-steps", "2000", "--run-dir", str(run_dir), "--no-early-stop",
+                  "--set", "eval.every_env_steps=1000", "--set", "eval.episodes=3", "--set", "replay.min_size=500")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    last = proc.stdout.strip().splitlines()[-1]
+    assert last.startswith(f"run dir: {run_dir}")
+    assert {p.name for p in run_dir.iterdir()} >= {"config.yaml", "progress.csv", "curve.png", "summary.json"}
+    summary = json.loads((run_dir / "summary.json").read_text())
+    for key in ["env_id", "algo", "seed", "workers", "solved", "solved_at_env_steps", "solved_at_seconds",
+                "env_steps", "updates", "wall_seconds", "eval_return_mean", "eval_return_std", "eval_episodes",
+                "reward_threshold", "env_steps_per_second", "updates_per_second"]:
+        assert key in summary, key
+    assert summary["env_id"] == "CartPole-v1" and summary["workers"] == 2 and summary["env_steps"] >= 2000
+    assert summary["updates"] > 0 and summary["reward_threshold"] == 475.0
+    header, *rows = (run_dir / "progress.csv").read_text().splitlines()
+    assert header.split(",")[:4] == ["env_steps", "updates", "wall_seconds", "eval_return_mean"]
+    assert len(rows) == 2
+    import yaml
+
+    saved = yaml.safe_load((run_dir / "config.yaml").read_text())
+    assert saved["run"]["total_env_steps"] == 2000 and saved["eval"]["episodes"] == 3
+    assert saved["versions"]["torch"].startswith("2.")
+    assert "env_steps" in proc.stdout and "eval" in proc.stdout  # live progress lines
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--env", "NoSuchEnv-v9"], "unknown env id"),
+    (["--env", "Pendulum-v1"], "needs a Discrete"),
+    (["--env", "nosuchmodule:Foo-v0"], "cannot import module"),
+    (["--set", "learner.gamma=1.5"], "learner.gamma"),
+    (["--set", "learner.nosuch=1"], "unknown config key learner.nosuch"),
+    (["--set", "learner.tau=0"], "learner.tau"),
+    (["--set", "learner.actor_lr=-1"], "learner.actor_lr"),
+    (["--set", "replay.alpha=-0.1"], "replay.alpha"),
+    (["--set", "replay.beta0=2"], "replay.beta0"),
+    (["--set", "learner.batch_size=500", "--set", "replay.capacity=100"], "learner.batch_size"),
+    (["--workers", "0"], "worker.num_workers"),
+    (["--config", "/nonexistent/file.yaml"], "config file not found"),
+    (["--set", "gamma"], "expected section.field=value"),
+])
+def test_bad_input_is_one_line_error(args, message):
+    proc = launch(*args, timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_help_lists_every_flag_and_config_field():
+    proc = launch("--help", timeout=60)
+    assert proc.returncode == 0
+    for flag in ["--env", "--workers", "--envs-per-worker", "--config", "--seed", "--total-env-steps", "--address",
+                 "--run-dir", "--set", "--no-early-stop"]:
+        assert flag in proc.stdout
+    assert "learner.gamma" in proc.stdout and "replay.capacity" in proc.stdout

@@ -1,0 +1,62 @@
+"""The Ray shells on a real (local) cluster: replay rate limiting, and a short training run."""
+
+import json
+
+import numpy as np
+import pytest
+
+from a2cper_dist import config
+from a2cper_dist.actors import remote_classes
+from a2cper_dist.driver import Driver
+from a2cper_dist.envs import check_env
+from a2cper_dist.types import TransitionBatch
+
+pytestmark = pytest.mark.ray
+
+
+def _chunk(n: int, start: float) -> TransitionBatch:
+    obs = np.arange(start, start + n, dtype=np.float32)[:, None].repeat(4, axis=1)
+    return TransitionBatch(obs, np.zeros(n, np.int64), np.ones(n, np.float32), obs + 1, np.full(n, 0.99, np.float32),
+                           np.zeros(n, np.float32), np.full(n, 0.5, np.float32))
+
+
+def test_replay_actor_waits_for_min_size_then_samples(ray_cluster):
+    ray = ray_cluster
+    cfg = config.load(None, ["replay.min_size=128", "learner.batch_size=32", "replay.capacity=1000"])
+    Replay, _, _ = remote_classes(cfg)
+    replay = Replay.remote(cfg, 4)
+    ray.get(replay.add.remote(_chunk(64, 0)))
+    pending = replay.sample.remote(1)
+    ready, _ = ray.wait([pending], timeout=1.0)
+    assert not ready, "sample must wait until replay.min_size transitions are stored"
+    ray.get(replay.add.remote(_chunk(64, 64)))
+    sampled = ray.get(pending, timeout=10)
+    assert sampled.indices.shape == (1, 32)
+    assert np.all(sampled.data.obs[0, :, 0] == sampled.indices[0])  # slot i holds obs value i
+    applied = ray.get(replay.update_priorities.remote(sampled.indices, sampled.generations,
+                                                      np.full((1, 32), 5.0)))
+    assert applied == 32
+    stats = ray.get(replay.stats.remote())
+    assert stats["size"] == 128 and stats["priority_max"] == 5.0 and stats["sample_waits"] == 1
+    ray.kill(replay)
+
+
+def test_short_training_run_on_the_cluster(ray_cluster, tmp_path):
+    cfg = config.load(None, [
+        "run.total_env_steps=3000", "run.early_stop=false", "eval.every_env_steps=1500", "eval.episodes=3",
+        "replay.min_size=500", "learner.publish_every=5", "worker.num_workers=2",
+    ])
+    summary = Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lambda line: None).run()
+    assert summary["env_steps"] >= 3000
+    # The rate limiter holds updates near replay_ratio * (inserts - min_size), within its tolerance.
+    replay = summary["replay"]
+    expected = cfg.learner.replay_ratio * (replay["inserted"] - cfg.replay.min_size)
+    # Each insert is admitted while the lag is within the tolerance, so one chunk may overshoot it.
+    bound = cfg.replay.rate_tolerance + cfg.learner.replay_ratio * cfg.worker.chunk_size
+    assert abs(replay["sampled"] / cfg.learner.batch_size - expected) <= bound
+    assert summary["updates"] > 0
+    rows = (tmp_path / "progress.csv").read_text().splitlines()
+    assert len(rows) == 3  # header + 2 evaluations
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["env_steps"] == summary["env_steps"] and saved["status"] == "budget spent"
+    assert (tmp_path / "curve.png").stat().st_size > 1000

@@ -1,0 +1,171 @@
+"""envs.py (observation encoding, env checks), evaluation.py (Evaluator) and the acting policy."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from a2cper_dist.config import NetworkConfig
+from a2cper_dist.envs import EnvError, ObsEncoder, check_env, make_vector_env, resolve_env_id
+from a2cper_dist.evaluation import Evaluator
+from a2cper_dist.policy import ActingPolicy, build_actor
+
+torch.set_num_threads(1)
+
+
+# --- ObsEncoder ---------------------------------------------------------------------------
+
+
+def test_onehot_for_discrete() -> None:
+    enc = ObsEncoder(gym.spaces.Discrete(4))
+    assert enc.dim == 4
+    out = enc(np.array([2, 0, 3]))
+    np.testing.assert_array_equal(out, [[0, 0, 1, 0], [1, 0, 0, 0], [0, 0, 0, 1]])
+    assert out.dtype == np.float32
+
+
+def test_onehot_respects_discrete_start() -> None:
+    enc = ObsEncoder(gym.spaces.Discrete(3, start=5))
+    np.testing.assert_array_equal(enc(np.array([5, 7])), [[1, 0, 0], [0, 0, 1]])
+
+
+def test_box_is_flattened_to_float32() -> None:
+    enc = ObsEncoder(gym.spaces.Box(-1, 1, shape=(2, 3), dtype=np.float64))
+    assert enc.dim == 6
+    obs = np.arange(12, dtype=np.float64).reshape(2, 2, 3)
+    out = enc(obs)
+    assert out.shape == (2, 6) and out.dtype == np.float32
+    np.testing.assert_array_equal(out[1], [6, 7, 8, 9, 10, 11])
+
+
+def test_unsupported_spaces() -> None:
+    with pytest.raises(EnvError, match="only Box and Discrete"):
+        ObsEncoder(gym.spaces.Tuple((gym.spaces.Discrete(2), gym.spaces.Discrete(3))))
+    with pytest.raises(EnvError, match="features"):
+        ObsEncoder(gym.spaces.Box(0, 1, shape=(100, 100)))
+
+
+# --- check_env ----------------------------------------------------------------------------
+
+
+def test_check_env_cartpole() -> None:
+    info = check_env("CartPole-v1")
+    assert info.env_id == "CartPole-v1"
+    assert info.num_actions == 2 and info.action_start == 0 and info.encoder.dim == 4
+    assert info.reward_threshold == 475.0
+
+
+def test_check_env_discrete_observations() -> None:
+    info = check_env("FrozenLake-v1")
+    assert info.encoder.kind == "onehot" and info.encoder.dim == 16 and info.num_actions == 4
+
+
+def test_check_env_rejects_continuous_actions() -> None:
+    with pytest.raises(EnvError, match="Discrete"):
+        check_env("Pendulum-v1")
+
+
+def test_check_env_unknown_id() -> None:
+    with pytest.raises(EnvError, match="NoSuchEnv-v0"):
+        check_env("NoSuchEnv-v0")
+
+
+def test_module_prefix() -> None:
+    assert resolve_env_id("gymnasium:CartPole-v1") == "CartPole-v1"
+    assert resolve_env_id("CartPole-v1") == "CartPole-v1"
+    with pytest.raises(EnvError, match="no_such_module_xyz"):
+        check_env("no_such_module_xyz:Foo-v0")
+
+
+def test_vector_env_autoresets_on_the_next_step() -> None:
+    """The worker relies on gymnasium's next-step autoreset: the step after an episode end is a reset."""
+    envs = make_vector_env("CartPole-v1", 2)
+    envs.reset(seed=[0, 1])
+    done_step = None
+    for t in range(200):
+        obs, reward, term, trunc, _ = envs.step(np.array([0, 0]))
+        if done_step is not None:
+            # The step right after the end: reward 0, not done, obs is a fresh reset state.
+            assert reward[0] == 0.0 and not term[0] and not trunc[0]
+            assert np.all(np.abs(obs[0]) <= 0.05)
+            break
+        if term[0] or trunc[0]:
+            done_step = t
+            assert abs(obs[0, 2]) > 12 * 2 * math.pi / 360 or abs(obs[0, 0]) > 2.4  # the real final obs
+    assert done_step is not None
+    envs.close()
+
+
+# --- policy and evaluation ----------------------------------------------------------------
+
+
+def fixed_actor(obs_dim: int, bias: list[float]):
+    torch.manual_seed(0)
+    actor = build_actor(NetworkConfig(), obs_dim, len(bias))
+    with torch.no_grad():
+        actor.out.weight.zero_()
+        actor.out.bias.copy_(torch.tensor(bias))
+    return actor
+
+
+def test_acting_policy_samples_in_proportion_and_reports_mu() -> None:
+    policy = ActingPolicy(fixed_actor(4, [0.0, math.log(3.0)]), seed=0)  # pi = [0.25, 0.75] everywhere
+    obs = np.zeros((4000, 4), np.float32)
+    actions, mu = policy.sample(obs)
+    assert actions.shape == (4000,) and mu.dtype == np.float32
+    frac = actions.mean()
+    assert abs(frac - 0.75) <= 4 * math.sqrt(0.75 * 0.25 / 4000)
+    np.testing.assert_allclose(mu, np.where(actions == 1, 0.75, 0.25), rtol=1e-5)
+    np.testing.assert_array_equal(policy.greedy(obs[:3]), [1, 1, 1])
+
+
+def test_build_actor_attention_needs_two_features() -> None:
+    with pytest.raises(ValueError, match="encoder=mlp"):
+        build_actor(NetworkConfig(), 1, 2)
+    build_actor(NetworkConfig(encoder="mlp"), 1, 2)
+
+
+def manual_episode(env_id: str, seed: int, action: int) -> tuple[float, int]:
+    env = gym.make(env_id)
+    env.reset(seed=seed)
+    total, length = 0.0, 0
+    while True:
+        _, r, term, trunc, _ = env.step(action)
+        total += r
+        length += 1
+        if term or trunc:
+            env.close()
+            return total, length
+
+
+@pytest.mark.parametrize("env_id, action, num_actions", [("CartPole-v1", 0, 2), ("FrozenLake-v1", 2, 4)])
+def test_evaluator_matches_manual_rollouts(env_id: str, action: int, num_actions: int) -> None:
+    info = check_env(env_id)
+    bias = [0.0] * num_actions
+    bias[action] = 5.0
+    policy = ActingPolicy(fixed_actor(info.encoder.dim, bias), seed=0)
+    ev = Evaluator(info, episodes=4, first_seed=100)
+    res = ev.run(policy)
+    expected = [manual_episode(env_id, 100 + i, action) for i in range(4)]
+    assert res.returns == [r for r, _ in expected]
+    assert res.lengths == [n for _, n in expected]
+    assert res.mean == pytest.approx(np.mean([r for r, _ in expected]))
+    assert res.std == pytest.approx(np.std([r for r, _ in expected]))
+    # Each run reseeds: the same policy gives the same result.
+    assert ev.run(policy) == res
+    ev.close()
+
+
+def test_evaluator_cartpole_lengths_vary_with_seed() -> None:
+    info = check_env("CartPole-v1")
+    ev = Evaluator(info, episodes=6, first_seed=0)
+    res = ev.run(ActingPolicy(fixed_actor(4, [5.0, 0.0]), seed=0))
+    ev.close()
+    # Always pushing left fails within a few steps; returns equal lengths on CartPole.
+    assert all(8 <= n <= 15 for n in res.lengths)
+    assert res.returns == [float(n) for n in res.lengths]
+    assert len(set(res.lengths)) > 1  # episode i is seeded first_seed + i, not all with one seed
