@@ -70,13 +70,19 @@ class ReplayShell:
 
 
 class LearnerShell:
-    """Trains in a thread: one sample request stays in flight while the current batch trains."""
+    """Trains in a thread: one sample request stays in flight while the current batch trains.
+
+    A threaded actor: ``wait_weights`` long-polls (each worker keeps one call
+    parked here until a newer version exists), so workers adopt new weights as
+    soon as they are published without a stream of polling calls.
+    """
 
     def __init__(self, cfg: Config, obs_dim: int, num_actions: int, replay: Any) -> None:
         self.cfg = cfg
         self.learner = Learner(cfg, obs_dim, num_actions)
         self.replay = replay
         self._latest: tuple[int, int, ray.ObjectRef] | None = None
+        self._published = threading.Condition()
         self._publish()
         self._stop = threading.Event()
         self._error: str | None = None
@@ -86,7 +92,10 @@ class LearnerShell:
 
     def _publish(self) -> None:
         w = self.learner.publish()
-        self._latest = (w.version, w.updates, ray.put(w))
+        ref = ray.put(w)
+        with self._published:
+            self._latest = (w.version, w.updates, ref)
+            self._published.notify_all()
 
     def _loop(self) -> None:
         try:
@@ -112,9 +121,16 @@ class LearnerShell:
 
     def latest_weights(self, have_version: int) -> list[ray.ObjectRef] | None:
         """The newest weights as ``[ref]`` when newer than ``have_version``, else None."""
-        assert self._latest is not None
-        version, _, ref = self._latest
+        with self._published:
+            assert self._latest is not None
+            version, _, ref = self._latest
         return [ref] if version > have_version else None
+
+    def wait_weights(self, have_version: int, timeout_s: float = 5.0) -> list[ray.ObjectRef] | None:
+        """Like ``latest_weights``, but waits up to ``timeout_s`` for a version newer than ``have_version``."""
+        with self._published:
+            self._published.wait_for(lambda: self._latest[0] > have_version or self._stop.is_set(), timeout_s)
+        return self.latest_weights(have_version)
 
     def stats(self) -> dict[str, Any]:
         lr = self.learner
@@ -157,18 +173,17 @@ class EnvWorkerShell:
             pushes: collections.deque = collections.deque()
             poll = None
             while not self._stop.is_set() and self.worker.env_steps < self.max_env_steps:
-                for _ in range(wc.weights_poll_steps):
-                    with self._lock:
-                        self.worker.step()
-                        chunks = self.worker.take_chunks()
-                    for chunk in chunks:
-                        while len(pushes) >= wc.max_pushes_in_flight and not self._stop.is_set():
-                            ready, _ = ray.wait([pushes[0]], timeout=WAIT_SLICE_S)
-                            if ready:
-                                pushes.popleft()
-                        pushes.append(self.replay.add.remote(chunk))
+                with self._lock:
+                    self.worker.step()
+                    chunks = self.worker.take_chunks()
+                for chunk in chunks:
+                    while len(pushes) >= wc.max_pushes_in_flight and not self._stop.is_set():
+                        ready, _ = ray.wait([pushes[0]], timeout=WAIT_SLICE_S)
+                        if ready:
+                            pushes.popleft()
+                    pushes.append(self.replay.add.remote(chunk))
                 if poll is None:
-                    poll = self.learner.latest_weights.remote(self.worker.weights_version)
+                    poll = self.learner.wait_weights.remote(self.worker.weights_version)
                 elif ray.wait([poll], timeout=0)[0]:
                     self._adopt(ray.get(poll))
                     poll = None
@@ -201,6 +216,7 @@ def remote_classes(cfg: Config) -> tuple[Any, Any, Any]:
     replay = ray.remote(num_cpus=res.replay_cpus, max_concurrency=1000)(ReplayShell)
     custom = dict(res.learner_resources)
     gpus = custom.pop("GPU", 0.0)
-    learner = ray.remote(num_cpus=res.learner_cpus, num_gpus=gpus, resources=custom or None)(LearnerShell)
+    learner = ray.remote(num_cpus=res.learner_cpus, num_gpus=gpus, resources=custom or None,
+                         max_concurrency=cfg.worker.num_workers + 4)(LearnerShell)
     worker = ray.remote(num_cpus=res.worker_cpus, max_restarts=3)(EnvWorkerShell)
     return replay, learner, worker

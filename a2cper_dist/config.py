@@ -118,8 +118,6 @@ class WorkerConfig:
     """Transitions per push to the replay."""
     max_pushes_in_flight: int = 2
     """Pushes a worker may have unacknowledged before it waits."""
-    weights_poll_steps: int = 16
-    """Vector steps between checks for newer weights."""
 
 
 @dataclass(frozen=True)
@@ -332,7 +330,6 @@ def validate(cfg: Config) -> None:
     _check(w.n_step >= 1, f"worker.n_step must be >= 1, got {w.n_step}")
     _check(w.chunk_size >= 1, f"worker.chunk_size must be >= 1, got {w.chunk_size}")
     _check(w.max_pushes_in_flight >= 1, f"worker.max_pushes_in_flight must be >= 1, got {w.max_pushes_in_flight}")
-    _check(w.weights_poll_steps >= 1, f"worker.weights_poll_steps must be >= 1, got {w.weights_poll_steps}")
     _check(e.episodes >= 1, f"eval.episodes must be >= 1, got {e.episodes}")
     _check(e.every_env_steps >= 1, f"eval.every_env_steps must be >= 1, got {e.every_env_steps}")
     for name in ("learner_cpus", "replay_cpus", "worker_cpus"):

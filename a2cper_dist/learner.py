@@ -49,33 +49,53 @@ class Learner:
         self.metrics: dict[str, float] = {}
 
     def _tensors(self, data: TransitionBatch) -> TransitionBatch:
-        return TransitionBatch(*(torch.as_tensor(a, device=self.device) for a in data))
+        return TransitionBatch(*(torch.tensor(a, device=self.device) for a in data))  # copies: Ray arrays are read-only
 
     def update(self, sampled: SampledBatch) -> np.ndarray:
-        """Runs one update per batch in ``sampled``; returns new priorities [K, B]."""
+        """Runs one update per batch in ``sampled``; returns new priorities [K, B].
+
+        Targets for the remaining batches are computed in one forward pass and
+        recomputed only after the target networks move, so with
+        ``target_update_period`` a multiple of K each call computes them once.
+        """
         t0 = time.perf_counter()
-        lc, rc = self.cfg.learner, self.cfg.replay
+        rc = self.cfg.replay
         data = self._tensors(sampled.data)
-        weights = torch.as_tensor(sampled.weights, device=self.device)
+        weights = torch.tensor(sampled.weights, device=self.device)
+        k_total = weights.shape[0]
         deltas = []
         sums = np.zeros(4)
-        for k in range(weights.shape[0]):
+        targets, first = None, 0
+        for k in range(k_total):
+            if targets is None:
+                targets, first = self._targets(data, k), k
             batch = TransitionBatch(*(a[k] for a in data))
-            delta, stats = self._update_one(batch, weights[k])
+            delta, stats, targets_moved = self._update_one(batch, weights[k], targets[k - first])
             deltas.append(delta)
             sums += stats
+            if targets_moved:
+                targets = None
         delta = torch.stack(deltas).cpu().numpy()
-        k = weights.shape[0]
-        self.metrics = {"critic_loss": sums[0] / k, "actor_loss": sums[1] / k, "entropy": sums[2] / k,
-                        "q_mean": sums[3] / k, "importance_weight_mean": float(sampled.weights.mean())}
+        self.metrics = {"critic_loss": sums[0] / k_total, "actor_loss": sums[1] / k_total,
+                        "entropy": sums[2] / k_total, "q_mean": sums[3] / k_total,
+                        "importance_weight_mean": float(sampled.weights.mean())}
         self.busy_seconds += time.perf_counter() - t0
         return losses.priorities(delta, rc.eps, rc.alpha)
 
-    def _update_one(self, b: TransitionBatch, w: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
+    @torch.no_grad()
+    def _targets(self, data: TransitionBatch, first: int) -> torch.Tensor:
+        """Expected-SARSA targets [K - first, B] for batches ``first..K-1`` in one pass."""
+        next_obs = data.next_obs[first:]
+        flat = next_obs.reshape(-1, next_obs.shape[-1])
+        next_probs = self.target_actor(flat).softmax(dim=-1)
+        next_q = self.target_critic(flat)
+        y = losses.expected_sarsa_target(data.reward[first:].reshape(-1), data.discount[first:].reshape(-1),
+                                         data.terminated[first:].reshape(-1), next_probs, next_q)
+        return y.view(next_obs.shape[0], next_obs.shape[1])
+
+    def _update_one(self, b: TransitionBatch, w: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, np.ndarray, bool]:
+        """One gradient step on both networks; returns (TD errors [B], stats, whether targets moved)."""
         lc = self.cfg.learner
-        with torch.no_grad():
-            next_probs = self.target_actor(b.next_obs).softmax(dim=-1)
-            y = losses.expected_sarsa_target(b.reward, b.discount, b.terminated, next_probs, self.target_critic(b.next_obs))
         q = self.critic(b.obs)  # [B, A]
         q_a = q.gather(1, b.action.unsqueeze(1)).squeeze(1)
         delta = y - q_a
@@ -93,11 +113,12 @@ class Learner:
             torch.nn.utils.clip_grad_norm_(self.critic_params, lc.max_grad_norm, foreach=True)
         self.optimizer.step()
         self.updates += 1
-        if self.updates % lc.target_update_period == 0:
+        moved = self.updates % lc.target_update_period == 0
+        if moved:
             losses.polyak_update(self.actor_params, self.target_actor.parameters(), lc.tau)
             losses.polyak_update(self.critic_params, self.target_critic.parameters(), lc.tau)
         stats = torch.stack([critic_loss.detach(), actor_loss.detach(), ent.detach(), q_a.detach().mean()])
-        return delta.detach(), stats.cpu().numpy()
+        return delta.detach(), stats.cpu().numpy(), moved
 
     def publish(self) -> Weights:
         """The current actor as a new weights version (CPU numpy arrays)."""

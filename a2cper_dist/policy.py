@@ -30,7 +30,7 @@ def state_to_numpy(module: torch.nn.Module) -> dict[str, np.ndarray]:
 
 
 def load_numpy_state(module: torch.nn.Module, state: dict[str, np.ndarray]) -> None:
-    module.load_state_dict({k: torch.from_numpy(np.asarray(v)) for k, v in state.items()})
+    module.load_state_dict({k: torch.tensor(v) for k, v in state.items()})  # copies: Ray arrays are read-only
 
 
 class ActingPolicy:

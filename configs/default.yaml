@@ -48,7 +48,6 @@ worker:
   n_step: 3  # Steps summed into one transition's return (>= 1).
   chunk_size: 64  # Transitions per push to the replay.
   max_pushes_in_flight: 2  # Pushes a worker may have unacknowledged before it waits.
-  weights_poll_steps: 16  # Vector steps between checks for newer weights.
 
 eval:
   episodes: 20  # Greedy episodes per evaluation.

@@ -41,12 +41,10 @@ class SumTree:
         keep = indices.size - 1 - last_from_end
         nodes = self.size + indices[keep]
         self.nodes[nodes] = values[keep]
-        nodes = np.unique(nodes >> 1)
-        while nodes[0] >= 1:
+        # Parents may repeat within a level; each repeat writes the same sum, so no unique() is needed.
+        for _ in range(self.depth):
+            nodes >>= 1
             self.nodes[nodes] = self.nodes[2 * nodes] + self.nodes[2 * nodes + 1]
-            if nodes[0] == 1:
-                break
-            nodes = np.unique(nodes >> 1)
 
     def find(self, targets: np.ndarray) -> np.ndarray:
         """Leaf index i for each target u with ``prefix(i) <= u < prefix(i + 1)``.

@@ -1,0 +1,416 @@
+"""Benchmarks of a2cper_dist, each figure printed next to its limit measured in the same run.
+
+    python -m bench.run                 # full run (about a minute of micro-benchmarks + a 15k-step system run)
+    python -m bench.run --quick         # tiny sizes, for smoke testing only
+    python -m bench.run --skip-system   # micro-benchmarks only
+    python bench/run.py --out my.json   # also works; JSON goes to bench/results/ by default
+
+Sections: replay (in-process), learner (standalone update), worker (env steps vs a bare
+vector env), system (the real Ray training through ``Driver``). See bench/README.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import json
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from a2cper_dist import config as config_mod
+from a2cper_dist.config import Config
+from a2cper_dist.types import SampledBatch, TransitionBatch
+
+BENCH_DIR = Path(__file__).resolve().parent
+OBS_DIM, NUM_ACTIONS = 4, 2  # CartPole
+REPLAY_CAPACITY = 100_000
+REPLAY_BATCH = 256
+ADD_CHUNK = 64
+LEARNER_BATCHES = (128, 256)
+ENCODERS = ("attention", "mlp")
+WORKER_WIDTHS = (4, 16)
+ENV_ID = "CartPole-v1"
+
+
+class Timing:
+    """How long each measurement runs: ``windows`` timed windows of ``seconds`` after ``warmup`` calls."""
+
+    def __init__(self, seconds: float, windows: int, warmup: int) -> None:
+        self.seconds, self.windows, self.warmup = seconds, windows, warmup
+
+    def rate(self, fn: Callable[[], Any], work_per_call: float = 1.0) -> float:
+        """Median over the windows of ``work_per_call * calls / elapsed``."""
+        for _ in range(self.warmup):
+            fn()
+        rates = []
+        for _ in range(self.windows):
+            calls = 0
+            t0 = time.perf_counter()
+            while True:
+                fn()
+                calls += 1
+                elapsed = time.perf_counter() - t0
+                if elapsed >= self.seconds:
+                    break
+            rates.append(work_per_call * calls / elapsed)
+        return statistics.median(rates)
+
+
+class Report:
+    def __init__(self) -> None:
+        self.rows: list[dict[str, Any]] = []
+
+    def add(self, section: str, name: str, value: float | None, unit: str, reference: float | None = None,
+            reference_is: str = "", note: str = "", ratio: float | None = None) -> dict[str, Any]:
+        if ratio is None and value is not None and reference:
+            ratio = value / reference
+        row = {"section": section, "name": name, "value": value, "unit": unit, "reference": reference,
+               "reference_is": reference_is, "ratio": ratio, "note": note}
+        self.rows.append(row)
+        return row
+
+
+def cfg_with(*overrides: str) -> Config:
+    return config_mod.load(None, list(overrides))
+
+
+# ----------------------------------------------------------------------------- 1. replay
+
+def random_transitions(rng: np.random.Generator, n: int) -> TransitionBatch:
+    return TransitionBatch(
+        obs=rng.standard_normal((n, OBS_DIM), dtype=np.float32),
+        action=rng.integers(0, NUM_ACTIONS, n).astype(np.int64),
+        reward=rng.random(n, dtype=np.float32),
+        next_obs=rng.standard_normal((n, OBS_DIM), dtype=np.float32),
+        discount=np.full(n, 0.99 ** 3, np.float32),
+        terminated=(rng.random(n) < 0.05).astype(np.float32),
+        behaviour_prob=rng.uniform(0.2, 0.8, n).astype(np.float32),
+    )
+
+
+def bench_replay(report: Report, timing: Timing) -> None:
+    from a2cper_dist.replay import PrioritizedReplay, SumTree
+
+    rng = np.random.default_rng(0)
+    chunks = itertools.cycle([random_transitions(rng, ADD_CHUNK) for _ in range(16)])
+    prios = rng.uniform(0.01, 2.0, (1, REPLAY_BATCH))
+
+    def filled(prioritized: bool) -> PrioritizedReplay:
+        cfg = cfg_with(f"replay.capacity={REPLAY_CAPACITY}", f"replay.prioritized={str(prioritized).lower()}",
+                       f"learner.batch_size={REPLAY_BATCH}")
+        replay = PrioritizedReplay(cfg.replay, OBS_DIM, REPLAY_BATCH, cfg.learner.replay_ratio, 1_000_000, seed=0)
+        while replay.inserted < REPLAY_CAPACITY:
+            replay.add(next(chunks))
+        return replay
+
+    per = filled(True)
+    add_rate = timing.rate(lambda: per.add(next(chunks)), ADD_CHUNK)
+
+    def sample_update() -> None:
+        s = per.sample(1)
+        per.update_priorities(s.indices, s.generations, prios)
+
+    per_rate = timing.rate(sample_update)
+    uniform = filled(False)
+    uni_rate = timing.rate(lambda: uniform.sample(1))
+    del uniform
+
+    tree = SumTree(REPLAY_CAPACITY)
+    tree.update(np.arange(REPLAY_CAPACITY), rng.uniform(0.01, 2.0, REPLAY_CAPACITY))
+    vals = rng.uniform(0.01, 2.0, REPLAY_BATCH)
+
+    def tree_sample_update() -> None:
+        tree.update(tree.sample(REPLAY_BATCH, rng), vals)
+
+    tree_rate = timing.rate(tree_sample_update)
+    cursor = itertools.count()
+    ones = np.ones(ADD_CHUNK)
+
+    def tree_add() -> None:
+        start = next(cursor) * ADD_CHUNK
+        tree.update((start + np.arange(ADD_CHUNK)) % REPLAY_CAPACITY, ones)
+
+    tree_add_rate = timing.rate(tree_add, ADD_CHUNK)
+
+    where = f"capacity {REPLAY_CAPACITY // 1000}k filled"
+    report.add("replay", f"PER add, chunks of {ADD_CHUNK} ({where})", add_rate, "transitions/s", tree_add_rate,
+               f"SumTree.update of {ADD_CHUNK} alone")
+    report.add("replay", f"PER sample+update_priorities, B={REPLAY_BATCH}", per_rate, "calls/s", tree_rate,
+               f"SumTree.sample+update of {REPLAY_BATCH} alone")
+    report.add("replay", f"uniform sample, B={REPLAY_BATCH}", uni_rate, "calls/s",
+               note=f"PER sample+update is {per_rate / uni_rate:.0%} of this")
+    report.add("replay", f"SumTree.sample+update of {REPLAY_BATCH}", tree_rate, "calls/s")
+
+
+# ----------------------------------------------------------------------------- 2. learner
+
+def random_sampled_batch(rng: np.random.Generator, k: int, b: int) -> SampledBatch:
+    flat = random_transitions(rng, k * b)
+    data = TransitionBatch(*(a.reshape(k, b, *a.shape[1:]) for a in flat))
+    idx = np.arange(k * b, dtype=np.int64).reshape(k, b)
+    return SampledBatch(data, idx, idx.copy(), rng.uniform(0.1, 1.0, (k, b)).astype(np.float32))
+
+
+def learner_rate(cfg: Config, timing: Timing) -> tuple[float, str]:
+    """Updates per second of ``Learner.update`` on random [K, B] batches; and the device."""
+    from a2cper_dist.learner import Learner
+
+    learner = Learner(cfg, obs_dim=OBS_DIM, num_actions=NUM_ACTIONS)
+    torch.set_num_threads(1)  # Learner sets learner.torch_threads (1 by default); keep the bench at 1 whatever it is
+    k = cfg.learner.batches_per_call
+    batch = random_sampled_batch(np.random.default_rng(1), k, cfg.learner.batch_size)
+    return timing.rate(lambda: learner.update(batch), k), str(learner.device)
+
+
+def learner_key(cfg: Config) -> tuple:
+    return (cfg.network, cfg.learner.batch_size, cfg.learner.batches_per_call, cfg.learner.device)
+
+
+def bench_learner(report: Report, timing: Timing, rates: dict[tuple, float]) -> str:
+    device = "cpu"
+    measured: dict[tuple[str, int], float] = {}
+    for batch in LEARNER_BATCHES:
+        for encoder in ENCODERS:
+            cfg = cfg_with(f"network.encoder={encoder}", f"learner.batch_size={batch}")
+            rate, device = learner_rate(cfg, timing)
+            rates[learner_key(cfg)] = rate
+            measured[(encoder, batch)] = rate
+    k = Config().learner.batches_per_call
+    for batch in LEARNER_BATCHES:
+        for encoder in ENCODERS:
+            rate = measured[(encoder, batch)]
+            name = f"learner {encoder}, B={batch}, K={k}/call ({device})"
+            if encoder == "mlp":
+                report.add("learner", name, rate, "updates/s")
+            else:
+                report.add("learner", name, rate, "updates/s", measured[("mlp", batch)], "mlp encoder, same batch",
+                           note="ratio = attention cost vs the no-attention ablation")
+            report.add("learner", f"learner {encoder}, B={batch}: time per update", 1000.0 / rate, "ms/update")
+    return device
+
+
+# ----------------------------------------------------------------------------- 3. worker
+
+def worker_rate(width: int, timing: Timing) -> float:
+    """Env steps per second (every env.step call, autoreset steps included) of EnvWorker."""
+    from a2cper_dist.worker import EnvWorker
+
+    cfg = cfg_with(f"run.env_id={ENV_ID}", f"worker.envs_per_worker={width}")
+    worker = EnvWorker(cfg, 0)
+
+    def step() -> None:
+        worker.step()
+        worker.take_chunks()
+
+    try:
+        return timing.rate(step, width)
+    finally:
+        worker.close()
+
+
+def bare_vector_rate(width: int, timing: Timing) -> float:
+    import gymnasium as gym
+
+    envs = gym.vector.SyncVectorEnv([lambda: gym.make(ENV_ID) for _ in range(width)])
+    envs.reset(seed=list(range(width)))
+    rng = np.random.default_rng(0)
+    try:
+        return timing.rate(lambda: envs.step(rng.integers(0, 2, width)), width)
+    finally:
+        envs.close()
+
+
+def bench_worker(report: Report, timing: Timing, widths: tuple[int, ...]) -> dict[int, float]:
+    torch.set_num_threads(1)
+    rates = {}
+    for width in widths:
+        rate = worker_rate(width, timing)
+        rates[width] = rate
+        report.add("worker", f"EnvWorker step+take_chunks, {ENV_ID} x{width}", rate, "env steps/s",
+                   bare_vector_rate(width, timing), f"bare SyncVectorEnv x{width}, random actions")
+    return rates
+
+
+# ----------------------------------------------------------------------------- 4. system
+
+def system_config(steps: int) -> Config:
+    return cfg_with(f"run.env_id={ENV_ID}", "worker.num_workers=2", f"run.total_env_steps={steps}",
+                    "run.early_stop=false")
+
+
+def progress_rows(run_dir: Path) -> list[dict[str, str]]:
+    with open(run_dir / "progress.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def bench_system(report: Report, cfg: Config, standalone: float, worker_rates: dict[int, float],
+                 echo: Callable[[str], None]) -> dict[str, Any]:
+    from a2cper_dist.driver import Driver
+    from a2cper_dist.envs import check_env
+
+    with tempfile.TemporaryDirectory(prefix="a2cper-bench-") as tmp:
+        run_dir = Path(tmp) / "system"
+        t0 = time.perf_counter()
+        summary = Driver(cfg, check_env(cfg.run.env_id), run_dir, echo=echo).run()
+        wall = time.perf_counter() - t0
+        rows = progress_rows(run_dir)
+    last = rows[-1] if rows else {}
+    lags = [float(r["policy_lag"]) for r in rows if r.get("policy_lag") not in (None, "")]
+    w = cfg.worker
+    steps_s = float(summary["env_steps_per_second"])
+    upd_s = float(summary["updates_per_second"])
+    busy = float(summary["learner_busy_fraction"])
+    lag = float(last["policy_lag"]) if last.get("policy_lag") not in (None, "") else None
+    tag = f"{w.num_workers} workers x{w.envs_per_worker}, {summary['env_steps']:,} steps"
+    # Two ceilings. The workers' own speed; and the rate limiter: an insert waits unless
+    # updates >= replay_ratio * (inserts - min_size) - rate_tolerance, so with the learner at its
+    # standalone rate, N env steps take at least ((N - min_size) * ratio - tolerance) / rate seconds.
+    n = float(summary["env_steps"])
+    workers_cap = w.num_workers * worker_rates[w.envs_per_worker]
+    rp, lc = cfg.replay, cfg.learner
+    learner_s = max(0.0, ((n - rp.min_size) * lc.replay_ratio - rp.rate_tolerance) / standalone)
+    if learner_s > n / workers_cap:
+        cap, cap_is = n / learner_s, (f"learner-bound: {n:,.0f} steps in {learner_s:.1f} s at the standalone "
+                                      f"learner rate (rate limiter); {w.num_workers} x EnvWorker: {fmt(workers_cap)}")
+    else:
+        cap, cap_is = workers_cap, f"{w.num_workers} x standalone EnvWorker x{w.envs_per_worker} (learner not binding)"
+    report.add("system", f"env steps/s ({tag})", steps_s, "env steps/s", cap, cap_is)
+    report.add("system", f"learner updates/s in system (B={cfg.learner.batch_size}, {cfg.network.encoder})", upd_s,
+               "updates/s", standalone, "standalone Learner, same config", note="goal >= 80%")
+    if busy > 0:
+        # summary.json has the busy fraction of the learner's own wall time, not busy seconds: the learner
+        # started a little before the training clock, so this slightly overestimates.
+        report.add("system", "learner updates per busy second (estimate)", upd_s / busy, "updates/s", standalone,
+                   "standalone Learner, same config", note="updates/s / busy fraction; excludes waiting")
+    report.add("system", "learner busy fraction", busy, "fraction", 1.0, "learner always training")
+    report.add("system", "updates per env step", summary["updates"] / max(n, 1), "updates/step",
+               lc.replay_ratio * max(0.0, n - rp.min_size) / max(n, 1),
+               f"rate limiter target: replay_ratio {lc.replay_ratio:g} x (steps - min_size {rp.min_size}) / steps")
+    report.add("system", "policy lag (last progress row)", lag, "updates", float(cfg.learner.publish_every),
+               "learner.publish_every", note="learner updates minus those of each worker's weights")
+    report.add("system", "policy lag (median of progress rows)", statistics.median(lags) if lags else None, "updates",
+               float(cfg.learner.publish_every), "learner.publish_every",
+               note=f"{len(lags)} rows; the last one follows the workers' end of budget")
+    keys = ("status", "env_steps", "updates", "train_seconds", "wall_seconds", "env_steps_per_second",
+            "updates_per_second", "learner_busy_fraction", "learner_device", "eval_return_mean", "solved")
+    return {"summary": {k: summary.get(k) for k in keys}, "progress_rows": rows, "bench_wall_seconds": wall}
+
+
+# ----------------------------------------------------------------------------- output
+
+def fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, str):
+        return v
+    v = float(v)
+    if v != v:
+        return "nan"
+    a = abs(v)
+    if a >= 1000:
+        return f"{v:,.0f}"
+    if a >= 100:
+        return f"{v:.0f}"
+    if a >= 10:
+        return f"{v:.1f}"
+    return f"{v:.3g}"
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    head = ["row", "value", "unit", "reference", "ratio", "reference is / note"]
+    body = []
+    section = None
+    for r in rows:
+        if r["section"] != section:
+            section = r["section"]
+            body.append([f"[{section}]", "", "", "", "", ""])
+        ratio = "-" if r["ratio"] is None else f"{100 * r['ratio']:.0f}%"
+        ref_is = "; ".join(x for x in (r["reference_is"], r["note"]) if x)
+        body.append([r["name"], fmt(r["value"]), r["unit"], fmt(r["reference"]), ratio, ref_is])
+    widths = [max(len(str(x[i])) for x in [head, *body]) for i in range(len(head))]
+    align = ["<", ">", "<", ">", ">", "<"]
+
+    def line(cells: list[str]) -> str:
+        return "  ".join(f"{c:{a}{w}}" for c, a, w in zip(cells, align, widths)).rstrip()
+
+    rule = "  ".join("-" * w for w in widths)
+    return "\n".join([line(head), rule, *(line(b) for b in body)])
+
+
+def environment(device: str) -> dict[str, Any]:
+    from a2cper_dist.rundir import versions
+
+    return {"versions": versions(), "cpu_count": os.cpu_count(), "machine": platform.machine(),
+            "torch_threads": torch.get_num_threads(), "learner_device": device,
+            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.run", description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true", help="tiny sizes for smoke testing (numbers not meaningful)")
+    p.add_argument("--skip-system", action="store_true", help="skip the Ray system run")
+    p.add_argument("--system-steps", type=int, default=None,
+                   help="env-step budget of the system run (default 15000; 3000 with --quick)")
+    p.add_argument("--out", default=None, help="JSON path (default bench/results/bench-<timestamp>.json)")
+    args = p.parse_args(argv)
+
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out) if args.out else BENCH_DIR / "results" / f"bench-{stamp}.json"
+    timing = Timing(0.15, 1, 2) if args.quick else Timing(1.5, 3, 5)
+    steps = args.system_steps or (3_000 if args.quick else 15_000)
+    torch.set_num_threads(1)
+
+    def echo(line: str) -> None:
+        print(f"  {line}", file=sys.stderr, flush=True)
+
+    report = Report()
+    learner_rates: dict[tuple, float] = {}
+    t0 = time.perf_counter()
+    echo("replay ...")
+    bench_replay(report, timing)
+    echo("learner ...")
+    device = bench_learner(report, timing, learner_rates)
+    sys_cfg = system_config(steps)
+    widths = tuple(sorted({*WORKER_WIDTHS, sys_cfg.worker.envs_per_worker}))
+    echo("worker ...")
+    worker_rates = bench_worker(report, timing, widths)
+    system: dict[str, Any] | None = None
+    if not args.skip_system:
+        standalone = learner_rates.get(learner_key(sys_cfg))
+        if standalone is None:
+            standalone, _ = learner_rate(sys_cfg, timing)
+        echo(f"system: {ENV_ID}, {sys_cfg.worker.num_workers} workers, {steps:,} env steps, Ray ...")
+        try:
+            system = bench_system(report, sys_cfg, standalone, worker_rates, echo)
+        except Exception as exc:  # keep the micro-benchmarks' results
+            traceback.print_exc()
+            system = {"error": f"{type(exc).__name__}: {exc}"}
+            report.add("system", "system run FAILED", None, "", note=system["error"])
+
+    doc = {"timestamp": stamp, "argv": sys.argv[1:], "quick": args.quick,
+           "timing": {"window_seconds": timing.seconds, "windows": timing.windows, "warmup_calls": timing.warmup},
+           "environment": environment(device), "rows": report.rows,
+           "system": system, "system_config": sys_cfg.to_dict() if system is not None else None,
+           "bench_seconds": round(time.perf_counter() - t0, 1)}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=2) + "\n")
+    title = "a2cper_dist benchmarks" + (" (--quick: tiny sizes, numbers not meaningful)" if args.quick else "")
+    print(f"\n{title}\n")
+    print(table(report.rows))
+    print(f"\nratio = value / reference. JSON: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
