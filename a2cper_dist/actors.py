@@ -26,7 +26,20 @@ from a2cper_dist.worker import EnvWorker
 WAIT_SLICE_S = 0.5
 
 
-class ReplayShell:
+class _Placement:
+    """Where an actor runs, for the driver's summary and the multi-node tests."""
+
+    def node_id(self) -> str:
+        return ray.get_runtime_context().get_node_id()
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def ready(self) -> bool:
+        return True
+
+
+class ReplayShell(_Placement):
     """Async actor: waiting inserts and samples park on a condition, not in a poll loop."""
 
     def __init__(self, cfg: Config, obs_dim: int) -> None:
@@ -65,11 +78,17 @@ class ReplayShell:
     async def stats(self) -> dict[str, float]:
         return self.replay.stats()
 
+    async def node_id(self) -> str:
+        return ray.get_runtime_context().get_node_id()
+
+    async def pid(self) -> int:
+        return os.getpid()
+
     async def ready(self) -> bool:
         return True
 
 
-class LearnerShell:
+class LearnerShell(_Placement):
     """Trains in a thread: one sample request stays in flight while the current batch trains.
 
     A threaded actor: ``wait_weights`` long-polls (each worker keeps one call
@@ -99,7 +118,7 @@ class LearnerShell:
 
     def _loop(self) -> None:
         try:
-            k = self.cfg.learner.batches_per_call
+            k, prefetch = self.cfg.learner.batches_per_call, self.cfg.learner.prefetch
             next_sample = self.replay.sample.remote(k)
             priority_pushes: collections.deque = collections.deque()
             while not self._stop.is_set():
@@ -107,10 +126,13 @@ class LearnerShell:
                 if not ready:
                     continue
                 sampled = ray.get(next_sample)
-                next_sample = self.replay.sample.remote(k)
+                if prefetch:
+                    next_sample = self.replay.sample.remote(k)
                 before = self.learner.updates
                 prios = self.learner.update(sampled)
                 priority_pushes.append(self.replay.update_priorities.remote(sampled.indices, sampled.generations, prios))
+                if not prefetch:  # submitted after the priorities, so it samples with them
+                    next_sample = self.replay.sample.remote(k)
                 if len(priority_pushes) > 2:
                     ray.wait([priority_pushes.popleft()])
                 if self.learner.should_publish(before):
@@ -133,20 +155,14 @@ class LearnerShell:
         return self.latest_weights(have_version)
 
     def stats(self) -> dict[str, Any]:
-        lr = self.learner
-        wall = time.perf_counter() - self.started
-        return {"updates": lr.updates, "weights_version": lr.weights_version, "busy_seconds": lr.busy_seconds,
-                "wall_seconds": wall, "device": str(lr.device), "error": self._error, **lr.metrics}
+        return {**self.learner.stats(), "wall_seconds": time.perf_counter() - self.started, "error": self._error}
 
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
 
-    def ready(self) -> bool:
-        return True
 
-
-class EnvWorkerShell:
+class EnvWorkerShell(_Placement):
     """Steps its envs in a thread until its share of the env-step budget is spent."""
 
     def __init__(self, cfg: Config, index: int, replay: Any, learner: Any, max_env_steps: int) -> None:
@@ -195,15 +211,6 @@ class EnvWorkerShell:
         """(episode stats, error or None, whether the loop is still running)."""
         with self._lock:
             return self.worker.stats(), self._error, self._thread.is_alive()
-
-    def ready(self) -> bool:
-        return True
-
-    def node_id(self) -> str:
-        return ray.get_runtime_context().get_node_id()
-
-    def pid(self) -> int:
-        return os.getpid()
 
     def stop(self) -> None:
         self._stop.set()

@@ -28,6 +28,7 @@ class Snapshot(NamedTuple):
     replay: dict[str, Any]
     worker_errors: list[str]
     workers_running: int
+    restarts: list[int]
 
 
 class BackendError(RuntimeError):
@@ -78,17 +79,19 @@ class InProcessBackend:
                 return
 
     def poll(self) -> Snapshot:
-        lr = self.learner
-        learner = {"updates": lr.updates, "weights_version": lr.weights_version, "busy_seconds": lr.busy_seconds,
-                   "wall_seconds": time.perf_counter() - self.started, "device": str(lr.device), **lr.metrics}
+        learner = {**self.learner.stats(), "wall_seconds": time.perf_counter() - self.started}
         running = sum(w.env_steps < self.budget for w in self.workers)
-        return Snapshot([w.stats() for w in self.workers], learner, self.replay.stats(), [], running)
+        return Snapshot([w.stats() for w in self.workers], learner, self.replay.stats(), [], running,
+                        [0] * len(self.workers))
 
     def latest_weights(self) -> Weights:
         return self._weights
 
     def describe(self) -> str:
         return "in-process (no Ray)"
+
+    def placement(self) -> dict[str, Any]:
+        return {"learner": "local", "replay": "local", "workers": ["local"] * len(self.workers)}
 
     def stop(self) -> None:
         for w in self.workers:
@@ -125,6 +128,7 @@ class RayBackend:
         self._wait_ready([self.replay, self.learner, *self.workers])
         self._weights: Weights | None = None
         self._steps_offset = [0] * len(self.workers)
+        self._restarts = [0] * len(self.workers)
         self._last_steps = [0] * len(self.workers)
 
     def _wait_ready(self, actors: list[Any]) -> None:
@@ -166,13 +170,14 @@ class RayBackend:
             else:
                 if s.env_steps < self._last_steps[i]:  # the actor restarted; its counter began again
                     self._steps_offset[i] += self._last_steps[i]
+                    self._restarts[i] += 1
                 self._last_steps[i] = s.env_steps
                 s = s._replace(env_steps=s.env_steps + self._steps_offset[i])
                 if err:
                     errors.append(f"worker {i}: {err}")
             stats.append(s)
             running += bool(alive)
-        return Snapshot(stats, learner, replay, errors, running)
+        return Snapshot(stats, learner, replay, errors, running, list(self._restarts))
 
     def latest_weights(self) -> Weights:
         ray = self.ray
@@ -183,11 +188,14 @@ class RayBackend:
         assert self._weights is not None
         return self._weights
 
-    def node_ids(self) -> list[str]:
-        return self.ray.get([w.node_id.remote() for w in self.workers], timeout=30)
+    def placement(self) -> dict[str, Any]:
+        """Node id of each actor."""
+        get = lambda actors: self.ray.get([a.node_id.remote() for a in actors], timeout=30)  # noqa: E731
+        learner, replay = get([self.learner, self.replay])
+        return {"learner": learner, "replay": replay, "workers": get(self.workers)}
 
     def describe(self) -> str:
-        nodes = len({n for n in self.node_ids()})
+        nodes = len(set(self.placement()["workers"]))
         return f"Ray {self.ray.__version__}, {len(self.workers)} env workers on {nodes} node(s)"
 
     def stop(self) -> None:

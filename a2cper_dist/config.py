@@ -56,18 +56,18 @@ class NetworkConfig:
 class LearnerConfig:
     gamma: float = 0.99
     """Discount factor, in [0, 1]."""
-    actor_lr: float = 3e-4
+    actor_lr: float = 1e-3
     """Adam learning rate of the actor (> 0)."""
-    critic_lr: float = 1e-3
+    critic_lr: float = 2e-3
     """Adam learning rate of the critic (> 0)."""
     batch_size: int = 128
     """Transitions per update."""
     replay_ratio: float = 0.5
     """Updates per env step that the rate limiter holds the learner to (> 0)."""
-    tau: float = 0.01
+    tau: float = 0.04
     """Polyak rate of the target networks, in (0, 1]; 1 with ``target_update_period`` K is a hard update."""
-    target_update_period: int = 1
-    """Updates between target-network updates."""
+    target_update_period: int = 4
+    """Updates between target-network updates (a multiple of ``batches_per_call`` computes targets once per call)."""
     max_grad_norm: float = 10.0
     """Global-norm gradient clip per network; 0 disables clipping."""
     entropy_coef: float = 0.01
@@ -82,6 +82,8 @@ class LearnerConfig:
     """Updates between actor-weight publications to the env workers."""
     batches_per_call: int = 4
     """Batches fetched from the replay per request (fewer round trips)."""
+    prefetch: bool = True
+    """Request the next batches before training on the current ones (their priorities then lag one request)."""
     device: str = "auto"
     """``auto`` (CUDA when present), ``cpu`` or ``cuda``."""
     torch_threads: int = 1
@@ -334,3 +336,24 @@ def validate(cfg: Config) -> None:
     _check(e.every_env_steps >= 1, f"eval.every_env_steps must be >= 1, got {e.every_env_steps}")
     for name in ("learner_cpus", "replay_cpus", "worker_cpus"):
         _check(getattr(res, name) >= 0, f"resources.{name} must be >= 0, got {getattr(res, name)}")
+
+
+def default_yaml() -> str:
+    """``configs/default.yaml``: every field with its default and docstring (``python -m a2cper_dist.config``)."""
+    lines = ["# Every config field with its default. Precedence: these defaults < configs/<env>.yaml (or --config)",
+             "# < launch flags (--env, --workers, --seed, ...) < --set section.field=value.",
+             "# Written by `python -m a2cper_dist.config > configs/default.yaml`.", ""]
+    cfg = Config()
+    for name, cls in SECTIONS.items():
+        lines.append(f"{name}:")
+        docs = field_docs(cls)
+        for f in fields(cls):
+            value = yaml.safe_dump(_plain(getattr(getattr(cfg, name), f.name)), default_flow_style=True).strip()
+            value = value.removesuffix("\n...").removesuffix("...").strip()
+            lines.append(f"  {f.name}: {value}  # {docs[f.name].replace('``', '')}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(default_yaml(), end="")

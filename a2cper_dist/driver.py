@@ -6,6 +6,8 @@ for evaluation, and decides when the run ends.
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
 from collections import deque
 from pathlib import Path
@@ -17,15 +19,32 @@ from a2cper_dist.backends import BackendError, InProcessBackend, RayBackend, Sna
 from a2cper_dist.config import Config
 from a2cper_dist.envs import EnvInfo
 from a2cper_dist.evaluation import Evaluator
+from a2cper_dist.histogram import Histogram
+from a2cper_dist.metrics import MetricsServer, RunMetrics
 from a2cper_dist.policy import ActingPolicy, build_actor, load_numpy_state
 from a2cper_dist.rundir import RunDir
 
 RECENT_EPISODES = 100
+SIGTERM_EXIT_CODE = 143
+
+
+def _terminate(signum, frame):
+    """SIGTERM ends the run like Ctrl-C (summary written, Ray stopped), with exit code 143.
+
+    Installed after Ray starts, since ``ray.init`` installs a handler of its own.
+    """
+    raise SystemExit(SIGTERM_EXIT_CODE)
+
+
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+RATE_WINDOW_S = 5.0
 
 
 class Driver:
     def __init__(self, cfg: Config, info: EnvInfo, run_dir: str | Path, *, address: str | None = None,
                  node_ip: str = "127.0.0.2", launched_at: float | None = None,
+                 metrics_host: str = "127.0.0.1", metrics_port: int = 0, metrics_spare_ports: int = 0,
                  echo: Callable[[str], None] = print) -> None:
         self.cfg, self.info = cfg, info
         self.run_dir = RunDir(run_dir)
@@ -36,6 +55,9 @@ class Driver:
         actor = build_actor(cfg.network, info.encoder.dim, info.num_actions)
         self.eval_policy = ActingPolicy(actor, cfg.run.seed)
         self.evaluator = Evaluator(info, cfg.eval.episodes, cfg.eval.seed_offset + 100 * cfg.run.seed)
+        self.metrics = RunMetrics()
+        self.metrics_host, self.metrics_port, self.metrics_spare_ports = metrics_host, metrics_port, metrics_spare_ports
+        self._rate_window: deque[tuple[float, int, int]] = deque()
 
     def elapsed(self) -> float:
         return time.time() - self.t0
@@ -44,20 +66,34 @@ class Driver:
         cfg = self.cfg
         self.run_dir.write_config(cfg, {"reward_threshold": self.info.reward_threshold,
                                         "address": self.address or "embedded"})
-        backend = InProcessBackend(cfg, self.info) if cfg.run.in_process else \
-            RayBackend(cfg, self.info, self.address, self.node_ip)
+        server = MetricsServer(self.metrics, self.metrics_host, self.metrics_port, self.metrics_spare_ports) \
+            if self.metrics_port else None
+        try:
+            backend = InProcessBackend(cfg, self.info) if cfg.run.in_process else \
+                RayBackend(cfg, self.info, self.address, self.node_ip)
+        except BaseException:
+            if server:
+                server.close()
+            raise
         summary: dict[str, Any] = {}
         status = "failed"
+        previous_sigterm = signal.signal(signal.SIGTERM, _terminate) if _main_thread() else None
         try:
+            if server:
+                self.echo(f"metrics: http://{server.host}:{server.port}/metrics")
             self.echo(f"a2cper_dist: {cfg.run.env_id}, {backend.describe()}, budget {cfg.run.total_env_steps:,} "
                       f"env steps, run dir {self.run_dir.path}")
-            summary = self._train(backend)
+            summary = {"placement": backend.placement(), **self._train(backend)}
             status = "solved" if summary["solved"] else "budget spent"
-        except KeyboardInterrupt:
-            status = "interrupted"
+        except (KeyboardInterrupt, SystemExit) as exc:
+            status = "interrupted" if isinstance(exc, KeyboardInterrupt) else "terminated"
             raise
         finally:
+            if previous_sigterm is not None:
+                signal.signal(signal.SIGTERM, previous_sigterm)
             backend.stop()
+            if server:
+                server.close()
             self.evaluator.close()
             summary = {**self._summary_base(), **summary, "status": status}
             self.run_dir.write_summary(summary)
@@ -90,6 +126,7 @@ class Driver:
             snap = backend.poll()
             env_steps = sum(s.env_steps for s in snap.workers)
             self._collect(snap)
+            self._update_metrics(snap, env_steps)
             if snap.workers_running == 0 and env_steps < total:
                 raise BackendError("every env worker stopped: " + "; ".join(snap.worker_errors or ["no error given"]))
             if env_steps < next_eval:
@@ -97,6 +134,7 @@ class Driver:
             weights = backend.latest_weights()
             load_numpy_state(self.eval_policy.actor, weights.state)
             result = self.evaluator.run(self.eval_policy)
+            self.metrics.set(a2cper_eval_return_mean=result.mean, a2cper_eval_return_std=result.std)
             now = time.time()
             dt = max(now - last[0], 1e-9)
             lag = float(np.mean([snap.learner["updates"] - s.weights_updates for s in snap.workers]))
@@ -138,6 +176,33 @@ class Driver:
     def _collect(self, snap: Snapshot) -> None:
         for s in snap.workers:
             self.recent_returns.extend(s.returns)
+            self.metrics.observe_returns(s.returns)
+
+    def _update_metrics(self, snap: Snapshot, env_steps: int) -> None:
+        now, updates = time.time(), snap.learner["updates"]
+        window = self._rate_window
+        window.append((now, env_steps, updates))
+        while len(window) > 2 and now - window[0][0] > RATE_WINDOW_S:
+            window.popleft()
+        dt = max(now - window[0][0], 1e-9)
+        lr, rp = snap.learner, snap.replay
+        workers = {str(i): s for i, s in enumerate(snap.workers)}
+        self.metrics.set(
+            a2cper_env_steps=env_steps, a2cper_episodes=sum(s.episodes for s in snap.workers),
+            a2cper_episode_return_recent_mean=float(np.mean(self.recent_returns)) if self.recent_returns else None,
+            a2cper_replay_size=rp["size"], a2cper_replay_capacity=rp["capacity"], a2cper_replay_inserts=rp["inserted"],
+            a2cper_replay_samples=rp["sampled"], a2cper_replay_priority_sum=rp["priority_sum"],
+            a2cper_replay_priority_max=rp["priority_max"],
+            a2cper_rate_limiter_waits=("side", {"insert": rp["insert_waits"], "sample": rp["sample_waits"]}),
+            a2cper_importance_weight_mean=lr.get("importance_weight_mean"), a2cper_learner_updates=updates,
+            update_seconds=Histogram.from_dict(lr["update_seconds"]), a2cper_actor_loss=lr.get("actor_loss"),
+            a2cper_critic_loss=lr.get("critic_loss"), a2cper_policy_entropy=lr.get("entropy"),
+            a2cper_weights_version=lr["weights_version"],
+            a2cper_policy_lag_updates=("worker", {i: updates - s.weights_updates for i, s in workers.items()}),
+            a2cper_worker_restarts=("worker", {str(i): n for i, n in enumerate(snap.restarts)}),
+            a2cper_env_steps_per_second=(env_steps - window[0][1]) / dt,
+            a2cper_updates_per_second=(updates - window[0][2]) / dt,
+        )
 
     def _progress_line(self, row: dict[str, Any], snap: Snapshot) -> str:
         return (f"[{row['wall_seconds']:7.1f}s] env_steps {row['env_steps']:>8,}  updates {row['updates']:>7,}  "

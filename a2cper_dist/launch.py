@@ -7,8 +7,8 @@ Flags map onto the config tree; precedence is defaults < the env's file in
 from __future__ import annotations
 
 import argparse
+import errno
 import re
-import signal
 import sys
 import time
 from pathlib import Path
@@ -17,6 +17,8 @@ from a2cper_dist import config as config_mod
 from a2cper_dist.config import Config, ConfigError
 
 LAUNCHED_AT = time.time()
+DEFAULT_METRICS_PORT = 9095
+METRICS_SPARE_PORTS = 9
 REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 
@@ -47,6 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-dir", default=None, help="where the run writes its files (default: runs/<env>-<timestamp>)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override any config field (repeatable), e.g. --set learner.gamma=0.98")
+    p.add_argument("--metrics-port", type=int, default=None,
+                   help=f"port of the run's Prometheus endpoint /metrics; 0 turns it off (default: {DEFAULT_METRICS_PORT}, "
+                        f"or the next free one of the {METRICS_SPARE_PORTS} after it when taken)")
+    p.add_argument("--metrics-host", default="127.0.0.1",
+                   help="address the metrics endpoint binds to (default: 127.0.0.1, this machine only)")
     p.add_argument("--no-early-stop", action="store_true", help="run the whole budget even once solved")
     p.add_argument("--in-process", action="store_true", help="run the same wiring without Ray, in this process")
     return p
@@ -91,10 +98,6 @@ def default_run_dir(env_id: str) -> Path:
     return Path("runs") / f"{safe}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-def _terminate(signum, frame):  # SIGTERM ends the run like Ctrl-C, with its own exit code
-    raise SystemExit(143)
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from a2cper_dist.envs import EnvError, check_env
@@ -102,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg, path = resolve_config(args)
         info = check_env(cfg.run.env_id)
+        if args.metrics_port is not None and not 0 <= args.metrics_port <= 65535:
+            raise ConfigError(f"--metrics-port must be in [0, 65535], got {args.metrics_port}")
         if cfg.network.encoder == "attention" and info.encoder.dim < 2:
             raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more "
                               "tokens: use --set network.encoder=mlp")
@@ -112,12 +117,13 @@ def main(argv: list[str] | None = None) -> int:
     from a2cper_dist.backends import BackendError
     from a2cper_dist.driver import Driver
 
-    signal.signal(signal.SIGTERM, _terminate)
     if path is not None:
         print(f"config: {path}")
     try:
-        summary = Driver(cfg, info, run_dir, address=args.address, node_ip=args.node_ip,
-                         launched_at=LAUNCHED_AT).run()
+        summary = Driver(cfg, info, run_dir, address=args.address, node_ip=args.node_ip, launched_at=LAUNCHED_AT,
+                         metrics_host=args.metrics_host,
+                         metrics_port=DEFAULT_METRICS_PORT if args.metrics_port is None else args.metrics_port,
+                         metrics_spare_ports=METRICS_SPARE_PORTS if args.metrics_port is None else 0).run()
     except KeyboardInterrupt:
         print(f"interrupted; run dir: {run_dir}", file=sys.stderr)
         return 130
@@ -127,6 +133,13 @@ def main(argv: list[str] | None = None) -> int:
     except ConnectionError as exc:
         print(f"error: cannot reach the Ray cluster at {args.address}: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:
+        if exc.errno != errno.EADDRINUSE:
+            raise
+        print(f"error: cannot serve metrics on {args.metrics_host}:{args.metrics_port or DEFAULT_METRICS_PORT}: "
+              f"{exc.strerror}; "
+              "pick another --metrics-port, or 0 to turn metrics off", file=sys.stderr)
+        return 2
     if summary["solved"]:
         result = (f"solved at {summary['solved_at_env_steps']:,} env steps in {summary['solved_at_seconds']:.1f} s "
                   f"(eval {summary['eval_return_mean']:.1f} >= {summary['reward_threshold']:g})")

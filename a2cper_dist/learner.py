@@ -10,6 +10,7 @@ import torch
 
 from a2cper_dist import losses
 from a2cper_dist.config import Config
+from a2cper_dist.histogram import UPDATE_SECONDS_BUCKETS, Histogram
 from a2cper_dist.policy import build_actor, build_critic, state_to_numpy
 from a2cper_dist.types import SampledBatch, TransitionBatch, Weights
 
@@ -46,6 +47,7 @@ class Learner:
         self.updates = 0
         self.weights_version = 0
         self.busy_seconds = 0.0
+        self.update_seconds = Histogram(UPDATE_SECONDS_BUCKETS)
         self.metrics: dict[str, float] = {}
 
     def _tensors(self, data: TransitionBatch) -> TransitionBatch:
@@ -79,7 +81,9 @@ class Learner:
         self.metrics = {"critic_loss": sums[0] / k_total, "actor_loss": sums[1] / k_total,
                         "entropy": sums[2] / k_total, "q_mean": sums[3] / k_total,
                         "importance_weight_mean": float(sampled.weights.mean())}
-        self.busy_seconds += time.perf_counter() - t0
+        elapsed = time.perf_counter() - t0
+        self.busy_seconds += elapsed
+        self.update_seconds.observe(np.full(k_total, elapsed / k_total))
         return losses.priorities(delta, rc.eps, rc.alpha)
 
     @torch.no_grad()
@@ -119,6 +123,11 @@ class Learner:
             losses.polyak_update(self.critic_params, self.target_critic.parameters(), lc.tau)
         stats = torch.stack([critic_loss.detach(), actor_loss.detach(), ent.detach(), q_a.detach().mean()])
         return delta.detach(), stats.cpu().numpy(), moved
+
+    def stats(self) -> dict:
+        """Counters and the latest losses, for the driver."""
+        return {"updates": self.updates, "weights_version": self.weights_version, "busy_seconds": self.busy_seconds,
+                "device": str(self.device), "update_seconds": self.update_seconds.to_dict(), **self.metrics}
 
     def publish(self) -> Weights:
         """The current actor as a new weights version (CPU numpy arrays)."""

@@ -1,5 +1,6 @@
 # Every config field with its default. Precedence: these defaults < configs/<env>.yaml (or --config)
 # < launch flags (--env, --workers, --seed, ...) < --set section.field=value.
+# Written by `python -m a2cper_dist.config > configs/default.yaml`.
 
 run:
   env_id: CartPole-v1  # Gymnasium id, or module:EnvId to import module first (it registers the env).
@@ -17,12 +18,12 @@ network:
 
 learner:
   gamma: 0.99  # Discount factor, in [0, 1].
-  actor_lr: 0.0003  # Adam learning rate of the actor (> 0).
-  critic_lr: 0.001  # Adam learning rate of the critic (> 0).
+  actor_lr: 0.001  # Adam learning rate of the actor (> 0).
+  critic_lr: 0.002  # Adam learning rate of the critic (> 0).
   batch_size: 128  # Transitions per update.
   replay_ratio: 0.5  # Updates per env step that the rate limiter holds the learner to (> 0).
-  tau: 0.01  # Polyak rate of the target networks, in (0, 1]; 1 with target_update_period K is a hard update.
-  target_update_period: 1  # Updates between target-network updates.
+  tau: 0.04  # Polyak rate of the target networks, in (0, 1]; 1 with target_update_period K is a hard update.
+  target_update_period: 4  # Updates between target-network updates (a multiple of batches_per_call computes targets once per call).
   max_grad_norm: 10.0  # Global-norm gradient clip per network; 0 disables clipping.
   entropy_coef: 0.01  # Entropy bonus of the actor loss (>= 0).
   critic_loss: huber  # huber or mse.
@@ -30,6 +31,7 @@ learner:
   ratio_clip: 10.0  # Truncation c of the importance ratio in the sampled actor loss.
   publish_every: 10  # Updates between actor-weight publications to the env workers.
   batches_per_call: 4  # Batches fetched from the replay per request (fewer round trips).
+  prefetch: true  # Request the next batches before training on the current ones (their priorities then lag one request).
   device: auto  # auto (CUDA when present), cpu or cuda.
   torch_threads: 1  # Torch intra-op threads of the learner.
 

@@ -30,7 +30,7 @@ def test_precedence_defaults_then_yaml_then_set(tmp_path: Path) -> None:
     assert cfg.learner.batch_size == 64  # YAML beats default
     assert cfg.run.seed == 3
     assert cfg.worker.n_step == 5  # --set beats default
-    assert cfg.learner.tau == 0.01  # untouched default
+    assert cfg.learner.tau == C.LearnerConfig().tau  # untouched default
     # Later --set wins over an earlier one.
     assert C.load(p, ["learner.gamma=0.7", "learner.gamma=0.6"]).learner.gamma == 0.6
 
@@ -223,3 +223,12 @@ def test_describe_lists_every_field_with_doc() -> None:
 
 def test_every_section_of_config_is_registered() -> None:
     assert [f.name for f in fields(C.Config)] == list(C.SECTIONS)
+
+
+def test_default_yaml_lists_every_default() -> None:
+    path = Path(__file__).resolve().parents[2] / "configs" / "default.yaml"
+    assert C.load(path) == C.Config()
+    text = path.read_text()
+    for name, cls in C.SECTIONS.items():
+        for f in fields(cls):
+            assert f"  {f.name}:" in text, f"{name}.{f.name} missing from configs/default.yaml"

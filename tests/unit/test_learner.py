@@ -51,7 +51,9 @@ def test_targets_move_by_tau_on_their_period():
 
 @pytest.mark.parametrize("period", [1, 2, 4])
 def test_one_call_of_k_batches_equals_k_calls_of_one(period):
-    a = learner(f"learner.target_update_period={period}", "learner.tau=0.1")
+    # Small steps keep float rounding (4B rows summed in another order) from growing through Adam.
+    a = learner(f"learner.target_update_period={period}", "learner.tau=0.1", "learner.actor_lr=1e-4",
+                "learner.critic_lr=1e-4")
     b = copy.deepcopy(a)
     sampled = make_batch(4, 8)
     prios_a = a.update(sampled)
