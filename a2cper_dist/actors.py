@@ -39,7 +39,7 @@ class _Placement:
         return True
 
 
-class ReplayShell(_Placement):
+class ReplayShell:
     """Async actor: waiting inserts and samples park on a condition, not in a poll loop."""
 
     def __init__(self, cfg: Config, obs_dim: int) -> None:

@@ -104,7 +104,7 @@ class ReplayConfig:
     """Added to ``|delta|`` so no transition has zero priority (> 0)."""
     min_size: int = 1_000
     """Transitions stored before the first sample."""
-    rate_tolerance: float = 200.0
+    rate_tolerance: float = 20.0
     """Updates the learner may run ahead of or behind ``replay_ratio * inserts`` before one side waits."""
 
 
@@ -116,7 +116,7 @@ class WorkerConfig:
     """Env copies each worker steps together with one batched inference."""
     n_step: int = 3
     """Steps summed into one transition's return (>= 1)."""
-    chunk_size: int = 64
+    chunk_size: int = 32
     """Transitions per push to the replay."""
     max_pushes_in_flight: int = 2
     """Pushes a worker may have unacknowledged before it waits."""

@@ -191,7 +191,7 @@ class Driver:
             a2cper_env_steps=env_steps, a2cper_episodes=sum(s.episodes for s in snap.workers),
             a2cper_episode_return_recent_mean=float(np.mean(self.recent_returns)) if self.recent_returns else None,
             a2cper_replay_size=rp["size"], a2cper_replay_capacity=rp["capacity"], a2cper_replay_inserts=rp["inserted"],
-            a2cper_replay_samples=rp["sampled"], a2cper_replay_priority_sum=rp["priority_sum"],
+            a2cper_replay_samples=rp["sampled"], a2cper_replay_priority_mass=rp["priority_sum"],
             a2cper_replay_priority_max=rp["priority_max"],
             a2cper_rate_limiter_waits=("side", {"insert": rp["insert_waits"], "sample": rp["sample_waits"]}),
             a2cper_importance_weight_mean=lr.get("importance_weight_mean"), a2cper_learner_updates=updates,

@@ -42,13 +42,13 @@ replay:
   beta0: 0.4  # Initial importance-weight exponent, in [0, 1], annealed to 1 over total_env_steps.
   eps: 0.001  # Added to |delta| so no transition has zero priority (> 0).
   min_size: 1000  # Transitions stored before the first sample.
-  rate_tolerance: 200.0  # Updates the learner may run ahead of or behind replay_ratio * inserts before one side waits.
+  rate_tolerance: 20.0  # Updates the learner may run ahead of or behind replay_ratio * inserts before one side waits.
 
 worker:
   num_workers: 2  # Env-worker actors (>= 1).
   envs_per_worker: 4  # Env copies each worker steps together with one batched inference.
   n_step: 3  # Steps summed into one transition's return (>= 1).
-  chunk_size: 64  # Transitions per push to the replay.
+  chunk_size: 32  # Transitions per push to the replay.
   max_pushes_in_flight: 2  # Pushes a worker may have unacknowledged before it waits.
 
 eval:

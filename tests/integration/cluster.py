@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,6 +31,8 @@ class LocalCluster:
 
     def __init__(self, tmp: Path) -> None:
         self.tmp = tmp
+        # Ray's socket paths must stay under 107 bytes: pytest's tmp_path is too deep for them.
+        self.ray_tmp = Path(tempfile.mkdtemp(prefix="a2r", dir="/tmp"))
         self.port = free_port()
         self.address = f"{NODE_IP}:{self.port}"
         self.env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32),
@@ -47,7 +50,7 @@ class LocalCluster:
 
     def start_head(self, num_cpus: int) -> None:
         self._start(["--head", f"--node-ip-address={NODE_IP}", f"--port={self.port}", f"--num-cpus={num_cpus}",
-                     "--include-dashboard=false", f"--temp-dir={self.tmp / 'ray'}"], "head")
+                     "--include-dashboard=false", f"--temp-dir={self.ray_tmp}"], "head")
 
     def add_node(self, num_cpus: int, resources: str = "{}") -> None:
         self._start([f"--address={self.address}", f"--node-ip-address={NODE_IP}", f"--num-cpus={num_cpus}",
@@ -98,3 +101,4 @@ class LocalCluster:
                 os.killpg(p.pid, signal.SIGKILL)  # whatever of the group is left
             except ProcessLookupError:
                 pass
+        shutil.rmtree(self.ray_tmp, ignore_errors=True)

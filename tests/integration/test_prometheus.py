@@ -71,7 +71,7 @@ def test_prometheus_scrapes_a_training_run(tmp_path):
                 value = float(result[0]["value"][1])
                 if not seen or value != seen[-1]:
                     seen.append(value)
-            if scrape is None:
+            if len(seen) >= 2 and scrape is None:  # the driver has polled its actors by now
                 try:
                     with urllib.request.urlopen(f"http://{HOST}:{metrics_port}/metrics", timeout=5) as r:
                         scrape = r.read()

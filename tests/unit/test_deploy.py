@@ -47,7 +47,7 @@ EXPORTED_METRICS = {
     "a2cper_replay_capacity",
     "a2cper_replay_inserts_total",
     "a2cper_replay_samples_total",
-    "a2cper_replay_priority_sum",
+    "a2cper_replay_priority_mass",
     "a2cper_replay_priority_max",
     "a2cper_importance_weight_mean",
     "a2cper_rate_limiter_waits_total",
