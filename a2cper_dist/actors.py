@@ -12,6 +12,7 @@ import collections
 import os
 import threading
 import time
+import uuid
 from typing import Any
 
 import numpy as np
@@ -170,6 +171,7 @@ class EnvWorkerShell(_Placement):
         self.worker = EnvWorker(cfg, index)
         self.replay, self.learner = replay, learner
         self.max_env_steps = max_env_steps
+        self.incarnation = uuid.uuid4().hex
         self._stop = threading.Event()
         self._error: str | None = None
         self._lock = threading.Lock()
@@ -207,10 +209,13 @@ class EnvWorkerShell(_Placement):
             self._error = f"{type(exc).__name__}: {exc}"
             raise
 
-    def stats(self) -> tuple[EpisodeStats, str | None, bool]:
-        """(episode stats, error or None, whether the loop is still running)."""
+    def stats(self) -> tuple[EpisodeStats, str | None, bool, str]:
+        """(episode stats, error or None, whether the loop is still running, incarnation id).
+
+        The incarnation id is new each time Ray (re)creates the actor, so the driver can count restarts.
+        """
         with self._lock:
-            return self.worker.stats(), self._error, self._thread.is_alive()
+            return self.worker.stats(), self._error, self._thread.is_alive(), self.incarnation
 
     def stop(self) -> None:
         self._stop.set()
@@ -225,5 +230,5 @@ def remote_classes(cfg: Config) -> tuple[Any, Any, Any]:
     gpus = custom.pop("GPU", 0.0)
     learner = ray.remote(num_cpus=res.learner_cpus, num_gpus=gpus, resources=custom or None,
                          max_concurrency=cfg.worker.num_workers + 4)(LearnerShell)
-    worker = ray.remote(num_cpus=res.worker_cpus, max_restarts=3)(EnvWorkerShell)
+    worker = ray.remote(num_cpus=res.worker_cpus, max_restarts=cfg.worker.max_restarts)(EnvWorkerShell)
     return replay, learner, worker

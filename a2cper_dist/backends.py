@@ -20,6 +20,7 @@ from a2cper_dist.worker import EnvWorker
 
 POLL_INTERVAL_S = 0.25
 STARTUP_TIMEOUT_S = 180.0
+WORKER_STATS_WAIT_S = 1.0
 
 
 class Snapshot(NamedTuple):
@@ -27,8 +28,11 @@ class Snapshot(NamedTuple):
     learner: dict[str, Any]
     replay: dict[str, Any]
     worker_errors: list[str]
-    workers_running: int
+    workers_alive: int
+    """Workers not dead (a worker that spent its share of the budget is alive)."""
     restarts: list[int]
+    unhealthy: list[int]
+    """Indices of workers that have not answered for ``worker.unhealthy_after_s``."""
 
 
 class BackendError(RuntimeError):
@@ -80,9 +84,8 @@ class InProcessBackend:
 
     def poll(self) -> Snapshot:
         learner = {**self.learner.stats(), "wall_seconds": time.perf_counter() - self.started}
-        running = sum(w.env_steps < self.budget for w in self.workers)
-        return Snapshot([w.stats() for w in self.workers], learner, self.replay.stats(), [], running,
-                        [0] * len(self.workers))
+        n = len(self.workers)
+        return Snapshot([w.stats() for w in self.workers], learner, self.replay.stats(), [], n, [0] * n, [])
 
     def latest_weights(self) -> Weights:
         return self._weights
@@ -127,9 +130,16 @@ class RayBackend:
                         for i in range(cfg.worker.num_workers)]
         self._wait_ready([self.replay, self.learner, *self.workers])
         self._weights: Weights | None = None
-        self._steps_offset = [0] * len(self.workers)
-        self._restarts = [0] * len(self.workers)
-        self._last_steps = [0] * len(self.workers)
+        n = len(self.workers)
+        self._stats_refs: list[Any] = [None] * n
+        self._last_stats = [EpisodeStats(0, 0, [], [], -1, 0) for _ in range(n)]
+        self._last_seen = [time.monotonic()] * n
+        self._incarnation: list[str | None] = [None] * n
+        self._steps_offset, self._episodes_offset, self._rejected_offset = [0] * n, [0] * n, [0] * n
+        self._restarts = [0] * n
+        self._dead, self._errors = [False] * n, [None] * n
+        self._failing_since: list[float | None] = [None] * n
+        self._unhealthy_s = cfg.worker.unhealthy_after_s
 
     def _wait_ready(self, actors: list[Any]) -> None:
         ray = self.ray
@@ -151,7 +161,6 @@ class RayBackend:
     def poll(self) -> Snapshot:
         ray = self.ray
         learner_ref, replay_ref = self.learner.stats.remote(), self.replay.stats.remote()
-        worker_refs = [w.stats.remote() for w in self.workers]
         try:
             learner = ray.get(learner_ref, timeout=30)
             replay = ray.get(replay_ref, timeout=30)
@@ -159,25 +168,51 @@ class RayBackend:
             raise BackendError(f"learner or replay actor failed: {exc}") from None
         if learner.get("error"):
             raise BackendError(f"learner failed: {learner['error']}")
-        stats, errors, running = [], [], 0
-        for i, ref in enumerate(worker_refs):
+        self._poll_workers()
+        now = time.monotonic()
+        stats = [s._replace(env_steps=s.env_steps + steps, episodes=s.episodes + episodes)
+                 for s, steps, episodes in zip(self._last_stats, self._steps_offset, self._episodes_offset)]
+        for i, s in enumerate(self._last_stats):
+            self._last_stats[i] = s._replace(returns=[], lengths=[])  # report each episode once
+        unhealthy = [i for i, t in enumerate(self._last_seen) if not self._dead[i] and now - t > self._unhealthy_s]
+        errors = [f"worker {i}: {e}" for i, e in enumerate(self._errors) if e]
+        alive = len(self.workers) - sum(self._dead)
+        return Snapshot(stats, learner, replay, errors, alive, list(self._restarts), unhealthy)
+
+    def _poll_workers(self) -> None:
+        """One stats call in flight per worker; a worker that does not answer in time keeps its last stats."""
+        ray = self.ray
+        for i, w in enumerate(self.workers):
+            if self._stats_refs[i] is None and not self._dead[i]:
+                self._stats_refs[i] = w.stats.remote()
+        pending = [r for r in self._stats_refs if r is not None]
+        if pending:
+            ray.wait(pending, num_returns=len(pending), timeout=WORKER_STATS_WAIT_S)
+        for i, ref in enumerate(self._stats_refs):
+            if ref is None or not ray.wait([ref], timeout=0)[0]:
+                continue
+            self._stats_refs[i] = None
             try:
-                s, err, alive = ray.get(ref, timeout=30)
-            except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
-                errors.append(f"worker {i}: {type(exc).__name__}")
-                s = EpisodeStats(self._last_steps[i], 0, [], [], -1, 0)
-                alive = False
-            else:
-                if s.env_steps < self._last_steps[i]:  # the actor restarted; its counter began again
-                    self._steps_offset[i] += self._last_steps[i]
-                    self._restarts[i] += 1
-                self._last_steps[i] = s.env_steps
-                s = s._replace(env_steps=s.env_steps + self._steps_offset[i])
-                if err:
-                    errors.append(f"worker {i}: {err}")
-            stats.append(s)
-            running += bool(alive)
-        return Snapshot(stats, learner, replay, errors, running, list(self._restarts))
+                s, err, _, incarnation = ray.get(ref)
+            except ray.exceptions.RayActorError as exc:
+                # Restarting (Ray re-creates it; the next call waits for it) or gone for good: only
+                # a worker that keeps failing for unhealthy_after_s is retired.
+                now = time.monotonic()
+                self._failing_since[i] = self._failing_since[i] or now
+                if now - self._failing_since[i] > self._unhealthy_s:
+                    self._dead[i] = True
+                    self._errors[i] = f"retired after {self._restarts[i]} restart(s): {type(exc).__name__}"
+                continue
+            self._failing_since[i] = None
+            self._last_seen[i] = time.monotonic()
+            if self._incarnation[i] is not None and incarnation != self._incarnation[i]:
+                self._restarts[i] += 1  # Ray re-created the actor: its counters began again
+                self._steps_offset[i] += self._last_stats[i].env_steps
+                self._episodes_offset[i] += self._last_stats[i].episodes
+                self._rejected_offset[i] += self._last_stats[i].rejected
+            self._incarnation[i] = incarnation
+            self._last_stats[i] = s._replace(rejected=s.rejected + self._rejected_offset[i])
+            self._errors[i] = err
 
     def latest_weights(self) -> Weights:
         ray = self.ray

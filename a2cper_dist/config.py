@@ -118,6 +118,12 @@ class WorkerConfig:
     """Steps summed into one transition's return (>= 1)."""
     chunk_size: int = 32
     """Transitions per push to the replay."""
+    max_restarts: int = 3
+    """Times Ray restarts a dead env worker (with the newest weights) before it is retired."""
+    min_workers: int = 1
+    """The run stops with an error when fewer env workers than this are alive."""
+    unhealthy_after_s: float = 30.0
+    """A worker that has not answered the driver for this long is reported unhealthy (and not waited for)."""
     max_pushes_in_flight: int = 2
     """Pushes a worker may have unacknowledged before it waits."""
 
@@ -330,6 +336,10 @@ def validate(cfg: Config) -> None:
     _check(w.num_workers >= 1, f"worker.num_workers (--workers) must be >= 1, got {w.num_workers}")
     _check(w.envs_per_worker >= 1, f"worker.envs_per_worker (--envs-per-worker) must be >= 1, got {w.envs_per_worker}")
     _check(w.n_step >= 1, f"worker.n_step must be >= 1, got {w.n_step}")
+    _check(w.max_restarts >= 0, f"worker.max_restarts must be >= 0, got {w.max_restarts}")
+    _check(1 <= w.min_workers <= w.num_workers,
+           f"worker.min_workers ({w.min_workers}) must be in [1, worker.num_workers] = [1, {w.num_workers}]")
+    _check(w.unhealthy_after_s > 0, f"worker.unhealthy_after_s must be > 0, got {w.unhealthy_after_s}")
     _check(w.chunk_size >= 1, f"worker.chunk_size must be >= 1, got {w.chunk_size}")
     _check(w.max_pushes_in_flight >= 1, f"worker.max_pushes_in_flight must be >= 1, got {w.max_pushes_in_flight}")
     _check(e.episodes >= 1, f"eval.episodes must be >= 1, got {e.episodes}")

@@ -39,18 +39,21 @@ def _terminate(signum, frame):
 def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 RATE_WINDOW_S = 5.0
+ALL_BAD_AFTER_STEPS = 1_000
 
 
 class Driver:
     def __init__(self, cfg: Config, info: EnvInfo, run_dir: str | Path, *, address: str | None = None,
                  node_ip: str = "127.0.0.2", launched_at: float | None = None,
                  metrics_host: str = "127.0.0.1", metrics_port: int = 0, metrics_spare_ports: int = 0,
-                 echo: Callable[[str], None] = print) -> None:
+                 echo: Callable[[str], None] = print,
+                 on_poll: Callable[[Any, Snapshot], None] | None = None) -> None:
         self.cfg, self.info = cfg, info
         self.run_dir = RunDir(run_dir)
         self.address, self.node_ip = address, node_ip
         self.t0 = launched_at if launched_at is not None else time.time()
         self.echo = echo
+        self.on_poll = on_poll  # a hook for tests and fault benchmarks: called with (backend, snapshot)
         self.recent_returns: deque[float] = deque(maxlen=RECENT_EPISODES)
         actor = build_actor(cfg.network, info.encoder.dim, info.num_actions)
         self.eval_policy = ActingPolicy(actor, cfg.run.seed)
@@ -58,6 +61,7 @@ class Driver:
         self.metrics = RunMetrics()
         self.metrics_host, self.metrics_port, self.metrics_spare_ports = metrics_host, metrics_port, metrics_spare_ports
         self._rate_window: deque[tuple[float, int, int]] = deque()
+        self._health: tuple | None = None
 
     def elapsed(self) -> float:
         return time.time() - self.t0
@@ -127,8 +131,16 @@ class Driver:
             env_steps = sum(s.env_steps for s in snap.workers)
             self._collect(snap)
             self._update_metrics(snap, env_steps)
-            if snap.workers_running == 0 and env_steps < total:
-                raise BackendError("every env worker stopped: " + "; ".join(snap.worker_errors or ["no error given"]))
+            if self.on_poll is not None:
+                self.on_poll(backend, snap)
+            rejected = sum(s.rejected for s in snap.workers)
+            if env_steps >= ALL_BAD_AFTER_STEPS and rejected >= 0.99 * env_steps:
+                raise BackendError(f"{rejected:,} of {env_steps:,} transitions were rejected: the env returns NaN or "
+                                   "infinite observations or rewards")
+            if snap.workers_alive < cfg.worker.min_workers and env_steps < total:
+                raise BackendError(f"{snap.workers_alive} env worker(s) alive, fewer than worker.min_workers="
+                                   f"{cfg.worker.min_workers}: " + "; ".join(snap.worker_errors or ["no error given"]))
+            self._report_health(snap)
             if env_steps < next_eval:
                 continue
             weights = backend.latest_weights()
@@ -169,9 +181,23 @@ class Driver:
             "updates_per_second": round(final["updates"] / train_seconds, 1),
             "learner_busy_fraction": round(snap.learner["busy_seconds"] / max(snap.learner["wall_seconds"], 1e-9), 3),
             "episodes": sum(s.episodes for s in snap.workers),
+            "rejected_transitions": sum(s.rejected for s in snap.workers),
+            "skipped_updates": snap.learner.get("skipped_updates", 0),
+            "worker_restarts": sum(snap.restarts),
+            "workers_alive": snap.workers_alive,
             "learner_device": snap.learner.get("device"),
             "replay": snap.replay,
         }
+
+    def _report_health(self, snap: Snapshot) -> None:
+        """One line whenever a worker restarts, is retired, or stops or resumes answering."""
+        state = (tuple(snap.restarts), snap.workers_alive, tuple(snap.unhealthy))
+        if state != self._health:
+            if self._health is not None:
+                self.echo(f"[{self.elapsed():7.1f}s] workers: {snap.workers_alive} alive, restarts {list(snap.restarts)}"
+                          + (f", not answering: {snap.unhealthy}" if snap.unhealthy else "")
+                          + (f" ({'; '.join(snap.worker_errors)})" if snap.worker_errors else ""))
+            self._health = state
 
     def _collect(self, snap: Snapshot) -> None:
         for s in snap.workers:
@@ -200,6 +226,8 @@ class Driver:
             a2cper_weights_version=lr["weights_version"],
             a2cper_policy_lag_updates=("worker", {i: updates - s.weights_updates for i, s in workers.items()}),
             a2cper_worker_restarts=("worker", {str(i): n for i, n in enumerate(snap.restarts)}),
+            a2cper_rejected_transitions=sum(s.rejected for s in snap.workers),
+            a2cper_learner_skipped_updates=lr.get("skipped_updates", 0),
             a2cper_env_steps_per_second=(env_steps - window[0][1]) / dt,
             a2cper_updates_per_second=(updates - window[0][2]) / dt,
         )

@@ -47,6 +47,7 @@ class Learner:
         self.updates = 0
         self.weights_version = 0
         self.busy_seconds = 0.0
+        self.skipped_updates = 0
         self.update_seconds = Histogram(UPDATE_SECONDS_BUCKETS)
         self.metrics: dict[str, float] = {}
 
@@ -74,7 +75,7 @@ class Learner:
             batch = TransitionBatch(*(a[k] for a in data))
             delta, stats, targets_moved = self._update_one(batch, weights[k], targets[k - first])
             deltas.append(delta)
-            sums += stats
+            sums += np.nan_to_num(stats)
             if targets_moved:
                 targets = None
         delta = torch.stack(deltas).cpu().numpy()
@@ -111,10 +112,20 @@ class Learner:
             actor_loss, ent = losses.actor_loss_sampled(logits, b.action, q, b.behaviour_prob, w,
                                                         lc.entropy_coef, lc.ratio_clip)
         self.optimizer.zero_grad(set_to_none=True)
-        (critic_loss + actor_loss).backward()
+        loss = critic_loss + actor_loss
+        loss.backward()
         if lc.max_grad_norm > 0:
-            torch.nn.utils.clip_grad_norm_(self.actor_params, lc.max_grad_norm, foreach=True)
-            torch.nn.utils.clip_grad_norm_(self.critic_params, lc.max_grad_norm, foreach=True)
+            norms = torch.stack([
+                torch.nn.utils.clip_grad_norm_(self.actor_params, lc.max_grad_norm, foreach=True),
+                torch.nn.utils.clip_grad_norm_(self.critic_params, lc.max_grad_norm, foreach=True)])
+            finite = bool(torch.isfinite(norms).all())  # a non-finite loss gives non-finite norms too
+        else:
+            finite = bool(torch.isfinite(loss))
+        if not finite:  # never apply it; NaN priorities are dropped by the replay
+            self.optimizer.zero_grad(set_to_none=True)
+            self.skipped_updates += 1
+            nan = torch.full_like(delta, float("nan"))
+            return nan, np.full(4, np.nan), False
         self.optimizer.step()
         self.updates += 1
         moved = self.updates % lc.target_update_period == 0
@@ -127,6 +138,7 @@ class Learner:
     def stats(self) -> dict:
         """Counters and the latest losses, for the driver."""
         return {"updates": self.updates, "weights_version": self.weights_version, "busy_seconds": self.busy_seconds,
+                "skipped_updates": self.skipped_updates,
                 "device": str(self.device), "update_seconds": self.update_seconds.to_dict(), **self.metrics}
 
     def publish(self) -> Weights:

@@ -41,6 +41,8 @@ DESCRIPTIONS: dict[str, tuple[str, str]] = {
     "a2cper_weights_version": ("gauge", "Version of the newest published actor weights."),
     "a2cper_policy_lag_updates": ("gauge", "Learner updates since the weights a worker acts with were published."),
     "a2cper_worker_restarts": ("counter", "Times an env worker actor was restarted."),
+    "a2cper_rejected_transitions": ("counter", "Transitions dropped for a NaN or infinite observation or reward."),
+    "a2cper_learner_skipped_updates": ("counter", "Updates skipped, never applied, for a non-finite loss or gradient."),
     "a2cper_env_steps_per_second": ("gauge", "Env steps per second over the last few seconds."),
     "a2cper_updates_per_second": ("gauge", "Learner updates per second over the last few seconds."),
 }

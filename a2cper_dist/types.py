@@ -70,3 +70,5 @@ class EpisodeStats(NamedTuple):
     lengths: list[int]
     weights_version: int
     weights_updates: int
+    rejected: int = 0
+    """Transitions dropped because an observation or reward was NaN or infinite."""

@@ -46,6 +46,7 @@ class EnvWorker:
         self._returns: list[float] = []
         self._lengths: list[int] = []
         self._episodes = 0
+        self.rejected = 0
 
     def set_weights(self, weights: Weights) -> bool:
         """Adopts ``weights`` if newer than the current ones; returns whether it did."""
@@ -63,6 +64,7 @@ class EnvWorker:
         valid = ~self.just_ended
         batch = self.builder.add(self.obs, actions, reward, next_obs, terminated, truncated, mu, valid)
         if batch is not None:
+            batch = self._finite(batch)
             self.pending.append(batch)
             self.pending_len += len(batch)
         self.episode_return += np.where(valid, reward, 0.0)
@@ -80,6 +82,14 @@ class EnvWorker:
         self.env_steps += steps
         return steps
 
+    def _finite(self, batch: TransitionBatch) -> TransitionBatch:
+        """Drops (and counts) transitions with a NaN or infinite observation or reward."""
+        ok = np.isfinite(batch.obs).all(axis=1) & np.isfinite(batch.next_obs).all(axis=1) & np.isfinite(batch.reward)
+        if ok.all():
+            return batch
+        self.rejected += int(np.count_nonzero(~ok))
+        return TransitionBatch(*(a[ok] for a in batch))
+
     def take_chunks(self) -> list[TransitionBatch]:
         """Finished transitions in chunks of exactly ``chunk_size``; the rest waits."""
         size = self.cfg.worker.chunk_size
@@ -96,7 +106,7 @@ class EnvWorker:
     def stats(self) -> EpisodeStats:
         """Counters and the episodes finished since the last call."""
         out = EpisodeStats(self.env_steps, self._episodes, self._returns, self._lengths,
-                           self.weights_version, self.weights_updates)
+                           self.weights_version, self.weights_updates, self.rejected)
         self._returns, self._lengths = [], []
         return out
 

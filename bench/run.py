@@ -81,6 +81,40 @@ class Report:
         return row
 
 
+def bench_metrics(report: Report, timing: Timing) -> None:
+    """What the Prometheus endpoint costs the driver: one metrics update per poll, and one scrape."""
+    import urllib.request
+
+    from a2cper_dist.backends import Snapshot
+    from a2cper_dist.driver import Driver
+    from a2cper_dist.envs import check_env
+    from a2cper_dist.histogram import UPDATE_SECONDS_BUCKETS, Histogram
+    from a2cper_dist.metrics import MetricsServer
+    from a2cper_dist.types import EpisodeStats
+
+    with tempfile.TemporaryDirectory() as tmp:
+        driver = Driver(cfg_with(), check_env(ENV_ID), tmp, echo=lambda line: None)
+        learner = {"updates": 5000, "weights_version": 500, "busy_seconds": 20.0, "wall_seconds": 21.0,
+                   "update_seconds": Histogram(UPDATE_SECONDS_BUCKETS).to_dict(), "actor_loss": 0.1,
+                   "critic_loss": 0.2, "entropy": 0.3, "importance_weight_mean": 0.4}
+        replay = {"size": 10_000, "capacity": 100_000, "inserted": 10_000, "sampled": 640_000, "priority_sum": 1e4,
+                  "priority_max": 3.0, "insert_waits": 10, "sample_waits": 3}
+        workers = [EpisodeStats(5000, 50, [100.0, 120.0], [100, 120], 499, 4990) for _ in range(2)]
+        snap = Snapshot(workers, learner, replay, [], 2, [0, 0])
+        per_poll = 1.0 / timing.rate(lambda: driver._update_metrics(snap, 10_000))
+        server = MetricsServer(driver.metrics, "127.0.0.1", 0)
+        url = f"http://127.0.0.1:{server.port}/metrics"
+        try:
+            per_scrape = 1.0 / timing.rate(lambda: urllib.request.urlopen(url, timeout=5).read())
+        finally:
+            server.close()
+    polls_per_second = 4  # the driver polls its actors every 0.25 s
+    report.add("metrics", "driver metrics update, per poll", per_poll * 1e6, "us",
+               note=f"{polls_per_second} polls/s: {per_poll * polls_per_second * 100:.3f}% of one core")
+    report.add("metrics", "one scrape of /metrics (serve + HTTP)", per_scrape * 1e3, "ms",
+               note=f"at a 5 s scrape interval: {per_scrape / 5 * 100:.3f}% of one core")
+
+
 def cfg_with(*overrides: str) -> Config:
     return config_mod.load(None, list(overrides))
 
@@ -383,6 +417,8 @@ def main(argv: list[str] | None = None) -> int:
     device = bench_learner(report, timing, learner_rates)
     sys_cfg = system_config(steps)
     widths = tuple(sorted({*WORKER_WIDTHS, sys_cfg.worker.envs_per_worker}))
+    echo("metrics ...")
+    bench_metrics(report, timing)
     echo("worker ...")
     worker_rates = bench_worker(report, timing, widths)
     system: dict[str, Any] | None = None

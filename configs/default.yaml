@@ -49,6 +49,9 @@ worker:
   envs_per_worker: 4  # Env copies each worker steps together with one batched inference.
   n_step: 3  # Steps summed into one transition's return (>= 1).
   chunk_size: 32  # Transitions per push to the replay.
+  max_restarts: 3  # Times Ray restarts a dead env worker (with the newest weights) before it is retired.
+  min_workers: 1  # The run stops with an error when fewer env workers than this are alive.
+  unhealthy_after_s: 30.0  # A worker that has not answered the driver for this long is reported unhealthy (and not waited for).
   max_pushes_in_flight: 2  # Pushes a worker may have unacknowledged before it waits.
 
 eval:

@@ -75,3 +75,43 @@ def test_help_lists_every_flag_and_config_field():
                  "--run-dir", "--set", "--no-early-stop"]:
         assert flag in proc.stdout
     assert "learner.gamma" in proc.stdout and "replay.capacity" in proc.stdout
+
+
+def test_env_with_only_non_finite_data_stops_with_a_clear_error(tmp_path):
+    proc = launch("--env", "tests.nan_envs:AlwaysNaNCartPole-v0", "--metrics-port", "0", "--in-process",
+                  "--total-env-steps", "5000", "--run-dir", str(tmp_path / "run"), timeout=180)
+    assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "transitions were rejected" in proc.stderr and "Traceback" not in proc.stderr
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["status"] == "failed"
+
+
+def test_sigterm_stops_cleanly_with_a_summary(tmp_path):
+    import signal
+    import time
+
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "a2cper_dist.launch", "--workers", "2", "--metrics-port", "0",
+                             "--total-env-steps", "200000", "--run-dir", str(run_dir)],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not (run_dir / "config.yaml").exists():
+            time.sleep(0.5)
+        time.sleep(8)  # past Ray's start-up, into training
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "terminated"
+    # The embedded Ray's session directory ends in the driver's pid; its processes name it in their arguments.
+    session = f"session_[0-9_-]*_{proc.pid}"
+    for _ in range(20):
+        leftover = subprocess.run(["pgrep", "-f", session], capture_output=True, text=True).stdout.split()
+        if not leftover:
+            break
+        time.sleep(0.5)
+    assert not leftover, f"Ray processes left behind: {leftover}"

@@ -58,6 +58,8 @@ EXPORTED_METRICS = {
     "a2cper_weights_version",
     "a2cper_policy_lag_updates",
     "a2cper_worker_restarts_total",
+    "a2cper_rejected_transitions_total",
+    "a2cper_learner_skipped_updates_total",
     "a2cper_env_steps_per_second",
     "a2cper_updates_per_second",
 }

@@ -1,0 +1,67 @@
+"""Faults caused for real on the shared cluster: a SIGKILLed env worker comes back and training goes on."""
+
+import os
+import signal
+
+import pytest
+
+from a2cper_dist import config
+from a2cper_dist.driver import Driver
+from a2cper_dist.envs import check_env
+
+pytestmark = pytest.mark.ray
+
+
+def test_killed_worker_restarts_with_the_latest_weights(ray_cluster, tmp_path):
+    ray = ray_cluster
+    cfg = config.load(None, ["run.total_env_steps=5000", "run.early_stop=false", "eval.every_env_steps=2500",
+                             "eval.episodes=2", "replay.min_size=500", "worker.num_workers=2"])
+    killed: dict = {}
+    lines: list[str] = []
+
+    def kill_once(backend, snap):
+        env_steps = sum(s.env_steps for s in snap.workers)
+        if not killed and env_steps > 1500:
+            pid = ray.get(backend.workers[0].pid.remote(), timeout=30)
+            os.kill(pid, signal.SIGKILL)
+            killed.update(pid=pid, env_steps=env_steps, updates=snap.learner["updates"])
+        if killed and snap.restarts[0] == 1 and "after" not in killed:
+            killed["after"] = snap.workers[0]
+            killed["new_pid"] = ray.get(backend.workers[0].pid.remote(), timeout=30)
+
+    summary = Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lines.append, on_poll=kill_once).run()
+    assert killed, "the kill never happened"
+    assert summary["worker_restarts"] == 1 and summary["workers_alive"] == 2
+    assert killed["new_pid"] != killed["pid"]
+    # The new incarnation fetched published weights, not its own random init.
+    assert killed["after"].weights_version >= 1
+    assert summary["env_steps"] >= 5000 and summary["updates"] > killed["updates"]
+    assert any("restarts [1, 0]" in line for line in lines), lines
+
+
+def test_worker_that_keeps_dying_is_retired_and_the_run_stops_below_min_workers(ray_cluster, tmp_path):
+    from a2cper_dist.backends import BackendError
+
+    ray = ray_cluster
+    cfg = config.load(None, ["run.total_env_steps=200000", "eval.every_env_steps=100000", "replay.min_size=500",
+                             "worker.num_workers=2", "worker.max_restarts=1", "worker.min_workers=2",
+                             "worker.unhealthy_after_s=3"])
+    kills: list[int] = []
+
+    def kill_worker_zero(backend, snap):
+        if len(kills) < 2 and snap.restarts[0] == len(kills):  # kill each incarnation once
+            try:
+                pid = ray.get(backend.workers[0].pid.remote(), timeout=10)
+            except ray.exceptions.RayActorError:
+                return
+            if pid not in kills:
+                os.kill(pid, signal.SIGKILL)
+                kills.append(pid)
+
+    with pytest.raises(BackendError, match="fewer than worker.min_workers=2"):
+        Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lambda line: None, on_poll=kill_worker_zero).run()
+    assert len(kills) == 2
+    import json
+
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "failed"

@@ -1,0 +1,28 @@
+"""Hostile envs for the tests: CartPole whose observations or rewards turn NaN or infinite.
+
+Importing this module registers them (``--env tests.nan_envs:NaNCartPole-v0``).
+"""
+
+import gymnasium as gym
+import numpy as np
+
+
+class NonFinite(gym.Wrapper):
+    """Every ``every``-th step returns a NaN observation, and the step after it an infinite reward."""
+
+    def __init__(self, env: gym.Env, every: int = 1) -> None:
+        super().__init__(env)
+        self.every, self.t = every, 0
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.t += 1
+        if self.t % self.every == 0:
+            obs = np.full_like(obs, np.nan)
+        elif self.every > 1 and self.t % self.every == 1:
+            reward = float("inf")
+        return obs, reward, terminated, truncated, info
+
+
+gym.register("NaNCartPole-v0", entry_point=lambda: NonFinite(gym.make("CartPole-v1"), every=7))
+gym.register("AlwaysNaNCartPole-v0", entry_point=lambda: NonFinite(gym.make("CartPole-v1"), every=1))
