@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import platform
 import sys
 from importlib import metadata
@@ -14,6 +13,7 @@ from typing import Any
 import yaml
 
 from a2cper_dist.config import Config
+from a2cper_dist.serialization import write_atomic
 
 PROGRESS_FIELDS = [
     "env_steps", "updates", "wall_seconds", "eval_return_mean", "eval_return_std", "train_return_mean",
@@ -33,12 +33,7 @@ def versions() -> dict[str, str]:
 
 
 def atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    write_atomic(path, text.encode())
 
 
 class RunDir:

@@ -1,0 +1,177 @@
+"""Exact snapshots of a PrioritizedReplay, for checkpoint/resume (msgpack via a2cper_dist.serialization).
+
+A snapshot holds the stored slots (only ``[0, size)``: the ring fills slots in order, so
+nothing past ``size`` was ever written), their generations and sum-tree leaves (the internal
+nodes are rebuilt on restore, and come out bit-identical because every internal node is the
+float sum of its two children), the counters, the rate limiter's counters and the state of
+the replay's numpy Generator, so a restored replay samples exactly what the original would.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from typing import Any
+
+import numpy as np
+
+from a2cper_dist.config import ReplayConfig
+from a2cper_dist.replay.prioritized import PrioritizedReplay
+from a2cper_dist.serialization import SerializationError, pack, read_file, write_atomic
+from a2cper_dist.types import TransitionBatch
+
+KIND = "replay"
+
+STRICT_FIELDS = ("capacity", "alpha")
+"""ReplayConfig fields that must match on restore: the ring's size, and the exponent the stored
+priorities were already raised to. The other fields (beta0, eps, min_size, rate_tolerance,
+prioritized) are taken from the new config."""
+
+_COUNTERS = ("inserted", "sampled", "stale_updates")
+_LIMITER_COUNTERS = ("inserts", "updates", "insert_waits", "sample_waits")
+
+
+def snapshot(replay: PrioritizedReplay) -> dict:
+    """Everything needed to restore ``replay`` exactly; arrays are copies."""
+    size = replay.size
+    tree = replay.tree
+    return {
+        "replay_config": dataclasses.asdict(replay.cfg),
+        "obs_dim": int(replay.storage.obs.shape[1]),
+        "batch_size": int(replay.batch_size),
+        "total_env_steps": int(replay.total_env_steps),
+        "replay_ratio": float(replay.limiter.ratio),
+        "size": int(size),
+        "storage": {name: np.array(arr[:size]) for name, arr in zip(TransitionBatch._fields, replay.storage)},
+        "generation": np.array(replay.generation[:size]),
+        "priorities": np.array(tree.nodes[tree.size : tree.size + size]),
+        "max_priority": float(replay.max_priority),
+        **{name: int(getattr(replay, name)) for name in _COUNTERS},
+        "limiter": {name: int(getattr(replay.limiter, name)) for name in _LIMITER_COUNTERS},
+        # PCG64's state holds 128-bit ints; serialization.pack writes them as its bigint ext.
+        "rng": replay.rng.bit_generator.state,
+    }
+
+
+def _field(state: dict, key: str, types: tuple[type, ...], source: str) -> Any:
+    if not isinstance(state, dict) or key not in state:
+        raise SerializationError(f"{source}: replay snapshot lacks {key!r}")
+    v = state[key]
+    if not isinstance(v, types) or (isinstance(v, bool) and bool not in types):
+        raise SerializationError(f"{source}: replay snapshot {key!r} is {type(v).__name__}, "
+                                 f"expected {'/'.join(t.__name__ for t in types)}")
+    return v
+
+
+def _count(state: dict, key: str, source: str) -> int:
+    v = _field(state, key, (int,), source)
+    if v < 0:
+        raise SerializationError(f"{source}: replay snapshot {key!r} is negative ({v})")
+    return v
+
+
+def _array(v: Any, name: str, like: np.ndarray, rows: int, source: str) -> np.ndarray:
+    shape = (rows, *like.shape[1:])
+    if not isinstance(v, np.ndarray) or v.dtype != like.dtype or v.shape != shape:
+        got = f"{v.dtype} {v.shape}" if isinstance(v, np.ndarray) else type(v).__name__
+        raise SerializationError(f"{source}: replay snapshot {name!r} is {got}, expected {like.dtype} {shape}")
+    return v
+
+
+def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None,
+            source: str = "<snapshot>") -> PrioritizedReplay:
+    """A new PrioritizedReplay with ``cfg`` holding the snapshot ``state``.
+
+    Raises ``SerializationError`` when the snapshot does not fit ``cfg`` (``STRICT_FIELDS``),
+    ``obs_dim`` (when given), or is inconsistent in itself (array shapes/dtypes, counters,
+    generations, priorities, rng). The storage allocated is ``cfg.capacity`` rows of the stored
+    obs_dim: pass ``obs_dim`` to pin it when the file is not trusted.
+    """
+    stored_cfg = _field(state, "replay_config", (dict,), source)
+    mismatch = [f"{k}: stored {stored_cfg.get(k)!r}, config {getattr(cfg, k)!r}"
+                for k in STRICT_FIELDS if stored_cfg.get(k) != getattr(cfg, k)]
+    if mismatch:
+        raise SerializationError(f"{source}: replay snapshot does not fit the config ({'; '.join(mismatch)})")
+    stored_obs_dim = _count(state, "obs_dim", source)
+    if obs_dim is not None and stored_obs_dim != obs_dim:
+        raise SerializationError(f"{source}: replay snapshot has obs_dim {stored_obs_dim}, expected {obs_dim}")
+    batch_size = _count(state, "batch_size", source)
+    total_env_steps = _count(state, "total_env_steps", source)
+    replay_ratio = float(_field(state, "replay_ratio", (int, float), source))
+    if not math.isfinite(replay_ratio) or replay_ratio < 0:
+        raise SerializationError(f"{source}: replay snapshot replay_ratio is {replay_ratio}")
+    counters = {k: _count(state, k, source) for k in _COUNTERS}
+    size = _count(state, "size", source)
+    if size != min(counters["inserted"], cfg.capacity):
+        raise SerializationError(f"{source}: replay snapshot size {size} disagrees with inserted "
+                                 f"{counters['inserted']} and capacity {cfg.capacity}")
+    max_priority = float(_field(state, "max_priority", (int, float), source))
+    if not (math.isfinite(max_priority) and max_priority > 0):
+        raise SerializationError(f"{source}: replay snapshot max_priority is {max_priority}")
+    limiter_state = _field(state, "limiter", (dict,), source)
+    limiter = {k: _count(limiter_state, k, f"{source} limiter") for k in _LIMITER_COUNTERS}
+
+    storage = _field(state, "storage", (dict,), source)
+    if set(storage) != set(TransitionBatch._fields):
+        raise SerializationError(f"{source}: replay snapshot storage has fields {sorted(map(str, storage))}, "
+                                 f"expected {sorted(TransitionBatch._fields)}")
+    # Checked before allocating: with size > 0 the stored obs array bounds obs_dim by the file's bytes.
+    # (An empty snapshot's obs_dim is bounded by nothing: pass obs_dim when the file is not trusted.)
+    obs = storage["obs"]
+    if not (isinstance(obs, np.ndarray) and obs.shape == (size, stored_obs_dim)):
+        got = obs.shape if isinstance(obs, np.ndarray) else type(obs).__name__
+        raise SerializationError(f"{source}: replay snapshot 'storage.obs' is {got}, "
+                                 f"expected ({size}, {stored_obs_dim})")
+
+    replay = PrioritizedReplay(cfg, stored_obs_dim, batch_size, replay_ratio, total_env_steps)
+
+    for name, dst in zip(TransitionBatch._fields, replay.storage):
+        dst[:size] = _array(storage[name], f"storage.{name}", dst, size, source)
+
+    generation = _array(state.get("generation"), "generation", replay.generation, size, source)
+    # Slot s holds the newest insert g < inserted with g = s (mod capacity).
+    slots = np.arange(size, dtype=np.int64)
+    expected = slots + cfg.capacity * ((counters["inserted"] - 1 - slots) // cfg.capacity)
+    if not np.array_equal(generation, expected):
+        raise SerializationError(f"{source}: replay snapshot generations disagree with inserted {counters['inserted']}")
+    replay.generation[:size] = generation
+
+    priorities = _array(state.get("priorities"), "priorities", replay.tree.nodes, size, source)
+    if not (np.all(np.isfinite(priorities)) and np.all(priorities >= 0)):
+        raise SerializationError(f"{source}: replay snapshot priorities must be finite and >= 0")
+    replay.tree.update(slots, priorities)  # rebuilds the internal nodes
+
+    replay.max_priority = max_priority
+    for k, v in counters.items():
+        setattr(replay, k, v)
+    for k, v in limiter.items():
+        setattr(replay.limiter, k, v)
+
+    rng = _field(state, "rng", (dict,), source)
+    kind = type(replay.rng.bit_generator).__name__
+    if rng.get("bit_generator") != kind:
+        raise SerializationError(f"{source}: replay snapshot rng is {rng.get('bit_generator')!r}, expected {kind!r}")
+    try:
+        replay.rng.bit_generator.state = rng
+    except (TypeError, ValueError, KeyError, OverflowError) as e:
+        raise SerializationError(f"{source}: replay snapshot rng state is invalid ({type(e).__name__}: {e})") from None
+    return replay
+
+
+def save(replay: PrioritizedReplay, path: str | os.PathLike, max_bytes: int) -> int:
+    """Writes ``replay``'s snapshot atomically to ``path``; returns its size in bytes.
+
+    Refuses (before writing) a snapshot larger than ``max_bytes``, which ``load`` could not read back.
+    """
+    data = pack(KIND, snapshot(replay))
+    if len(data) > max_bytes:
+        raise SerializationError(f"{path}: replay snapshot of {len(data)} bytes exceeds max_bytes={max_bytes}")
+    write_atomic(path, data)
+    return len(data)
+
+
+def load(path: str | os.PathLike, cfg: ReplayConfig, max_bytes: int, *,
+         obs_dim: int | None = None) -> PrioritizedReplay:
+    """The replay ``save`` wrote to ``path``, restored with ``cfg``."""
+    return restore(read_file(path, KIND, max_bytes=max_bytes), cfg, obs_dim=obs_dim, source=str(path))
