@@ -166,10 +166,12 @@ class LearnerShell(_Placement):
 class EnvWorkerShell(_Placement):
     """Steps its envs in a thread until its share of the env-step budget is spent."""
 
-    def __init__(self, cfg: Config, index: int, replay: Any, learner: Any, max_env_steps: int) -> None:
+    def __init__(self, cfg: Config, index: int, replay_name: str, learner_name: str, max_env_steps: int) -> None:
         self.cfg = cfg
         self.worker = EnvWorker(cfg, index)
-        self.replay, self.learner = replay, learner
+        # Looked up by name rather than passed in: Ray keeps handle arguments in the object store,
+        # which a restarted actor could lose.
+        self.replay, self.learner = ray.get_actor(replay_name), ray.get_actor(learner_name)
         self.max_env_steps = max_env_steps
         self.incarnation = uuid.uuid4().hex
         self._stop = threading.Event()

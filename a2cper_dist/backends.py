@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 import time
+import uuid
 from typing import Any, NamedTuple
 
 from a2cper_dist.config import Config
@@ -123,10 +124,12 @@ class RayBackend:
             ray.init(address=address, logging_level="warning", log_to_driver=True)
         Replay, Learner_, Worker = remote_classes(cfg)
         dim = info.encoder.dim
-        self.replay = Replay.remote(cfg, dim)
-        self.learner = Learner_.remote(cfg, dim, info.num_actions, self.replay)
+        run_id = uuid.uuid4().hex[:12]
+        replay_name, learner_name = f"a2cper-replay-{run_id}", f"a2cper-learner-{run_id}"
+        self.replay = Replay.options(name=replay_name).remote(cfg, dim)
+        self.learner = Learner_.options(name=learner_name).remote(cfg, dim, info.num_actions, self.replay)
         budget = worker_budget(cfg)
-        self.workers = [Worker.options(scheduling_strategy="SPREAD").remote(cfg, i, self.replay, self.learner, budget)
+        self.workers = [Worker.options(scheduling_strategy="SPREAD").remote(cfg, i, replay_name, learner_name, budget)
                         for i in range(cfg.worker.num_workers)]
         self._wait_ready([self.replay, self.learner, *self.workers])
         self._weights: Weights | None = None

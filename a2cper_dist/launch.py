@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import errno
 import re
+import socket
 import sys
 import time
 from pathlib import Path
@@ -98,6 +99,20 @@ def default_run_dir(env_id: str) -> Path:
     return Path("runs") / f"{safe}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
+def check_address(address: str, timeout_s: float = 5.0) -> None:
+    """Fails fast, with a message, when nothing answers at ``host:port`` (Ray itself retries for minutes)."""
+    if address in ("auto", "local") or "://" in address:
+        return
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit():
+        raise ConfigError(f"--address {address!r}: expected HOST:PORT of a Ray head (e.g. 127.0.0.2:6379), or 'auto'")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConnectionError(f"nothing answers at {address} ({exc.strerror or exc}); is `ray start --head` running "
+                              "there?") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from a2cper_dist.envs import EnvError, check_env
@@ -110,9 +125,14 @@ def main(argv: list[str] | None = None) -> int:
         if cfg.network.encoder == "attention" and info.encoder.dim < 2:
             raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more "
                               "tokens: use --set network.encoder=mlp")
+        if args.address:
+            check_address(args.address)
     except (ConfigError, EnvError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except ConnectionError as exc:
+        print(f"error: cannot reach the Ray cluster: {exc}", file=sys.stderr)
+        return 1
     run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(cfg.run.env_id)
     from a2cper_dist.backends import BackendError
     from a2cper_dist.driver import Driver

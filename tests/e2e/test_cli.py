@@ -59,6 +59,8 @@ def test_short_run_writes_the_run_directory(tmp_path):
     (["--workers", "0"], "worker.num_workers"),
     (["--config", "/nonexistent/file.yaml"], "config file not found"),
     (["--set", "gamma"], "expected section.field=value"),
+    (["--address", "nope"], "expected HOST:PORT"),
+    (["--metrics-port", "70000"], "--metrics-port"),
 ])
 def test_bad_input_is_one_line_error(args, message):
     proc = launch(*args, timeout=120)
@@ -66,6 +68,15 @@ def test_bad_input_is_one_line_error(args, message):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_unreachable_cluster_is_a_quick_one_line_error():
+    from tests.integration.cluster import free_port
+
+    proc = launch("--address", f"127.0.0.2:{free_port()}", timeout=60)
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cannot reach the Ray cluster" in lines[0], proc.stderr
 
 
 def test_help_lists_every_flag_and_config_field():
