@@ -1,0 +1,70 @@
+"""The learner's checkpoint part: exact round trip, and refusal of files it must not trust."""
+
+import io
+import os
+
+import pytest
+import torch
+
+from a2cper_dist import config
+from a2cper_dist.checkpoint import CheckpointError, load_learner, save_learner
+from a2cper_dist.learner import Learner
+from tests.unit.test_learner import make_batch
+
+
+def learner(*overrides):
+    return Learner(config.load(None, ["learner.device=cpu", *overrides]), obs_dim=4, num_actions=2)
+
+
+def test_round_trip_is_exact_and_training_continues_identically():
+    a = learner()
+    for seed in range(3):
+        a.update(make_batch(4, 16, seed=seed))
+    rng_at_save = torch.get_rng_state()
+    data = save_learner(a)
+    b = learner("run.seed=7")  # other initial weights (and the global RNG moved), so equality is earned
+    torch.rand(10)
+    assert not torch.equal(torch.get_rng_state(), rng_at_save)
+    load_learner(b, data)
+    assert torch.equal(torch.get_rng_state(), rng_at_save)
+    for name in ("actor", "critic", "target_actor", "target_critic"):
+        sa, sb = getattr(a, name).state_dict(), getattr(b, name).state_dict()
+        assert all(torch.equal(sa[k], sb[k]) for k in sa), name
+    oa, ob = a.optimizer.state_dict()["state"], b.optimizer.state_dict()["state"]
+    assert all(torch.equal(oa[i][k], ob[i][k]) for i in oa for k in oa[i])
+    assert (b.updates, b.weights_version) == (a.updates, a.weights_version) == (12, 0)
+    pa, pb = a.update(make_batch(4, 16, seed=9)), b.update(make_batch(4, 16, seed=9))
+    assert (pa == pb).all()
+    assert all(torch.equal(x, y) for x, y in zip(a.critic.parameters(), b.critic.parameters()))
+
+
+class Exploit:
+    def __reduce__(self):
+        return (os.system, ("echo pwned > /dev/null",))
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda data: data[: len(data) // 2], "not a loadable learner checkpoint"),
+    (lambda data: b"garbage" * 100, "not a loadable learner checkpoint"),
+    (lambda data: _torch_bytes({"kind": "a2cper-learner", "schema": 99}), "schema version 99"),
+    (lambda data: _torch_bytes({"weights": torch.zeros(3)}), "not a learner checkpoint"),
+    (lambda data: _torch_bytes({"kind": "a2cper-learner", "schema": 1, "payload": Exploit()}),
+     "not a loadable learner checkpoint"),
+])
+def test_refuses_files_it_cannot_trust(make, message):
+    data = make(save_learner(learner()))
+    with pytest.raises(CheckpointError, match=message) as info:
+        load_learner(learner(), data, source="run/ckpt/learner.pt")
+    assert "run/ckpt/learner.pt" in str(info.value)
+
+
+def test_refuses_a_checkpoint_of_other_networks():
+    data = save_learner(learner("network.d_model=16", "network.num_heads=2"))
+    with pytest.raises(CheckpointError, match="does not fit"):
+        load_learner(learner(), data, source="x")
+
+
+def _torch_bytes(obj) -> bytes:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
