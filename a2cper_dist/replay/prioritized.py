@@ -109,7 +109,8 @@ class PrioritizedReplay:
     def update_priorities(self, indices: np.ndarray, generations: np.ndarray, priorities: np.ndarray) -> int:
         """Sets new priorities (already ``(|delta| + eps) ** alpha``); returns how many were applied.
 
-        Updates for slots overwritten since they were sampled are dropped.
+        Updates for slots overwritten since they were sampled, and non-finite or zero priorities,
+        are dropped and counted (``stale_updates``).
         """
         if not self.cfg.prioritized:
             return 0
