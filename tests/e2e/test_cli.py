@@ -102,16 +102,19 @@ def test_sigterm_stops_cleanly_with_a_summary(tmp_path):
     import time
 
     run_dir = tmp_path / "run"
+    log = tmp_path / "stdout.txt"
     proc = subprocess.Popen([sys.executable, "-m", "a2cper_dist.launch", "--workers", "2", "--metrics-port", "0",
                              "--total-env-steps", "200000", "--run-dir", str(run_dir)],
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            cwd=REPO, stdout=open(log, "w"), stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not (run_dir / "config.yaml").exists():
-            time.sleep(0.5)
-        time.sleep(8)  # past Ray's start-up, into training
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and proc.poll() is None and "a2cper_dist:" not in log.read_text():
+            time.sleep(0.5)  # the driver prints this line once Ray and the actors are up
+        assert "a2cper_dist:" in log.read_text(), "the run never started"
+        time.sleep(2)
         proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=120)
+        _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
