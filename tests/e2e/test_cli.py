@@ -60,6 +60,7 @@ def test_short_run_writes_the_run_directory(tmp_path):
     (["--config", "/nonexistent/file.yaml"], "config file not found"),
     (["--set", "gamma"], "expected section.field=value"),
     (["--address", "nope"], "expected HOST:PORT"),
+    (["--env", "tests.hostile_envs:DictObservation-v0"], "cannot encode observation space"),
     (["--metrics-port", "70000"], "--metrics-port"),
 ])
 def test_bad_input_is_one_line_error(args, message):
@@ -89,7 +90,7 @@ def test_help_lists_every_flag_and_config_field():
 
 
 def test_env_with_only_non_finite_data_stops_with_a_clear_error(tmp_path):
-    proc = launch("--env", "tests.nan_envs:AlwaysNaNCartPole-v0", "--metrics-port", "0", "--in-process",
+    proc = launch("--env", "tests.hostile_envs:AlwaysNaNCartPole-v0", "--metrics-port", "0", "--in-process",
                   "--total-env-steps", "5000", "--run-dir", str(tmp_path / "run"), timeout=180)
     assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert "transitions were rejected" in proc.stderr and "Traceback" not in proc.stderr

@@ -3,7 +3,7 @@
 import numpy as np
 import torch
 
-import tests.nan_envs  # noqa: F401  (registers the envs)
+import tests.hostile_envs  # noqa: F401  (registers the envs)
 from a2cper_dist import config
 from a2cper_dist.learner import Learner
 from a2cper_dist.replay import PrioritizedReplay

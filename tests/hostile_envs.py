@@ -1,6 +1,6 @@
-"""Hostile envs for the tests: CartPole whose observations or rewards turn NaN or infinite.
+"""Hostile envs for the tests: CartPole whose data turns NaN or infinite, and an unencodable space.
 
-Importing this module registers them (``--env tests.nan_envs:NaNCartPole-v0``).
+Importing this module registers them (``--env tests.hostile_envs:NaNCartPole-v0``).
 """
 
 import gymnasium as gym
@@ -26,3 +26,20 @@ class NonFinite(gym.Wrapper):
 
 gym.register("NaNCartPole-v0", entry_point=lambda: NonFinite(gym.make("CartPole-v1"), every=7))
 gym.register("AlwaysNaNCartPole-v0", entry_point=lambda: NonFinite(gym.make("CartPole-v1"), every=1))
+
+
+class DictObservation(gym.Env):
+    """An env whose observation space the encoder cannot turn into features."""
+
+    observation_space = gym.spaces.Dict({"a": gym.spaces.Discrete(3)})
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return {"a": 0}, {}
+
+    def step(self, action):
+        return {"a": 0}, 0.0, True, False, {}
+
+
+gym.register("DictObservation-v0", entry_point=DictObservation)
