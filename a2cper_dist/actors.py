@@ -18,7 +18,9 @@ from typing import Any
 import numpy as np
 import ray
 
+from a2cper_dist.checkpoint import load_learner, save_learner
 from a2cper_dist.config import Config
+from a2cper_dist.replay import snapshot as replay_snapshot
 from a2cper_dist.learner import Learner
 from a2cper_dist.replay import PrioritizedReplay
 from a2cper_dist.types import EpisodeStats, SampledBatch, TransitionBatch, Weights
@@ -43,9 +45,13 @@ class _Placement:
 class ReplayShell:
     """Async actor: waiting inserts and samples park on a condition, not in a poll loop."""
 
-    def __init__(self, cfg: Config, obs_dim: int) -> None:
-        self.replay = PrioritizedReplay(cfg.replay, obs_dim, cfg.learner.batch_size, cfg.learner.replay_ratio,
-                                        cfg.run.total_env_steps, seed=cfg.run.seed)
+    def __init__(self, cfg: Config, obs_dim: int, state: bytes | None = None) -> None:
+        if state is None:
+            self.replay = PrioritizedReplay(cfg.replay, obs_dim, cfg.learner.batch_size, cfg.learner.replay_ratio,
+                                            cfg.run.total_env_steps, seed=cfg.run.seed)
+        else:
+            self.replay = replay_snapshot.from_bytes(state, cfg.replay, cfg.checkpoint.max_bytes, obs_dim=obs_dim,
+                                                     source="checkpoint replay.msgpack")
         self._cond: asyncio.Condition | None = None
 
     def _condition(self) -> asyncio.Condition:
@@ -79,6 +85,10 @@ class ReplayShell:
     async def stats(self) -> dict[str, float]:
         return self.replay.stats()
 
+    async def snapshot(self) -> bytes:
+        """The whole replay, exactly; no insert or sample interleaves (this coroutine never awaits)."""
+        return replay_snapshot.to_bytes(self.replay)
+
     async def node_id(self) -> str:
         return ray.get_runtime_context().get_node_id()
 
@@ -97,10 +107,13 @@ class LearnerShell(_Placement):
     soon as they are published without a stream of polling calls.
     """
 
-    def __init__(self, cfg: Config, obs_dim: int, num_actions: int, replay: Any) -> None:
+    def __init__(self, cfg: Config, obs_dim: int, num_actions: int, replay: Any, state: bytes | None = None) -> None:
         self.cfg = cfg
         self.learner = Learner(cfg, obs_dim, num_actions)
+        if state is not None:
+            load_learner(self.learner, state, source="checkpoint learner.pt")
         self.replay = replay
+        self._lock = threading.Lock()  # an update and a checkpoint never interleave
         self._latest: tuple[int, int, ray.ObjectRef] | None = None
         self._published = threading.Condition()
         self._publish()
@@ -129,8 +142,9 @@ class LearnerShell(_Placement):
                 sampled = ray.get(next_sample)
                 if prefetch:
                     next_sample = self.replay.sample.remote(k)
-                before = self.learner.updates
-                prios = self.learner.update(sampled)
+                with self._lock:
+                    before = self.learner.updates
+                    prios = self.learner.update(sampled)
                 priority_pushes.append(self.replay.update_priorities.remote(sampled.indices, sampled.generations, prios))
                 if not prefetch:  # submitted after the priorities, so it samples with them
                     next_sample = self.replay.sample.remote(k)
@@ -141,6 +155,11 @@ class LearnerShell(_Placement):
         except Exception as exc:  # reported through stats(); the driver decides
             self._error = f"{type(exc).__name__}: {exc}"
             raise
+
+    def checkpoint(self) -> bytes:
+        """The learner's exact state, taken between two updates."""
+        with self._lock:
+            return save_learner(self.learner)
 
     def latest_weights(self, have_version: int) -> list[ray.ObjectRef] | None:
         """The newest weights as ``[ref]`` when newer than ``have_version``, else None."""
@@ -166,9 +185,10 @@ class LearnerShell(_Placement):
 class EnvWorkerShell(_Placement):
     """Steps its envs in a thread until its share of the env-step budget is spent."""
 
-    def __init__(self, cfg: Config, index: int, replay_name: str, learner_name: str, max_env_steps: int) -> None:
+    def __init__(self, cfg: Config, index: int, replay_name: str, learner_name: str, max_env_steps: int,
+                 env_seed_offset: int = 0) -> None:
         self.cfg = cfg
-        self.worker = EnvWorker(cfg, index)
+        self.worker = EnvWorker(cfg, index, env_seed_offset)
         # Looked up by name rather than passed in: Ray keeps handle arguments in the object store,
         # which a restarted actor could lose.
         self.replay, self.learner = ray.get_actor(replay_name), ray.get_actor(learner_name)

@@ -12,7 +12,9 @@ import time
 import uuid
 from typing import Any, NamedTuple
 
+from a2cper_dist.checkpoint import load_learner, save_learner
 from a2cper_dist.config import Config
+from a2cper_dist.replay import snapshot as replay_snapshot
 from a2cper_dist.envs import EnvInfo
 from a2cper_dist.learner import Learner
 from a2cper_dist.replay import PrioritizedReplay
@@ -40,21 +42,40 @@ class BackendError(RuntimeError):
     """An actor failed in a way the run cannot continue from."""
 
 
-def worker_budget(cfg: Config) -> int:
-    return math.ceil(cfg.run.total_env_steps / cfg.worker.num_workers)
+class Resume(NamedTuple):
+    """What a backend restores from: the checkpoint's learner and replay bytes, and how far the run got."""
+
+    learner: bytes
+    replay: bytes
+    env_steps: int
+    resumes: int
+
+
+def worker_budget(cfg: Config, done: int = 0) -> int:
+    return math.ceil(max(cfg.run.total_env_steps - done, 0) / cfg.worker.num_workers)
+
+
+def env_seed_offset(resume: Resume | None) -> int:
+    """Each resumed segment steps its envs from other seeds than the segments before it."""
+    return 0 if resume is None else 100_000 * resume.resumes
 
 
 class InProcessBackend:
     """Workers, replay and learner as plain objects, interleaved by the rate limiter."""
 
-    def __init__(self, cfg: Config, info: EnvInfo) -> None:
+    def __init__(self, cfg: Config, info: EnvInfo, resume: Resume | None = None) -> None:
         self.cfg = cfg
         dim = info.encoder.dim
-        self.workers = [EnvWorker(cfg, i) for i in range(cfg.worker.num_workers)]
-        self.replay = PrioritizedReplay(cfg.replay, dim, cfg.learner.batch_size, cfg.learner.replay_ratio,
-                                        cfg.run.total_env_steps, seed=cfg.run.seed)
+        self.workers = [EnvWorker(cfg, i, env_seed_offset(resume)) for i in range(cfg.worker.num_workers)]
         self.learner = Learner(cfg, dim, info.num_actions)
-        self.budget = worker_budget(cfg)
+        if resume is None:
+            self.replay = PrioritizedReplay(cfg.replay, dim, cfg.learner.batch_size, cfg.learner.replay_ratio,
+                                            cfg.run.total_env_steps, seed=cfg.run.seed)
+        else:
+            self.replay = replay_snapshot.from_bytes(resume.replay, cfg.replay, cfg.checkpoint.max_bytes, obs_dim=dim,
+                                                     source="checkpoint replay.msgpack")
+            load_learner(self.learner, resume.learner, source="checkpoint learner.pt")
+        self.budget = worker_budget(cfg, resume.env_steps if resume else 0)
         self.started = time.perf_counter()
         self._weights = self.learner.publish()
         for w in self.workers:
@@ -91,6 +112,10 @@ class InProcessBackend:
     def latest_weights(self) -> Weights:
         return self._weights
 
+    def checkpoint(self) -> tuple[bytes, bytes]:
+        """(learner bytes, replay bytes), taken between two updates."""
+        return save_learner(self.learner), replay_snapshot.to_bytes(self.replay)
+
     def describe(self) -> str:
         return "in-process (no Ray)"
 
@@ -105,7 +130,8 @@ class InProcessBackend:
 class RayBackend:
     """Replay, learner and env workers as Ray actors; the driver stays out of the data path."""
 
-    def __init__(self, cfg: Config, info: EnvInfo, address: str | None, node_ip: str) -> None:
+    def __init__(self, cfg: Config, info: EnvInfo, address: str | None, node_ip: str,
+                 resume: Resume | None = None) -> None:
         import ray
 
         from a2cper_dist.actors import remote_classes
@@ -126,10 +152,12 @@ class RayBackend:
         dim = info.encoder.dim
         run_id = uuid.uuid4().hex[:12]
         replay_name, learner_name = f"a2cper-replay-{run_id}", f"a2cper-learner-{run_id}"
-        self.replay = Replay.options(name=replay_name).remote(cfg, dim)
-        self.learner = Learner_.options(name=learner_name).remote(cfg, dim, info.num_actions, self.replay)
-        budget = worker_budget(cfg)
-        self.workers = [Worker.options(scheduling_strategy="SPREAD").remote(cfg, i, replay_name, learner_name, budget)
+        self.replay = Replay.options(name=replay_name).remote(cfg, dim, resume.replay if resume else None)
+        self.learner = Learner_.options(name=learner_name).remote(cfg, dim, info.num_actions, self.replay,
+                                                                  resume.learner if resume else None)
+        budget, offset = worker_budget(cfg, resume.env_steps if resume else 0), env_seed_offset(resume)
+        self.workers = [Worker.options(scheduling_strategy="SPREAD").remote(cfg, i, replay_name, learner_name, budget,
+                                                                            offset)
                         for i in range(cfg.worker.num_workers)]
         self._wait_ready([self.replay, self.learner, *self.workers])
         self._weights: Weights | None = None
@@ -225,6 +253,14 @@ class RayBackend:
             self._weights = ray.get(refs[0], timeout=30)
         assert self._weights is not None
         return self._weights
+
+    def checkpoint(self) -> tuple[bytes, bytes]:
+        """(learner bytes, replay bytes); the learner pauses only while its state is copied."""
+        ray = self.ray
+        try:
+            return tuple(ray.get([self.learner.checkpoint.remote(), self.replay.snapshot.remote()], timeout=300))
+        except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
+            raise BackendError(f"checkpoint failed: {exc}") from None
 
     def placement(self) -> dict[str, Any]:
         """Node id of each actor."""

@@ -2,18 +2,24 @@
 
 Saved with ``torch.save`` and read back only with ``torch.load(weights_only=True)`` (tensors,
 numbers, strings, lists and dicts; never arbitrary objects), and never retried without it.
-Wiring it into periodic checkpoints and ``--resume`` is the next step (README, "Faults").
+The checkpoint directory (``write_checkpoint`` / ``latest_checkpoint``) holds it beside the
+replay snapshot and the driver's counters, with a manifest written last.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
-from typing import Any
+import json
+import shutil
+from pathlib import Path
+from typing import Any, NamedTuple
 
 import torch
 
 from a2cper_dist.histogram import Histogram
 from a2cper_dist.learner import Learner
+from a2cper_dist.serialization import write_atomic
 
 SCHEMA_VERSION = 1
 KIND = "a2cper-learner"
@@ -65,3 +71,81 @@ def load_learner(learner: Learner, data: bytes, source: str = "<bytes>") -> None
     except (KeyError, RuntimeError, ValueError, TypeError) as exc:
         raise CheckpointError(f"{source}: does not fit this config's networks ({type(exc).__name__}: "
                               f"{str(exc).splitlines()[0][:200]})") from None
+
+
+# ----------------------------------------------------------------------------- the checkpoint directory
+
+MANIFEST = "manifest.json"
+PARTS = ("learner.pt", "replay.msgpack", "driver.json")
+
+
+class Checkpoint(NamedTuple):
+    """A complete checkpoint as bytes: the learner, the replay and the driver's counters."""
+
+    path: Path
+    learner: bytes
+    replay: bytes
+    driver: dict[str, Any]
+
+
+def write_checkpoint(root: Path, tag: int, learner: bytes, replay: bytes, driver: dict[str, Any], keep: int) -> Path:
+    """Writes ``root/ckpt-<tag>``: each part atomically, then the manifest (schema, sha256 of each part) last.
+
+    A directory without a complete, matching manifest is never chosen by ``latest_checkpoint``.
+    Only after the manifest is down are older checkpoints beyond ``keep`` deleted.
+    """
+    path = root / f"ckpt-{tag:012d}"
+    path.mkdir(parents=True, exist_ok=True)
+    blobs = {"learner.pt": learner, "replay.msgpack": replay, "driver.json": json.dumps(driver).encode()}
+    for name, data in blobs.items():
+        write_atomic(path / name, data)
+    manifest = {"schema": SCHEMA_VERSION, "parts": {n: {"sha256": hashlib.sha256(d).hexdigest(), "bytes": len(d)}
+                                                    for n, d in blobs.items()}}
+    write_atomic(path / MANIFEST, json.dumps(manifest, indent=2).encode())
+    complete = [p for p in sorted(root.glob("ckpt-*")) if (p / MANIFEST).exists()]
+    for old in complete[:-keep]:
+        shutil.rmtree(old, ignore_errors=True)
+    return path
+
+
+def _read_checked(path: Path, max_bytes: int) -> tuple[bytes, bytes, dict[str, Any]]:
+    manifest_path = path / MANIFEST
+    if manifest_path.stat().st_size > 1024 * 1024:
+        raise CheckpointError(f"{manifest_path}: larger than a manifest can be")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+        parts = manifest["parts"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"{manifest_path}: unreadable manifest ({exc})") from None
+    if manifest.get("schema") != SCHEMA_VERSION:
+        raise CheckpointError(f"{manifest_path}: schema version {manifest.get('schema')!r}, this code reads "
+                              f"{SCHEMA_VERSION}")
+    blobs = {}
+    for name in PARTS:
+        part = path / name
+        if name not in parts or not part.is_file():
+            raise CheckpointError(f"{part}: missing")
+        if part.stat().st_size > max_bytes:
+            raise CheckpointError(f"{part}: {part.stat().st_size} bytes, more than checkpoint.max_bytes={max_bytes}")
+        data = part.read_bytes()
+        if hashlib.sha256(data).hexdigest() != parts[name].get("sha256"):
+            raise CheckpointError(f"{part}: sha256 does not match the manifest (truncated or corrupted)")
+        blobs[name] = data
+    try:
+        driver = json.loads(blobs["driver.json"])
+    except ValueError as exc:
+        raise CheckpointError(f"{path / 'driver.json'}: not JSON ({exc})") from None
+    return blobs["learner.pt"], blobs["replay.msgpack"], driver
+
+
+def latest_checkpoint(root: Path, max_bytes: int) -> Checkpoint:
+    """The newest complete checkpoint under ``root``; a damaged newest one falls back to the one before."""
+    candidates = sorted((p for p in root.glob("ckpt-*") if (p / MANIFEST).is_file()), reverse=True)
+    problems = []
+    for path in candidates:
+        try:
+            return Checkpoint(path, *_read_checked(path, max_bytes))
+        except (CheckpointError, OSError) as exc:
+            problems.append(str(exc))
+    detail = f": {'; '.join(problems)}" if problems else ""
+    raise CheckpointError(f"no complete checkpoint in {root}{detail}")

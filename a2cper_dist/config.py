@@ -139,6 +139,16 @@ class EvalConfig:
 
 
 @dataclass(frozen=True)
+class CheckpointConfig:
+    every_seconds: float = 300.0
+    """Seconds between checkpoints (one is also written at the end and on Ctrl-C / SIGTERM); 0 disables them."""
+    keep: int = 3
+    """Complete checkpoints kept in RUN_DIR/checkpoints; older ones are deleted."""
+    max_bytes: int = 4 * 1024**3
+    """Largest checkpoint part read back (a file claiming more is refused before it is parsed)."""
+
+
+@dataclass(frozen=True)
 class ResourceConfig:
     learner_cpus: float = 1.0
     """Logical CPUs requested by the learner actor."""
@@ -158,6 +168,7 @@ class Config:
     replay: ReplayConfig = ReplayConfig()
     worker: WorkerConfig = WorkerConfig()
     eval: EvalConfig = EvalConfig()
+    checkpoint: CheckpointConfig = CheckpointConfig()
     resources: ResourceConfig = ResourceConfig()
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
@@ -175,6 +186,7 @@ SECTIONS: dict[str, type] = {
     "replay": ReplayConfig,
     "worker": WorkerConfig,
     "eval": EvalConfig,
+    "checkpoint": CheckpointConfig,
     "resources": ResourceConfig,
 }
 
@@ -344,6 +356,10 @@ def validate(cfg: Config) -> None:
     _check(w.max_pushes_in_flight >= 1, f"worker.max_pushes_in_flight must be >= 1, got {w.max_pushes_in_flight}")
     _check(e.episodes >= 1, f"eval.episodes must be >= 1, got {e.episodes}")
     _check(e.every_env_steps >= 1, f"eval.every_env_steps must be >= 1, got {e.every_env_steps}")
+    ck = cfg.checkpoint
+    _check(ck.every_seconds >= 0, f"checkpoint.every_seconds must be >= 0 (0 disables), got {ck.every_seconds}")
+    _check(ck.keep >= 1, f"checkpoint.keep must be >= 1, got {ck.keep}")
+    _check(ck.max_bytes >= 1024, f"checkpoint.max_bytes must be >= 1024, got {ck.max_bytes}")
     for name in ("learner_cpus", "replay_cpus", "worker_cpus"):
         _check(getattr(res, name) >= 0, f"resources.{name} must be >= 0, got {getattr(res, name)}")
 

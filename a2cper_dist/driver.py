@@ -15,7 +15,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from a2cper_dist.backends import BackendError, InProcessBackend, RayBackend, Snapshot
+from a2cper_dist.backends import BackendError, InProcessBackend, RayBackend, Resume, Snapshot
+from a2cper_dist.checkpoint import Checkpoint, write_checkpoint
 from a2cper_dist.config import Config
 from a2cper_dist.envs import EnvInfo
 from a2cper_dist.evaluation import Evaluator
@@ -47,7 +48,8 @@ class Driver:
                  node_ip: str = "127.0.0.2", launched_at: float | None = None,
                  metrics_host: str = "127.0.0.1", metrics_port: int = 0, metrics_spare_ports: int = 0,
                  echo: Callable[[str], None] = print,
-                 on_poll: Callable[[Any, Snapshot], None] | None = None) -> None:
+                 on_poll: Callable[[Any, Snapshot], None] | None = None,
+                 resume: Checkpoint | None = None) -> None:
         self.cfg, self.info = cfg, info
         self.run_dir = RunDir(run_dir)
         self.address, self.node_ip = address, node_ip
@@ -62,19 +64,34 @@ class Driver:
         self.metrics_host, self.metrics_port, self.metrics_spare_ports = metrics_host, metrics_port, metrics_spare_ports
         self._rate_window: deque[tuple[float, int, int]] = deque()
         self._health: tuple | None = None
+        # What a checkpoint needs of the driver, and what a resumed run starts from.
+        self.state: dict[str, Any] = {"env_steps": 0, "episodes": 0, "solved_at": None,
+                                      "wall_seconds": 0.0, "resumes": 0, "recent_returns": []}
+        self.resume = resume
+        if resume is not None:
+            self.state.update(resume.driver)
+            self.state["resumes"] += 1
+            self.t0 = time.time() - float(self.state["wall_seconds"])
+            self.recent_returns.extend(self.state["recent_returns"])
+            self.run_dir.load_progress()
+        self._base_steps, self._base_episodes = int(self.state["env_steps"]), int(self.state["episodes"])
+        self._last_checkpoint = time.monotonic()
 
     def elapsed(self) -> float:
         return time.time() - self.t0
 
     def run(self) -> dict[str, Any]:
         cfg = self.cfg
-        self.run_dir.write_config(cfg, {"reward_threshold": self.info.reward_threshold,
-                                        "address": self.address or "embedded"})
+        if self.resume is None:
+            self.run_dir.write_config(cfg, {"reward_threshold": self.info.reward_threshold,
+                                            "address": self.address or "embedded"})
+        resume = None if self.resume is None else Resume(self.resume.learner, self.resume.replay,
+                                                         self._base_steps, int(self.state["resumes"]))
         server = MetricsServer(self.metrics, self.metrics_host, self.metrics_port, self.metrics_spare_ports) \
             if self.metrics_port else None
         try:
-            backend = InProcessBackend(cfg, self.info) if cfg.run.in_process else \
-                RayBackend(cfg, self.info, self.address, self.node_ip)
+            backend = InProcessBackend(cfg, self.info, resume) if cfg.run.in_process else \
+                RayBackend(cfg, self.info, self.address, self.node_ip, resume)
         except BaseException:
             if server:
                 server.close()
@@ -85,8 +102,9 @@ class Driver:
         try:
             if server:
                 self.echo(f"metrics: http://{server.host}:{server.port}/metrics")
+            resumed = f", resumed from {self.resume.path.name}" if self.resume else ""
             self.echo(f"a2cper_dist: {cfg.run.env_id}, {backend.describe()}, budget {cfg.run.total_env_steps:,} "
-                      f"env steps, run dir {self.run_dir.path}")
+                      f"env steps, run dir {self.run_dir.path}{resumed}")
             summary = {"placement": backend.placement(), **self._train(backend)}
             status = "solved" if summary["solved"] else "budget spent"
         except (KeyboardInterrupt, SystemExit) as exc:
@@ -95,11 +113,13 @@ class Driver:
         finally:
             if previous_sigterm is not None:
                 signal.signal(signal.SIGTERM, previous_sigterm)
+            if cfg.checkpoint.every_seconds > 0:
+                self._checkpoint(backend, final=True)
             backend.stop()
             if server:
                 server.close()
             self.evaluator.close()
-            summary = {**self._summary_base(), **summary, "status": status}
+            summary = {**self._summary_base(), **summary, "status": status, "resumes": self.state["resumes"]}
             self.run_dir.write_summary(summary)
             self.run_dir.write_curve(cfg.run.env_id, self.info.reward_threshold)
         return summary
@@ -120,15 +140,19 @@ class Driver:
         cfg = self.cfg
         threshold = self.info.reward_threshold
         total = cfg.run.total_env_steps
-        next_eval = min(cfg.eval.every_env_steps, total)
+        st = self.state
+        last_eval = self.run_dir.rows[-1]["env_steps"] if self.run_dir.rows else 0  # > 0 in a resumed run
+        next_eval = min(last_eval + cfg.eval.every_env_steps, total)
         train_t0 = time.time()
-        last = (train_t0, 0, 0)  # time, env_steps, updates of the previous row
-        solved_at: tuple[int, float] | None = None
         snap = backend.poll()
+        self._start_updates = snap.learner["updates"]
+        last = (train_t0, self._base_steps, snap.learner["updates"])  # time, env_steps, updates of the previous row
+        solved_at = tuple(st["solved_at"]) if st["solved_at"] else None
         while True:
             backend.advance()
             snap = backend.poll()
-            env_steps = sum(s.env_steps for s in snap.workers)
+            env_steps = self._base_steps + sum(s.env_steps for s in snap.workers)
+            st.update(env_steps=env_steps, episodes=self._base_episodes + sum(s.episodes for s in snap.workers))
             self._collect(snap)
             self._update_metrics(snap, env_steps)
             if self.on_poll is not None:
@@ -141,6 +165,9 @@ class Driver:
                 raise BackendError(f"{snap.workers_alive} env worker(s) alive, fewer than worker.min_workers="
                                    f"{cfg.worker.min_workers}: " + "; ".join(snap.worker_errors or ["no error given"]))
             self._report_health(snap)
+            every = cfg.checkpoint.every_seconds
+            if every > 0 and time.monotonic() - self._last_checkpoint >= every:
+                self._checkpoint(backend)
             if env_steps < next_eval:
                 continue
             weights = backend.latest_weights()
@@ -161,15 +188,17 @@ class Driver:
             last = (now, env_steps, snap.learner["updates"])
             self.run_dir.append_progress(row)
             self.echo(self._progress_line(row, snap))
+            next_eval = min(env_steps + cfg.eval.every_env_steps, total)
             if threshold is not None and result.mean >= threshold and solved_at is None:
                 solved_at = (env_steps, self.elapsed())
-                if cfg.run.early_stop:
-                    break
+            st["solved_at"] = solved_at
+            if solved_at is not None and cfg.run.early_stop:
+                break
             if env_steps >= total:
                 break
-            next_eval = min(env_steps + cfg.eval.every_env_steps, total)
         train_seconds = max(time.time() - train_t0, 1e-9)
         final = self.run_dir.rows[-1]
+        last_updates_base = self._start_updates
         return {
             "solved": solved_at is not None,
             "solved_at_env_steps": solved_at[0] if solved_at else None,
@@ -177,10 +206,10 @@ class Driver:
             "env_steps": final["env_steps"], "updates": final["updates"],
             "wall_seconds": round(self.elapsed(), 2), "train_seconds": round(train_seconds, 2),
             "eval_return_mean": final["eval_return_mean"], "eval_return_std": final["eval_return_std"],
-            "env_steps_per_second": round(final["env_steps"] / train_seconds, 1),
-            "updates_per_second": round(final["updates"] / train_seconds, 1),
+            "env_steps_per_second": round((final["env_steps"] - self._base_steps) / train_seconds, 1),
+            "updates_per_second": round((final["updates"] - last_updates_base) / train_seconds, 1),
             "learner_busy_fraction": round(snap.learner["busy_seconds"] / max(snap.learner["wall_seconds"], 1e-9), 3),
-            "episodes": sum(s.episodes for s in snap.workers),
+            "episodes": st["episodes"],
             "rejected_transitions": sum(s.rejected for s in snap.workers),
             "skipped_updates": snap.learner.get("skipped_updates", 0),
             "worker_restarts": sum(snap.restarts),
@@ -188,6 +217,26 @@ class Driver:
             "learner_device": snap.learner.get("device"),
             "replay": snap.replay,
         }
+
+    def _checkpoint(self, backend: Any, final: bool = False) -> None:
+        """Learner, replay and driver state to RUN_DIR/checkpoints; a failure is reported, never fatal."""
+        t = time.perf_counter()
+        try:
+            learner, replay = backend.checkpoint()
+            state = {**self.state, "wall_seconds": self.elapsed(), "recent_returns": list(self.recent_returns),
+                     "resumes": self.state["resumes"]}
+            path = write_checkpoint(self.run_dir.path / "checkpoints", int(state["env_steps"]), learner, replay, state,
+                                    self.cfg.checkpoint.keep)
+        except Exception as exc:  # a full disk, a dead actor: the previous checkpoint stays the latest
+            self.echo(f"[{self.elapsed():7.1f}s] checkpoint FAILED ({type(exc).__name__}: {exc}); "
+                      "the previous checkpoint is kept")
+            return
+        finally:
+            self._last_checkpoint = time.monotonic()
+        size = (len(learner) + len(replay)) / 1e6
+        if final:
+            self.echo(f"[{self.elapsed():7.1f}s] checkpoint {path} ({size:.1f} MB, {time.perf_counter() - t:.2f} s); "
+                      f"continue with: python -m a2cper_dist.launch --resume {self.run_dir.path}")
 
     def _report_health(self, snap: Snapshot) -> None:
         """One line whenever a worker restarts, is retired, or stops or resumes answering."""

@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
                         f"or the next free one of the {METRICS_SPARE_PORTS} after it when taken)")
     p.add_argument("--metrics-host", default="127.0.0.1",
                    help="address the metrics endpoint binds to (default: 127.0.0.1, this machine only)")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR",
+                   help="continue the run in RUN_DIR from its latest complete checkpoint, with its saved config "
+                        "(--set still applies, e.g. to raise run.total_env_steps)")
     p.add_argument("--no-early-stop", action="store_true", help="run the whole budget even once solved")
     p.add_argument("--in-process", action="store_true", help="run the same wiring without Ray, in this process")
     return p
@@ -73,6 +76,25 @@ def default_config_file(env_id: str) -> Path | None:
         if path.is_file():
             return path
     return None
+
+
+def resume_config(args: argparse.Namespace) -> tuple[Config, Path]:
+    """The config a run saved in RUN_DIR/config.yaml, with ``--set`` on top; other flags are refused."""
+    run_dir = Path(args.resume)
+    path = run_dir / "config.yaml"
+    if not path.is_file():
+        raise ConfigError(f"--resume {run_dir}: no config.yaml there; is it a run directory?")
+    given = [f"--{name.replace('_', '-')}" for name in ("env", "workers", "envs_per_worker", "config", "seed",
+                                                       "total_env_steps", "run_dir") if getattr(args, name) is not None]
+    if given:
+        raise ConfigError(f"--resume uses the run's saved config; instead of {', '.join(given)} use --set")
+    saved = config_mod.load_yaml(path)
+    sections = {k: v for k, v in saved.items() if k in config_mod.SECTIONS}
+    cfg = config_mod.merge(Config(), sections, str(path))
+    for text in args.overrides:
+        cfg = config_mod.merge(cfg, config_mod.parse_override(text), "--set")
+    config_mod.validate(cfg)
+    return cfg, path
 
 
 def resolve_config(args: argparse.Namespace) -> tuple[Config, Path | None]:
@@ -117,8 +139,13 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from a2cper_dist.envs import EnvError, check_env
 
+    from a2cper_dist.checkpoint import CheckpointError, latest_checkpoint
+
+    checkpoint = None
     try:
-        cfg, path = resolve_config(args)
+        cfg, path = resume_config(args) if args.resume else resolve_config(args)
+        if args.resume:
+            checkpoint = latest_checkpoint(Path(args.resume) / "checkpoints", cfg.checkpoint.max_bytes)
         info = check_env(cfg.run.env_id)
         if args.metrics_port is not None and not 0 <= args.metrics_port <= 65535:
             raise ConfigError(f"--metrics-port must be in [0, 65535], got {args.metrics_port}")
@@ -127,13 +154,13 @@ def main(argv: list[str] | None = None) -> int:
                               "tokens: use --set network.encoder=mlp")
         if args.address:
             check_address(args.address)
-    except (ConfigError, EnvError) as exc:
+    except (ConfigError, EnvError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except ConnectionError as exc:
         print(f"error: cannot reach the Ray cluster: {exc}", file=sys.stderr)
         return 1
-    run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(cfg.run.env_id)
+    run_dir = Path(args.resume or args.run_dir or default_run_dir(cfg.run.env_id))
     from a2cper_dist.backends import BackendError
     from a2cper_dist.driver import Driver
 
@@ -143,12 +170,15 @@ def main(argv: list[str] | None = None) -> int:
         summary = Driver(cfg, info, run_dir, address=args.address, node_ip=args.node_ip, launched_at=LAUNCHED_AT,
                          metrics_host=args.metrics_host,
                          metrics_port=DEFAULT_METRICS_PORT if args.metrics_port is None else args.metrics_port,
-                         metrics_spare_ports=METRICS_SPARE_PORTS if args.metrics_port is None else 0).run()
+                         metrics_spare_ports=METRICS_SPARE_PORTS if args.metrics_port is None else 0,
+                         resume=checkpoint).run()
     except KeyboardInterrupt:
-        print(f"interrupted; run dir: {run_dir}", file=sys.stderr)
+        print(f"interrupted; continue with: python -m a2cper_dist.launch --resume {run_dir}", file=sys.stderr)
         return 130
     except BackendError as exc:
-        print(f"error: {exc}; run dir: {run_dir}", file=sys.stderr)
+        hint = (f"; continue from its last checkpoint with: python -m a2cper_dist.launch --resume {run_dir}"
+                if any((run_dir / "checkpoints").glob("ckpt-*/manifest.json")) else f"; run dir: {run_dir}")
+        print(f"error: {exc}{hint}", file=sys.stderr)
         return 1
     except ConnectionError as exc:
         print(f"error: cannot reach the Ray cluster at {args.address}: {exc}", file=sys.stderr)

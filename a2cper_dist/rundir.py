@@ -56,6 +56,14 @@ class RunDir:
             writer.writerow({k: row[k] for k in PROGRESS_FIELDS})
         self.rows.append(row)
 
+    def load_progress(self) -> None:
+        """Reads an existing progress.csv back (a resumed run continues its curve)."""
+        path = self.path / "progress.csv"
+        if path.exists():
+            with open(path, newline="") as f:
+                self.rows = [{k: float(v) if k != "env_steps" and k != "updates" else int(float(v))
+                              for k, v in row.items()} for row in csv.DictReader(f)]
+
     def write_summary(self, summary: dict[str, Any]) -> None:
         atomic_write(self.path / "summary.json", json.dumps(summary, indent=2) + "\n")
 

@@ -19,7 +19,8 @@ class EnvWorker:
     finished transitions in chunks of exactly ``chunk_size``.
     """
 
-    def __init__(self, cfg: Config, worker_index: int) -> None:
+    def __init__(self, cfg: Config, worker_index: int, env_seed_offset: int = 0) -> None:
+        """``env_seed_offset`` moves the env seeds (a resumed run must not replay the same episodes)."""
         torch.set_num_threads(1)
         self.cfg = cfg
         self.index = worker_index
@@ -27,12 +28,12 @@ class EnvWorker:
         self.encode = info.encoder
         self.action_start = info.action_start
         e = cfg.worker.envs_per_worker
-        self.seed = cfg.run.seed + worker_index
+        self.seed = cfg.run.seed + worker_index + env_seed_offset
         self.envs = make_vector_env(cfg.run.env_id, e)
         torch.manual_seed(self.seed)
         self.policy = ActingPolicy(build_actor(cfg.network, info.encoder.dim, info.num_actions), self.seed)
         self.builder = NStepBuilder(e, info.encoder.dim, cfg.worker.n_step, cfg.learner.gamma)
-        first_seed = cfg.run.seed * 1_000 + worker_index * e
+        first_seed = cfg.run.seed * 1_000 + worker_index * e + env_seed_offset
         raw, _ = self.envs.reset(seed=[first_seed + j for j in range(e)])
         self.obs = self.encode(raw)
         self.just_ended = np.zeros(e, bool)

@@ -59,6 +59,11 @@ eval:
   every_env_steps: 2500  # Env steps between evaluations.
   seed_offset: 10000  # Eval episode i uses seed seed_offset + 100 * seed + i; far from the workers' seeds.
 
+checkpoint:
+  every_seconds: 300.0  # Seconds between checkpoints (one is also written at the end and on Ctrl-C / SIGTERM); 0 disables them.
+  keep: 3  # Complete checkpoints kept in RUN_DIR/checkpoints; older ones are deleted.
+  max_bytes: 4294967296  # Largest checkpoint part read back (a file claiming more is refused before it is parsed).
+
 resources:
   learner_cpus: 1.0  # Logical CPUs requested by the learner actor.
   replay_cpus: 0.5  # Logical CPUs requested by the replay actor.

@@ -18,7 +18,7 @@ import numpy as np
 
 from a2cper_dist.config import ReplayConfig
 from a2cper_dist.replay.prioritized import PrioritizedReplay
-from a2cper_dist.serialization import SerializationError, pack, read_file, write_atomic
+from a2cper_dist.serialization import SerializationError, pack, read_file, unpack, write_atomic
 from a2cper_dist.types import TransitionBatch
 
 KIND = "replay"
@@ -157,6 +157,15 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None,
     except (TypeError, ValueError, KeyError, OverflowError) as e:
         raise SerializationError(f"{source}: replay snapshot rng state is invalid ({type(e).__name__}: {e})") from None
     return replay
+
+
+def to_bytes(replay: PrioritizedReplay) -> bytes:
+    return pack(KIND, snapshot(replay))
+
+
+def from_bytes(data: bytes, cfg: ReplayConfig, max_bytes: int, *, obs_dim: int | None = None,
+               source: str = "<bytes>") -> PrioritizedReplay:
+    return restore(unpack(data, KIND, max_bytes=max_bytes, source=source), cfg, obs_dim=obs_dim, source=source)
 
 
 def save(replay: PrioritizedReplay, path: str | os.PathLike, max_bytes: int) -> int:

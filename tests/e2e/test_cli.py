@@ -46,6 +46,7 @@ def test_short_run_writes_the_run_directory(tmp_path):
 
 
 @pytest.mark.parametrize("args, message", [
+    (["--resume", "/nonexistent/run"], "no config.yaml there"),
     (["--env", "NoSuchEnv-v9"], "unknown env id"),
     (["--env", "Pendulum-v1"], "needs a Discrete"),
     (["--env", "nosuchmodule:Foo-v0"], "cannot import module"),
@@ -130,3 +131,15 @@ def test_sigterm_stops_cleanly_with_a_summary(tmp_path):
             break
         time.sleep(0.5)
     assert not leftover, f"Ray processes left behind: {leftover}"
+    # The final checkpoint lets the run go on where it stopped.
+    assert f"--resume {run_dir}" in log.read_text()
+    stopped_at = summary["env_steps"]
+    proc = launch("--resume", str(run_dir), "--metrics-port", "0", "--set", f"run.total_env_steps={stopped_at + 1500}",
+                  "--set", "run.early_stop=false")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    resumed = json.loads((run_dir / "summary.json").read_text())
+    assert resumed["resumes"] == 1 and resumed["env_steps"] >= stopped_at + 1500
+    assert resumed["updates"] > summary["updates"]
+    rows = (run_dir / "progress.csv").read_text().splitlines()[1:]
+    steps = [int(r.split(",")[0]) for r in rows]
+    assert steps == sorted(steps) and steps[-1] >= stopped_at + 1500  # one curve, continued
