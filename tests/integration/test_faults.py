@@ -65,3 +65,38 @@ def test_worker_that_keeps_dying_is_retired_and_the_run_stops_below_min_workers(
 
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["status"] == "failed"
+
+
+def test_hung_worker_is_reported_and_not_waited_for(ray_cluster, tmp_path):
+    ray = ray_cluster
+    cfg = config.load(None, ["run.total_env_steps=6000", "run.early_stop=false", "eval.every_env_steps=100000",
+                             "replay.min_size=500", "worker.num_workers=2", "worker.unhealthy_after_s=2"])
+    seen: dict = {}
+
+    def stop_worker_zero(backend, snap):
+        env_steps = sum(s.env_steps for s in snap.workers)
+        if "pid" not in seen and env_steps > 1000:
+            seen["pid"] = ray.get(backend.workers[0].pid.remote(), timeout=30)
+            os.kill(seen["pid"], signal.SIGSTOP)
+            seen["steps_at_stop"], seen["updates_at_stop"] = env_steps, snap.learner["updates"]
+        if snap.unhealthy and "unhealthy" not in seen:
+            seen["unhealthy"] = list(snap.unhealthy)
+            seen["worker0_steps"] = snap.workers[0].env_steps
+        if "unhealthy" in seen and "resumed" not in seen and snap.workers[1].env_steps > 2600:
+            seen["worker0_steps_later"] = snap.workers[0].env_steps
+            os.kill(seen["pid"], signal.SIGCONT)  # let it go again, so the run can end and stop it
+            seen["resumed"] = True
+
+    try:
+        summary = Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lambda line: None,
+                         on_poll=stop_worker_zero).run()
+    finally:
+        if "pid" in seen:
+            try:
+                os.kill(seen["pid"], signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+    assert seen.get("unhealthy") == [0], seen
+    assert seen["worker0_steps_later"] == seen["worker0_steps"], "a stopped worker takes no steps"
+    # The other worker and the learner went on while worker 0 was stopped.
+    assert summary["env_steps"] >= 6000 and summary["updates"] > seen["updates_at_stop"]
