@@ -97,11 +97,16 @@ def write_checkpoint(root: Path, tag: int, learner: bytes, replay: bytes, driver
     path = root / f"ckpt-{tag:012d}"
     path.mkdir(parents=True, exist_ok=True)
     blobs = {"learner.pt": learner, "replay.msgpack": replay, "driver.json": json.dumps(driver).encode()}
-    for name, data in blobs.items():
-        write_atomic(path / name, data)
     manifest = {"schema": SCHEMA_VERSION, "parts": {n: {"sha256": hashlib.sha256(d).hexdigest(), "bytes": len(d)}
                                                     for n, d in blobs.items()}}
-    write_atomic(path / MANIFEST, json.dumps(manifest, indent=2).encode())
+    try:
+        for name, data in blobs.items():
+            write_atomic(path / name, data)
+        write_atomic(path / MANIFEST, json.dumps(manifest, indent=2).encode())
+    except BaseException:
+        if not (path / MANIFEST).exists():  # an incomplete checkpoint leaves nothing behind (a full disk gets space back)
+            shutil.rmtree(path, ignore_errors=True)
+        raise
     complete = [p for p in sorted(root.glob("ckpt-*")) if (p / MANIFEST).exists()]
     for old in complete[:-keep]:
         shutil.rmtree(old, ignore_errors=True)

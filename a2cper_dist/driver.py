@@ -120,8 +120,12 @@ class Driver:
                 server.close()
             self.evaluator.close()
             summary = {**self._summary_base(), **summary, "status": status, "resumes": self.state["resumes"]}
-            self.run_dir.write_summary(summary)
-            self.run_dir.write_curve(cfg.run.env_id, self.info.reward_threshold)
+            for what, write in (("summary.json", lambda: self.run_dir.write_summary(summary)),
+                                ("curve.png", lambda: self.run_dir.write_curve(cfg.run.env_id, self.info.reward_threshold))):
+                try:
+                    write()
+                except OSError as exc:  # a full disk must not turn a finished run into a traceback
+                    self.echo(f"could not write {self.run_dir.path / what}: {exc.strerror or exc}")
         return summary
 
     def _summary_base(self) -> dict[str, Any]:
@@ -186,7 +190,10 @@ class Driver:
                 "policy_lag": round(lag, 1),
             }
             last = (now, env_steps, snap.learner["updates"])
-            self.run_dir.append_progress(row)
+            try:
+                self.run_dir.append_progress(row)
+            except OSError as exc:
+                self.echo(f"could not append to {self.run_dir.path / 'progress.csv'}: {exc.strerror or exc}")
             self.echo(self._progress_line(row, snap))
             next_eval = min(env_steps + cfg.eval.every_env_steps, total)
             if threshold is not None and result.mean >= threshold and solved_at is None:

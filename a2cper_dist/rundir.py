@@ -47,6 +47,7 @@ class RunDir:
         atomic_write(self.path / "config.yaml", yaml.safe_dump(doc, sort_keys=False))
 
     def append_progress(self, row: dict[str, Any]) -> None:
+        self.rows.append(row)  # kept in memory even when the disk refuses the line
         path = self.path / "progress.csv"
         new = not path.exists()
         with open(path, "a", newline="") as f:
@@ -54,7 +55,6 @@ class RunDir:
             if new:
                 writer.writeheader()
             writer.writerow({k: row[k] for k in PROGRESS_FIELDS})
-        self.rows.append(row)
 
     def load_progress(self) -> None:
         """Reads an existing progress.csv back (a resumed run continues its curve)."""
