@@ -216,8 +216,6 @@ def describe() -> str:
 def _coerce(section: str, name: str, annotation: Any, value: Any) -> Any:
     where = f"{section}.{name}"
     kind = typing.get_origin(annotation) or annotation
-    if isinstance(kind, str):
-        kind = {"int": int, "float": float, "bool": bool, "str": str}.get(kind.split("[")[0], kind)
     if kind is bool:
         if isinstance(value, bool):
             return value

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import gymnasium as gym
 import numpy as np
 
-from a2cper_dist.envs import EnvInfo, resolve_env_id
+from a2cper_dist.envs import EnvInfo, make_env_fn
 from a2cper_dist.policy import ActingPolicy
 
 
@@ -23,7 +22,8 @@ class Evaluator:
 
     def __init__(self, info: EnvInfo, episodes: int, first_seed: int) -> None:
         self.info = info
-        self.envs = [gym.make(resolve_env_id(info.env_id)) for _ in range(episodes)]
+        make = make_env_fn(info.env_id)
+        self.envs = [make() for _ in range(episodes)]
         self.seeds = [first_seed + i for i in range(episodes)]
 
     def run(self, policy: ActingPolicy) -> EvalResult:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from a2cper_dist.losses import n_step_discounts
 from a2cper_dist.types import TransitionBatch
 
 
@@ -25,7 +26,7 @@ class NStepBuilder:
         self.mu = np.zeros((n, num_envs), np.float32)
         self.count = np.zeros(num_envs, np.int64)
         self.t = 0
-        self.powers = gamma ** np.arange(n + 1, dtype=np.float64)
+        self.powers = n_step_discounts(gamma, n)
 
     def add(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray, next_obs: np.ndarray,
             terminated: np.ndarray, truncated: np.ndarray, mu: np.ndarray, valid: np.ndarray) -> TransitionBatch | None:
