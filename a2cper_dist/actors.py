@@ -20,9 +20,9 @@ import ray
 
 from a2cper_dist.checkpoint import load_learner, save_learner
 from a2cper_dist.config import Config
-from a2cper_dist.replay import snapshot as replay_snapshot
 from a2cper_dist.learner import Learner
-from a2cper_dist.replay import PrioritizedReplay
+from a2cper_dist.replay import store
+from a2cper_dist.replay.store import make_store
 from a2cper_dist.types import EpisodeStats, SampledBatch, TransitionBatch, Weights
 from a2cper_dist.worker import EnvWorker
 
@@ -45,13 +45,9 @@ class _Placement:
 class ReplayShell:
     """Async actor: waiting inserts and samples park on a condition, not in a poll loop."""
 
-    def __init__(self, cfg: Config, obs_dim: int, state: bytes | None = None) -> None:
-        if state is None:
-            self.replay = PrioritizedReplay(cfg.replay, obs_dim, cfg.learner.batch_size, cfg.learner.replay_ratio,
-                                            cfg.run.total_env_steps, seed=cfg.run.seed)
-        else:
-            self.replay = replay_snapshot.from_bytes(state, cfg.replay, cfg.checkpoint.max_bytes, obs_dim=obs_dim,
-                                                     source="checkpoint replay.msgpack")
+    def __init__(self, cfg: Config, obs_dim: int, num_actions: int, state: bytes | None = None) -> None:
+        self.replay = make_store(cfg, obs_dim, num_actions) if state is None else \
+            store.from_bytes(state, cfg, obs_dim, num_actions, source="checkpoint replay.msgpack")
         self._cond: asyncio.Condition | None = None
 
     def _condition(self) -> asyncio.Condition:
@@ -87,7 +83,7 @@ class ReplayShell:
 
     async def snapshot(self) -> bytes:
         """The whole replay, exactly; no insert or sample interleaves (this coroutine never awaits)."""
-        return replay_snapshot.to_bytes(self.replay)
+        return store.to_bytes(self.replay)
 
     async def node_id(self) -> str:
         return ray.get_runtime_context().get_node_id()
@@ -145,7 +141,9 @@ class LearnerShell(_Placement):
                 with self._lock:
                     before = self.learner.updates
                     prios = self.learner.update(sampled)
-                priority_pushes.append(self.replay.update_priorities.remote(sampled.indices, sampled.generations, prios))
+                if prios is not None:
+                    priority_pushes.append(self.replay.update_priorities.remote(sampled.indices, sampled.generations,
+                                                                                prios))
                 if not prefetch:  # submitted after the priorities, so it samples with them
                     next_sample = self.replay.sample.remote(k)
                 if len(priority_pushes) > 2:
@@ -186,9 +184,9 @@ class EnvWorkerShell(_Placement):
     """Steps its envs in a thread until its share of the env-step budget is spent."""
 
     def __init__(self, cfg: Config, index: int, replay_name: str, learner_name: str, max_env_steps: int,
-                 env_seed_offset: int = 0) -> None:
+                 env_seed_offset: int = 0, start_env_steps: int = 0) -> None:
         self.cfg = cfg
-        self.worker = EnvWorker(cfg, index, env_seed_offset)
+        self.worker = EnvWorker(cfg, index, env_seed_offset, start_env_steps)
         # Looked up by name rather than passed in: Ray keeps handle arguments in the object store,
         # which a restarted actor could lose.
         self.replay, self.learner = ray.get_actor(replay_name), ray.get_actor(learner_name)

@@ -14,10 +14,10 @@ from typing import Any, NamedTuple
 
 from a2cper_dist.checkpoint import load_learner, save_learner
 from a2cper_dist.config import Config
-from a2cper_dist.replay import snapshot as replay_snapshot
 from a2cper_dist.envs import EnvInfo
 from a2cper_dist.learner import Learner
-from a2cper_dist.replay import PrioritizedReplay
+from a2cper_dist.replay import store
+from a2cper_dist.replay.store import make_store
 from a2cper_dist.types import EpisodeStats, Weights
 from a2cper_dist.worker import EnvWorker
 
@@ -66,14 +66,13 @@ class InProcessBackend:
     def __init__(self, cfg: Config, info: EnvInfo, resume: Resume | None = None) -> None:
         self.cfg = cfg
         dim = info.encoder.dim
-        self.workers = [EnvWorker(cfg, i, env_seed_offset(resume)) for i in range(cfg.worker.num_workers)]
+        start = resume.env_steps if resume else 0
+        self.workers = [EnvWorker(cfg, i, env_seed_offset(resume), start) for i in range(cfg.worker.num_workers)]
         self.learner = Learner(cfg, dim, info.num_actions)
         if resume is None:
-            self.replay = PrioritizedReplay(cfg.replay, dim, cfg.learner.batch_size, cfg.learner.replay_ratio,
-                                            cfg.run.total_env_steps, seed=cfg.run.seed)
+            self.replay = make_store(cfg, dim, info.num_actions)
         else:
-            self.replay = replay_snapshot.from_bytes(resume.replay, cfg.replay, cfg.checkpoint.max_bytes, obs_dim=dim,
-                                                     source="checkpoint replay.msgpack")
+            self.replay = store.from_bytes(resume.replay, cfg, dim, info.num_actions, source="checkpoint replay.msgpack")
             load_learner(self.learner, resume.learner, source="checkpoint learner.pt")
         self.budget = worker_budget(cfg, resume.env_steps if resume else 0)
         self.started = time.perf_counter()
@@ -95,7 +94,9 @@ class InProcessBackend:
             while self.replay.limiter.can_sample(k):
                 before = self.learner.updates
                 sampled = self.replay.sample(k)
-                self.replay.update_priorities(sampled.indices, sampled.generations, self.learner.update(sampled))
+                prios = self.learner.update(sampled)
+                if prios is not None:
+                    self.replay.update_priorities(sampled.indices, sampled.generations, prios)
                 if self.learner.should_publish(before):
                     self._weights = self.learner.publish()
                     for w in self.workers:
@@ -114,7 +115,7 @@ class InProcessBackend:
 
     def checkpoint(self) -> tuple[bytes, bytes]:
         """(learner bytes, replay bytes), taken between two updates."""
-        return save_learner(self.learner), replay_snapshot.to_bytes(self.replay)
+        return save_learner(self.learner), store.to_bytes(self.replay)
 
     def describe(self) -> str:
         return "in-process (no Ray)"
@@ -152,12 +153,14 @@ class RayBackend:
         dim = info.encoder.dim
         run_id = uuid.uuid4().hex[:12]
         replay_name, learner_name = f"a2cper-replay-{run_id}", f"a2cper-learner-{run_id}"
-        self.replay = Replay.options(name=replay_name).remote(cfg, dim, resume.replay if resume else None)
+        self.replay = Replay.options(name=replay_name).remote(cfg, dim, info.num_actions,
+                                                              resume.replay if resume else None)
         self.learner = Learner_.options(name=learner_name).remote(cfg, dim, info.num_actions, self.replay,
                                                                   resume.learner if resume else None)
-        budget, offset = worker_budget(cfg, resume.env_steps if resume else 0), env_seed_offset(resume)
+        start = resume.env_steps if resume else 0
+        budget, offset = worker_budget(cfg, start), env_seed_offset(resume)
         self.workers = [Worker.options(scheduling_strategy="SPREAD").remote(cfg, i, replay_name, learner_name, budget,
-                                                                            offset)
+                                                                            offset, start)
                         for i in range(cfg.worker.num_workers)]
         self._wait_ready([self.replay, self.learner, *self.workers])
         self._weights: Weights | None = None

@@ -21,7 +21,7 @@ from a2cper_dist.histogram import Histogram
 from a2cper_dist.learner import Learner
 from a2cper_dist.serialization import write_atomic
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 KIND = "a2cper-learner"
 
 
@@ -31,10 +31,9 @@ class CheckpointError(ValueError):
 
 def learner_state(learner: Learner) -> dict[str, Any]:
     return {
-        "kind": KIND, "schema": SCHEMA_VERSION,
-        "actor": learner.actor.state_dict(), "critic": learner.critic.state_dict(),
-        "target_actor": learner.target_actor.state_dict(), "target_critic": learner.target_critic.state_dict(),
-        "optimizer": learner.optimizer.state_dict(),
+        "kind": KIND, "schema": SCHEMA_VERSION, "algo": learner.algo.name,
+        "networks": {name: m.state_dict() for name, m in learner.algo.networks.items()},
+        "optimizer": learner.algo.optimizer.state_dict(),
         "updates": learner.updates, "weights_version": learner.weights_version,
         "busy_seconds": learner.busy_seconds, "skipped_updates": learner.skipped_updates,
         "update_seconds": learner.update_seconds.to_dict(), "torch_rng": torch.get_rng_state(),
@@ -58,13 +57,16 @@ def load_learner(learner: Learner, data: bytes, source: str = "<bytes>") -> None
         raise CheckpointError(f"{source}: not a learner checkpoint")
     if state.get("schema") != SCHEMA_VERSION:
         raise CheckpointError(f"{source}: schema version {state.get('schema')!r}, this code reads {SCHEMA_VERSION}")
+    if state.get("algo") != learner.algo.name:
+        raise CheckpointError(f"{source}: holds a {state.get('algo')!r} learner, this run is {learner.algo.name!r}")
     try:
-        learner.actor.load_state_dict(state["actor"])
-        learner.critic.load_state_dict(state["critic"])
-        learner.target_actor.load_state_dict(state["target_actor"])
-        learner.target_critic.load_state_dict(state["target_critic"])
-        learner.optimizer.load_state_dict(state["optimizer"])
-        learner.updates, learner.weights_version = int(state["updates"]), int(state["weights_version"])
+        networks = state["networks"]
+        if set(networks) != set(learner.algo.networks):
+            raise KeyError(f"networks {sorted(networks)}, expected {sorted(learner.algo.networks)}")
+        for name, module in learner.algo.networks.items():
+            module.load_state_dict(networks[name])
+        learner.algo.optimizer.load_state_dict(state["optimizer"])
+        learner.algo.updates, learner.weights_version = int(state["updates"]), int(state["weights_version"])
         learner.busy_seconds, learner.skipped_updates = float(state["busy_seconds"]), int(state["skipped_updates"])
         learner.update_seconds = Histogram.from_dict(state["update_seconds"])
         torch.set_rng_state(state["torch_rng"])

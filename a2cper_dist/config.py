@@ -29,7 +29,7 @@ class RunConfig:
     env_id: str = "CartPole-v1"
     """Gymnasium id, or ``module:EnvId`` to import ``module`` first (it registers the env)."""
     algo: str = "a2cper"
-    """Algorithm; only ``a2cper`` so far."""
+    """``a2cper``, or a baseline: ``dqn`` (double DQN, PER), ``reinforce``, ``ac`` (n-step A2C), ``acer``; each starts from its own defaults."""
     seed: int = 0
     """Base seed: networks, env workers (``seed + worker index``), evaluation."""
     total_env_steps: int = 100_000
@@ -129,6 +129,18 @@ class WorkerConfig:
 
 
 @dataclass(frozen=True)
+class BaselinesConfig:
+    epsilon_start: float = 1.0
+    """dqn: exploration rate at the first env step, in [0, 1]."""
+    epsilon_end: float = 0.04
+    """dqn: exploration rate after ``epsilon_decay_steps``, in [0, 1]."""
+    epsilon_decay_steps: int = 8_000
+    """dqn: env steps (over all workers) of the linear decay from ``epsilon_start`` to ``epsilon_end``."""
+    value_coef: float = 0.5
+    """reinforce, ac: weight of the value (baseline) loss (> 0)."""
+
+
+@dataclass(frozen=True)
 class EvalConfig:
     episodes: int = 20
     """Greedy episodes per evaluation."""
@@ -167,6 +179,7 @@ class Config:
     learner: LearnerConfig = LearnerConfig()
     replay: ReplayConfig = ReplayConfig()
     worker: WorkerConfig = WorkerConfig()
+    baselines: BaselinesConfig = BaselinesConfig()
     eval: EvalConfig = EvalConfig()
     checkpoint: CheckpointConfig = CheckpointConfig()
     resources: ResourceConfig = ResourceConfig()
@@ -185,6 +198,7 @@ SECTIONS: dict[str, type] = {
     "learner": LearnerConfig,
     "replay": ReplayConfig,
     "worker": WorkerConfig,
+    "baselines": BaselinesConfig,
     "eval": EvalConfig,
     "checkpoint": CheckpointConfig,
     "resources": ResourceConfig,
@@ -293,13 +307,31 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     return data or {}
 
 
+ALGOS = ("a2cper", "dqn", "reinforce", "ac", "acer")
+"""The names ``a2cper_dist.algos`` registers (a test keeps the two equal)."""
+
+
+def algo_defaults(algo: str) -> dict[str, dict[str, Any]]:
+    """The config an algorithm starts from (its plug-in's ``defaults``); {} for an unknown name."""
+    if algo not in ALGOS:
+        return {}
+    from a2cper_dist import algos  # imports torch: only when needed
+
+    return algos.get(algo).defaults
+
+
 def load(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
-    """Defaults, then the YAML file (if any), then ``--set`` overrides; validated."""
+    """Defaults, the algorithm's defaults, the YAML file (if any), then ``--set`` overrides; validated."""
+    layers = [(load_yaml(path), str(path))] if path is not None else []
+    layers += [(parse_override(text), "--set") for text in overrides]
     cfg = Config()
-    if path is not None:
-        cfg = merge(cfg, load_yaml(path), str(path))
-    for text in overrides:
-        cfg = merge(cfg, parse_override(text), "--set")
+    for data, origin in layers:  # first pass: which algorithm?
+        cfg = merge(cfg, data, origin)
+    base = algo_defaults(cfg.run.algo)
+    if base:
+        cfg = merge(Config(), base, f"defaults of {cfg.run.algo}")
+        for data, origin in layers:
+            cfg = merge(cfg, data, origin)
     validate(cfg)
     return cfg
 
@@ -312,7 +344,7 @@ def _check(ok: bool, message: str) -> None:
 def validate(cfg: Config) -> None:
     """Range checks; each message names the field and the allowed range."""
     r, n, lr, rp, w, e, res = cfg.run, cfg.network, cfg.learner, cfg.replay, cfg.worker, cfg.eval, cfg.resources
-    _check(r.algo == "a2cper", f"run.algo must be 'a2cper', got {r.algo!r}")
+    _check(r.algo in ALGOS, f"run.algo (--algo) must be one of {', '.join(ALGOS)}; got {r.algo!r}")
     _check(r.total_env_steps >= 1, f"run.total_env_steps must be >= 1, got {r.total_env_steps}")
     _check(n.encoder in ("attention", "mlp"), f"network.encoder must be 'attention' or 'mlp', got {n.encoder!r}")
     for name in ("d_model", "num_heads", "hidden"):
@@ -352,6 +384,11 @@ def validate(cfg: Config) -> None:
     _check(w.unhealthy_after_s > 0, f"worker.unhealthy_after_s must be > 0, got {w.unhealthy_after_s}")
     _check(w.chunk_size >= 1, f"worker.chunk_size must be >= 1, got {w.chunk_size}")
     _check(w.max_pushes_in_flight >= 1, f"worker.max_pushes_in_flight must be >= 1, got {w.max_pushes_in_flight}")
+    b = cfg.baselines
+    for name in ("epsilon_start", "epsilon_end"):
+        _check(0.0 <= getattr(b, name) <= 1.0, f"baselines.{name} must be in [0, 1], got {getattr(b, name)}")
+    _check(b.epsilon_decay_steps >= 0, f"baselines.epsilon_decay_steps must be >= 0, got {b.epsilon_decay_steps}")
+    _check(b.value_coef > 0, f"baselines.value_coef must be > 0, got {b.value_coef}")
     _check(e.episodes >= 1, f"eval.episodes must be >= 1, got {e.episodes}")
     _check(e.every_env_steps >= 1, f"eval.every_env_steps must be >= 1, got {e.every_env_steps}")
     ck = cfg.checkpoint
@@ -380,4 +417,9 @@ def default_yaml() -> str:
 
 
 if __name__ == "__main__":
-    print(default_yaml(), end="")
+    import sys
+
+    if len(sys.argv) == 3 and sys.argv[1] == "--algo":
+        print(yaml.safe_dump(load(None, [f"run.algo={sys.argv[2]}"]).to_dict(), sort_keys=False), end="")
+    else:
+        print(default_yaml(), end="")

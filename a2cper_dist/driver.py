@@ -15,6 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from a2cper_dist import algos
 from a2cper_dist.backends import BackendError, InProcessBackend, RayBackend, Resume, Snapshot
 from a2cper_dist.checkpoint import Checkpoint, write_checkpoint
 from a2cper_dist.config import Config
@@ -22,7 +23,7 @@ from a2cper_dist.envs import EnvInfo
 from a2cper_dist.evaluation import Evaluator
 from a2cper_dist.histogram import Histogram
 from a2cper_dist.metrics import MetricsServer, RunMetrics
-from a2cper_dist.policy import ActingPolicy, build_actor, load_numpy_state
+from a2cper_dist.policy import ActingPolicy, load_numpy_state
 from a2cper_dist.rundir import RunDir
 
 RECENT_EPISODES = 100
@@ -57,8 +58,8 @@ class Driver:
         self.echo = echo
         self.on_poll = on_poll  # a hook for tests and fault benchmarks: called with (backend, snapshot)
         self.recent_returns: deque[float] = deque(maxlen=RECENT_EPISODES)
-        actor = build_actor(cfg.network, info.encoder.dim, info.num_actions)
-        self.eval_policy = ActingPolicy(actor, cfg.run.seed)
+        actor = algos.get(cfg.run.algo).build_acting(cfg.network, info.encoder.dim, info.num_actions)
+        self.eval_policy = ActingPolicy(actor, cfg.run.seed)  # evaluation acts greedily: only the argmax matters
         self.evaluator = Evaluator(info, cfg.eval.episodes, cfg.eval.seed_offset + 100 * cfg.run.seed)
         self.metrics = RunMetrics()
         self.metrics_host, self.metrics_port, self.metrics_spare_ports = metrics_host, metrics_port, metrics_spare_ports

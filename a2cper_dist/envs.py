@@ -72,6 +72,8 @@ class EnvInfo(NamedTuple):
     num_actions: int
     action_start: int
     reward_threshold: float | None
+    max_episode_steps: int | None = None
+    """The env's time limit (None: no TimeLimit wrapper)."""
 
 
 def check_env(env_id: str) -> EnvInfo:
@@ -86,7 +88,8 @@ def check_env(env_id: str) -> EnvInfo:
             raise EnvError(f"env {spec.id!r} has action space {env.action_space}; A2CPER needs a Discrete one")
         encoder = ObsEncoder(env.observation_space)
         space = env.action_space
-        return EnvInfo(spec.id, encoder, int(space.n), int(space.start), spec.reward_threshold)
+        return EnvInfo(spec.id, encoder, int(space.n), int(space.start), spec.reward_threshold,
+                       spec.max_episode_steps)
     finally:
         env.close()
 

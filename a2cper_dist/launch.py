@@ -27,14 +27,17 @@ def build_parser() -> argparse.ArgumentParser:
     d = Config()
     p = argparse.ArgumentParser(
         prog="python -m a2cper_dist.launch",
-        description="Train A2CPER (attention actor-critic with prioritized replay) with Ray env workers, "
-                    "a replay actor and a learner actor. Stops when the greedy evaluation reaches the env's "
+        description="Train A2CPER (attention actor-critic with prioritized replay), or a baseline (--algo), with "
+                    "Ray env workers, a replay actor and a learner actor. Stops when the greedy evaluation reaches the env's "
                     "reward threshold, or when the env-step budget is spent.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="config fields for --set (section.field = default: meaning):\n" + config_mod.describe(),
     )
     p.add_argument("--env", default=None, help=f"gymnasium env id, or module:EnvId to import module first "
                                                 f"(default: {d.run.env_id})")
+    p.add_argument("--algo", default=None, choices=config_mod.ALGOS,
+                   help=f"algorithm (default: {d.run.algo}); the baselines start from their own defaults "
+                        "(python -m a2cper_dist.config --algo NAME shows them)")
     p.add_argument("--workers", type=int, default=None, help=f"env-worker actors (default: {d.worker.num_workers})")
     p.add_argument("--envs-per-worker", type=int, default=None,
                    help=f"env copies per worker, stepped with one batched inference (default: {d.worker.envs_per_worker})")
@@ -84,7 +87,7 @@ def resume_config(args: argparse.Namespace) -> tuple[Config, Path]:
     path = run_dir / "config.yaml"
     if not path.is_file():
         raise ConfigError(f"--resume {run_dir}: no config.yaml there; is it a run directory?")
-    given = [f"--{name.replace('_', '-')}" for name in ("env", "workers", "envs_per_worker", "config", "seed",
+    given = [f"--{name.replace('_', '-')}" for name in ("env", "algo", "workers", "envs_per_worker", "config", "seed",
                                                        "total_env_steps", "run_dir") if getattr(args, name) is not None]
     if given:
         raise ConfigError(f"--resume uses the run's saved config; instead of {', '.join(given)} use --set")
@@ -101,7 +104,7 @@ def resolve_config(args: argparse.Namespace) -> tuple[Config, Path | None]:
     env_id = args.env or Config().run.env_id
     path = Path(args.config) if args.config else default_config_file(env_id)
     flags = [f"run.env_id={env_id}"] if args.env or path is None else []
-    for flag, key in (("workers", "worker.num_workers"), ("envs_per_worker", "worker.envs_per_worker"),
+    for flag, key in (("algo", "run.algo"), ("workers", "worker.num_workers"), ("envs_per_worker", "worker.envs_per_worker"),
                       ("seed", "run.seed"), ("total_env_steps", "run.total_env_steps")):
         value = getattr(args, flag)
         if value is not None:

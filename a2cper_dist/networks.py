@@ -140,3 +140,15 @@ class QCritic(DiscreteHead):
 
     def __init__(self, encoder: nn.Module, num_actions: int) -> None:
         super().__init__(encoder, num_actions, out_gain=1.0)
+
+
+class ValueCritic(nn.Module):
+    """V(s): an encoder followed by one linear output; returns [B]."""
+
+    def __init__(self, encoder: nn.Module) -> None:
+        super().__init__()
+        self.head = DiscreteHead(encoder, 1, out_gain=1.0)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """[B, F] -> [B]."""
+        return self.head(obs).squeeze(-1)

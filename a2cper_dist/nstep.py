@@ -18,12 +18,12 @@ class NStepBuilder:
     ends bootstrapping, a truncation does not.
     """
 
-    def __init__(self, num_envs: int, obs_dim: int, n: int, gamma: float) -> None:
+    def __init__(self, num_envs: int, obs_dim: int, n: int, gamma: float, num_actions: int) -> None:
         self.E, self.n, self.gamma = num_envs, n, gamma
         self.obs = np.zeros((n, num_envs, obs_dim), np.float32)
         self.action = np.zeros((n, num_envs), np.int64)
         self.reward = np.zeros((n, num_envs), np.float64)
-        self.mu = np.zeros((n, num_envs), np.float32)
+        self.mu = np.zeros((n, num_envs, num_actions), np.float32)
         self.count = np.zeros(num_envs, np.int64)
         self.t = 0
         self.powers = n_step_discounts(gamma, n)
@@ -34,7 +34,8 @@ class NStepBuilder:
 
         Args:
             obs, next_obs: [E, F] encoded observations before and after the step.
-            action, reward, mu: [E] action taken, reward received, its behaviour probability.
+            action, reward: [E] action taken, reward received.
+            mu: [E, A] the behaviour policy's probabilities at ``obs``.
             terminated, truncated: [E] bool flags of this step.
             valid: [E] bool, False where this step was an autoreset (not a transition).
         """
@@ -77,4 +78,4 @@ class NStepBuilder:
             obs=np.asarray(obs, np.float32), action=np.asarray(action, np.int64),
             reward=np.asarray(reward, np.float32), next_obs=np.asarray(next_obs, np.float32),
             discount=np.asarray(discount, np.float32), terminated=np.asarray(terminated, np.float32),
-            behaviour_prob=np.asarray(mu, np.float32))
+            behaviour_probs=np.asarray(mu, np.float32))

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 import torch
 
 from a2cper_dist.config import NetworkConfig
-from a2cper_dist.networks import Actor, QCritic, make_encoder
+from a2cper_dist.networks import Actor, QCritic, ValueCritic, make_encoder
 
 
 def build_actor(cfg: NetworkConfig, obs_dim: int, num_actions: int) -> Actor:
@@ -16,6 +18,10 @@ def build_actor(cfg: NetworkConfig, obs_dim: int, num_actions: int) -> Actor:
 
 def build_critic(cfg: NetworkConfig, obs_dim: int, num_actions: int) -> QCritic:
     return QCritic(_encoder(cfg, obs_dim), num_actions)
+
+
+def build_value(cfg: NetworkConfig, obs_dim: int) -> ValueCritic:
+    return ValueCritic(_encoder(cfg, obs_dim))
 
 
 def _encoder(cfg: NetworkConfig, obs_dim: int) -> torch.nn.Module:
@@ -33,26 +39,39 @@ def load_numpy_state(module: torch.nn.Module, state: dict[str, np.ndarray]) -> N
     module.load_state_dict({k: torch.tensor(v) for k, v in state.items()})  # copies: Ray arrays are read-only
 
 
-class ActingPolicy:
-    """An actor copy for batched inference: samples actions or acts greedily."""
+ProbsFn = Callable[[torch.Tensor], torch.Tensor]
+"""Maps the acting network's outputs [E, A] to action probabilities [E, A]."""
 
-    def __init__(self, actor: Actor, seed: int) -> None:
+
+def softmax_probs(outputs: torch.Tensor) -> torch.Tensor:
+    return outputs.softmax(dim=-1)
+
+
+class ActingPolicy:
+    """A copy of the acting network for batched inference: samples actions or acts greedily.
+
+    ``probs_fn`` turns the network's outputs into the behaviour policy: a softmax over an
+    actor's logits (the default), or epsilon-greedy over a Q-network's values (DQN).
+    Greedy acting takes the argmax of the outputs either way.
+    """
+
+    def __init__(self, actor: torch.nn.Module, seed: int, probs_fn: ProbsFn = softmax_probs) -> None:
         self.actor = actor.eval()
         self.rng = np.random.default_rng(seed)
+        self.probs_fn = probs_fn
 
     def probs(self, obs: np.ndarray) -> np.ndarray:
         """[E, F] -> [E, A] float64 action probabilities."""
         with torch.inference_mode():
-            logits = self.actor(torch.from_numpy(obs))
-            return logits.softmax(dim=-1).double().numpy()
+            return self.probs_fn(self.actor(torch.from_numpy(obs))).double().numpy()
 
     def sample(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Returns actions [E] int64 and their probabilities mu(a|s) [E] float32."""
+        """Returns actions [E] int64 and the behaviour distribution mu(.|s) [E, A] float32."""
         p = self.probs(obs)
         cum = np.cumsum(p, axis=1)
         u = self.rng.random((p.shape[0], 1)) * cum[:, -1:]
         actions = np.minimum((cum <= u).sum(axis=1), p.shape[1] - 1)
-        return actions, p[np.arange(p.shape[0]), actions].astype(np.float32)
+        return actions, p.astype(np.float32)
 
     def greedy(self, obs: np.ndarray) -> np.ndarray:
         with torch.inference_mode():

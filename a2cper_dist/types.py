@@ -16,7 +16,8 @@ class TransitionBatch(NamedTuple):
     discount: [N] float32, ``gamma ** h`` for the h steps actually taken.
     terminated: [N] float32, 1.0 when the episode terminated inside those steps
         (a time-limit truncation is 0.0: it still bootstraps).
-    behaviour_prob: [N] float32, mu(a|s) of the policy that acted.
+    behaviour_probs: [N, A] float32, mu(.|s) of the policy that acted (ACER's bias
+        correction needs every action's; mu(a|s) is ``behaviour_probs[i, action[i]]``).
     """
 
     obs: np.ndarray
@@ -25,7 +26,7 @@ class TransitionBatch(NamedTuple):
     next_obs: np.ndarray
     discount: np.ndarray
     terminated: np.ndarray
-    behaviour_prob: np.ndarray
+    behaviour_probs: np.ndarray
 
     def __len__(self) -> int:  # type: ignore[override]
         return int(self.action.shape[0])

@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from a2cper_dist import algos
 from a2cper_dist.config import Config
 from a2cper_dist.envs import check_env, make_vector_env
 from a2cper_dist.nstep import NStepBuilder
-from a2cper_dist.policy import ActingPolicy, build_actor, load_numpy_state
+from a2cper_dist.policy import ActingPolicy, load_numpy_state
 from a2cper_dist.types import EpisodeStats, TransitionBatch, Weights
 
 
@@ -19,8 +20,9 @@ class EnvWorker:
     finished transitions in chunks of exactly ``chunk_size``.
     """
 
-    def __init__(self, cfg: Config, worker_index: int, env_seed_offset: int = 0) -> None:
-        """``env_seed_offset`` moves the env seeds (a resumed run must not replay the same episodes)."""
+    def __init__(self, cfg: Config, worker_index: int, env_seed_offset: int = 0, start_env_steps: int = 0) -> None:
+        """``env_seed_offset`` moves the env seeds (a resumed run must not replay the same episodes);
+        ``start_env_steps`` is how far the run already got (schedules such as DQN's epsilon go on from there)."""
         torch.set_num_threads(1)
         self.cfg = cfg
         self.index = worker_index
@@ -31,8 +33,12 @@ class EnvWorker:
         self.seed = cfg.run.seed + worker_index + env_seed_offset
         self.envs = make_vector_env(cfg.run.env_id, e)
         torch.manual_seed(self.seed)
-        self.policy = ActingPolicy(build_actor(cfg.network, info.encoder.dim, info.num_actions), self.seed)
-        self.builder = NStepBuilder(e, info.encoder.dim, cfg.worker.n_step, cfg.learner.gamma)
+        algo = algos.get(cfg.run.algo)
+        behaviour = algo.behaviour(cfg)
+        self.start_env_steps = start_env_steps
+        self.policy = ActingPolicy(algo.build_acting(cfg.network, info.encoder.dim, info.num_actions), self.seed,
+                                   probs_fn=lambda out: behaviour(out, self.run_env_steps()))
+        self.builder = NStepBuilder(e, info.encoder.dim, algo.n_step(cfg, info), cfg.learner.gamma, info.num_actions)
         first_seed = cfg.run.seed * 1_000 + worker_index * e + env_seed_offset
         raw, _ = self.envs.reset(seed=[first_seed + j for j in range(e)])
         self.obs = self.encode(raw)
@@ -48,6 +54,10 @@ class EnvWorker:
         self._lengths: list[int] = []
         self._episodes = 0
         self.rejected = 0
+
+    def run_env_steps(self) -> int:
+        """The run's env steps so far, estimated from this worker's (workers step at about the same rate)."""
+        return self.start_env_steps + self.env_steps * self.cfg.worker.num_workers
 
     def set_weights(self, weights: Weights) -> bool:
         """Adopts ``weights`` if newer than the current ones; returns whether it did."""

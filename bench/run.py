@@ -129,7 +129,7 @@ def random_transitions(rng: np.random.Generator, n: int) -> TransitionBatch:
         next_obs=rng.standard_normal((n, OBS_DIM), dtype=np.float32),
         discount=np.full(n, 0.99 ** 3, np.float32),
         terminated=(rng.random(n) < 0.05).astype(np.float32),
-        behaviour_prob=rng.uniform(0.2, 0.8, n).astype(np.float32),
+        behaviour_probs=rng.uniform(0.2, 0.8, (n, NUM_ACTIONS)).astype(np.float32),
     )
 
 
@@ -143,7 +143,7 @@ def bench_replay(report: Report, timing: Timing) -> None:
     def filled(prioritized: bool) -> PrioritizedReplay:
         cfg = cfg_with(f"replay.capacity={REPLAY_CAPACITY}", f"replay.prioritized={str(prioritized).lower()}",
                        f"learner.batch_size={REPLAY_BATCH}")
-        replay = PrioritizedReplay(cfg.replay, OBS_DIM, REPLAY_BATCH, cfg.learner.replay_ratio, 1_000_000, seed=0)
+        replay = PrioritizedReplay(cfg.replay, OBS_DIM, NUM_ACTIONS, REPLAY_BATCH, cfg.learner.replay_ratio, 1_000_000, seed=0)
         while replay.inserted < REPLAY_CAPACITY:
             replay.add(next(chunks))
         return replay

@@ -4,7 +4,7 @@
 
 run:
   env_id: CartPole-v1  # Gymnasium id, or module:EnvId to import module first (it registers the env).
-  algo: a2cper  # Algorithm; only a2cper so far.
+  algo: a2cper  # a2cper, or a baseline: dqn (double DQN, PER), reinforce, ac (n-step A2C), acer; each starts from its own defaults.
   seed: 0  # Base seed: networks, env workers (seed + worker index), evaluation.
   total_env_steps: 100000  # Budget of environment steps over all workers.
   early_stop: true  # Stop as soon as a greedy evaluation reaches the env's reward threshold.
@@ -53,6 +53,12 @@ worker:
   min_workers: 1  # The run stops with an error when fewer env workers than this are alive.
   unhealthy_after_s: 30.0  # A worker that has not answered the driver for this long is reported unhealthy (and not waited for).
   max_pushes_in_flight: 2  # Pushes a worker may have unacknowledged before it waits.
+
+baselines:
+  epsilon_start: 1.0  # dqn: exploration rate at the first env step, in [0, 1].
+  epsilon_end: 0.04  # dqn: exploration rate after epsilon_decay_steps, in [0, 1].
+  epsilon_decay_steps: 8000  # dqn: env steps (over all workers) of the linear decay from epsilon_start to epsilon_end.
+  value_coef: 0.5  # reinforce, ac: weight of the value (baseline) loss (> 0).
 
 eval:
   episodes: 20  # Greedy episodes per evaluation.

@@ -2,5 +2,3 @@
 run:
   env_id: MountainCar-v0
   total_env_steps: 60000
-worker:
-  n_step: 3

@@ -45,7 +45,7 @@ class PrioritizedReplay:
     at the largest priority seen so far.
     """
 
-    def __init__(self, cfg: ReplayConfig, obs_dim: int, batch_size: int, replay_ratio: float,
+    def __init__(self, cfg: ReplayConfig, obs_dim: int, num_actions: int, batch_size: int, replay_ratio: float,
                  total_env_steps: int, seed: int = 0) -> None:
         self.cfg = cfg
         self.batch_size = batch_size
@@ -58,7 +58,7 @@ class PrioritizedReplay:
             next_obs=np.zeros((cap, obs_dim), np.float32),
             discount=np.zeros(cap, np.float32),
             terminated=np.zeros(cap, np.float32),
-            behaviour_prob=np.zeros(cap, np.float32),
+            behaviour_probs=np.zeros((cap, num_actions), np.float32),
         )
         self.generation = np.full(cap, -1, np.int64)
         self.tree = SumTree(cap)

@@ -28,6 +28,9 @@ STRICT_FIELDS = ("capacity", "alpha")
 priorities were already raised to. The other fields (beta0, eps, min_size, rate_tolerance,
 prioritized) are taken from the new config."""
 
+MAX_ACTIONS = 4096
+"""Bounds the storage a snapshot can make the reader allocate, with the obs check below."""
+
 _COUNTERS = ("inserted", "sampled", "stale_updates")
 _LIMITER_COUNTERS = ("inserts", "updates", "insert_waits", "sample_waits")
 
@@ -39,6 +42,7 @@ def snapshot(replay: PrioritizedReplay) -> dict:
     return {
         "replay_config": dataclasses.asdict(replay.cfg),
         "obs_dim": int(replay.storage.obs.shape[1]),
+        "num_actions": int(replay.storage.behaviour_probs.shape[1]),
         "batch_size": int(replay.batch_size),
         "total_env_steps": int(replay.total_env_steps),
         "replay_ratio": float(replay.limiter.ratio),
@@ -79,7 +83,7 @@ def _array(v: Any, name: str, like: np.ndarray, rows: int, source: str) -> np.nd
     return v
 
 
-def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None,
+def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_actions: int | None = None,
             source: str = "<snapshot>") -> PrioritizedReplay:
     """A new PrioritizedReplay with ``cfg`` holding the snapshot ``state``.
 
@@ -96,6 +100,11 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None,
     stored_obs_dim = _count(state, "obs_dim", source)
     if obs_dim is not None and stored_obs_dim != obs_dim:
         raise SerializationError(f"{source}: replay snapshot has obs_dim {stored_obs_dim}, expected {obs_dim}")
+    stored_actions = _count(state, "num_actions", source)
+    if num_actions is not None and stored_actions != num_actions:
+        raise SerializationError(f"{source}: replay snapshot has {stored_actions} actions, expected {num_actions}")
+    if not 1 <= stored_actions <= MAX_ACTIONS:
+        raise SerializationError(f"{source}: replay snapshot num_actions {stored_actions} is not in [1, {MAX_ACTIONS}]")
     batch_size = _count(state, "batch_size", source)
     total_env_steps = _count(state, "total_env_steps", source)
     replay_ratio = float(_field(state, "replay_ratio", (int, float), source))
@@ -124,7 +133,7 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None,
         raise SerializationError(f"{source}: replay snapshot 'storage.obs' is {got}, "
                                  f"expected ({size}, {stored_obs_dim})")
 
-    replay = PrioritizedReplay(cfg, stored_obs_dim, batch_size, replay_ratio, total_env_steps)
+    replay = PrioritizedReplay(cfg, stored_obs_dim, stored_actions, batch_size, replay_ratio, total_env_steps)
 
     for name, dst in zip(TransitionBatch._fields, replay.storage):
         dst[:size] = _array(storage[name], f"storage.{name}", dst, size, source)
@@ -164,8 +173,9 @@ def to_bytes(replay: PrioritizedReplay) -> bytes:
 
 
 def from_bytes(data: bytes, cfg: ReplayConfig, max_bytes: int, *, obs_dim: int | None = None,
-               source: str = "<bytes>") -> PrioritizedReplay:
-    return restore(unpack(data, KIND, max_bytes=max_bytes, source=source), cfg, obs_dim=obs_dim, source=source)
+               num_actions: int | None = None, source: str = "<bytes>") -> PrioritizedReplay:
+    return restore(unpack(data, KIND, max_bytes=max_bytes, source=source), cfg, obs_dim=obs_dim,
+                   num_actions=num_actions, source=source)
 
 
 def save(replay: PrioritizedReplay, path: str | os.PathLike, max_bytes: int) -> int:
@@ -181,6 +191,7 @@ def save(replay: PrioritizedReplay, path: str | os.PathLike, max_bytes: int) -> 
 
 
 def load(path: str | os.PathLike, cfg: ReplayConfig, max_bytes: int, *,
-         obs_dim: int | None = None) -> PrioritizedReplay:
+         obs_dim: int | None = None, num_actions: int | None = None) -> PrioritizedReplay:
     """The replay ``save`` wrote to ``path``, restored with ``cfg``."""
-    return restore(read_file(path, KIND, max_bytes=max_bytes), cfg, obs_dim=obs_dim, source=str(path))
+    return restore(read_file(path, KIND, max_bytes=max_bytes), cfg, obs_dim=obs_dim, num_actions=num_actions,
+                   source=str(path))

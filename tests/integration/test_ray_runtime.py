@@ -17,14 +17,14 @@ pytestmark = pytest.mark.ray
 def _chunk(n: int, start: float) -> TransitionBatch:
     obs = np.arange(start, start + n, dtype=np.float32)[:, None].repeat(4, axis=1)
     return TransitionBatch(obs, np.zeros(n, np.int64), np.ones(n, np.float32), obs + 1, np.full(n, 0.99, np.float32),
-                           np.zeros(n, np.float32), np.full(n, 0.5, np.float32))
+                           np.zeros(n, np.float32), np.full((n, 2), 0.5, np.float32))
 
 
 def test_replay_actor_waits_for_min_size_then_samples(ray_cluster):
     ray = ray_cluster
     cfg = config.load(None, ["replay.min_size=128", "learner.batch_size=32", "replay.capacity=1000"])
     Replay, _, _ = remote_classes(cfg)
-    replay = Replay.remote(cfg, 4)
+    replay = Replay.remote(cfg, 4, 2)
     ray.get(replay.add.remote(_chunk(64, 0)))
     pending = replay.sample.remote(1)
     ready, _ = ray.wait([pending], timeout=1.0)
@@ -60,3 +60,19 @@ def test_short_training_run_on_the_cluster(ray_cluster, tmp_path):
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["env_steps"] == summary["env_steps"] and saved["status"] == "budget spent"
     assert (tmp_path / "curve.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("algo", ["dqn", "ac"])
+def test_baselines_run_through_the_same_ray_runtime(ray_cluster, tmp_path, algo):
+    """A replay baseline and an on-policy one: the on-policy queue hands each transition to the learner once."""
+    cfg = config.load(None, [f"run.algo={algo}", "run.total_env_steps=3000", "run.early_stop=false",
+                             "eval.every_env_steps=3000", "eval.episodes=2", "replay.min_size=500"])
+    summary = Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lambda line: None).run()
+    assert summary["algo"] == algo and summary["env_steps"] >= 3000 and summary["updates"] > 0
+    replay = summary["replay"]
+    if algo == "ac":
+        assert replay["sampled"] == summary["updates"] * cfg.learner.batch_size
+        assert replay["sampled"] + replay["size"] <= replay["inserted"]
+        assert replay["size"] <= replay["capacity"] + cfg.worker.chunk_size
+    else:
+        assert replay["size"] == replay["inserted"] and replay["priority_max"] > 1.0  # priorities came back

@@ -28,14 +28,14 @@ def test_round_trip_is_exact_and_training_continues_identically():
     load_learner(b, data)
     assert torch.equal(torch.get_rng_state(), rng_at_save)
     for name in ("actor", "critic", "target_actor", "target_critic"):
-        sa, sb = getattr(a, name).state_dict(), getattr(b, name).state_dict()
+        sa, sb = a.algo.networks[name].state_dict(), b.algo.networks[name].state_dict()
         assert all(torch.equal(sa[k], sb[k]) for k in sa), name
-    oa, ob = a.optimizer.state_dict()["state"], b.optimizer.state_dict()["state"]
+    oa, ob = a.algo.optimizer.state_dict()["state"], b.algo.optimizer.state_dict()["state"]
     assert all(torch.equal(oa[i][k], ob[i][k]) for i in oa for k in oa[i])
     assert (b.updates, b.weights_version) == (a.updates, a.weights_version) == (12, 0)
     pa, pb = a.update(make_batch(4, 16, seed=9)), b.update(make_batch(4, 16, seed=9))
     assert (pa == pb).all()
-    assert all(torch.equal(x, y) for x, y in zip(a.critic.parameters(), b.critic.parameters()))
+    assert all(torch.equal(x, y) for x, y in zip(a.algo.critic.parameters(), b.algo.critic.parameters()))
 
 
 class Exploit:

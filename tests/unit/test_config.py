@@ -163,7 +163,7 @@ def test_non_finite_int_is_a_config_error(override: str) -> None:
     ("learner.critic_loss=l1", "learner.critic_loss"),
     ("learner.actor_loss=ppo", "learner.actor_loss"),
     ("learner.device=tpu", "learner.device"),
-    ("run.algo=dqn", "run.algo"),
+    ("run.algo=ppo", "run.algo"),
     ("run.total_env_steps=0", "run.total_env_steps"),
     ("replay.rate_tolerance=1", "replay.rate_tolerance"),  # < batches_per_call = 4
     ("eval.episodes=0", "eval.episodes"),

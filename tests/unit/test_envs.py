@@ -119,7 +119,7 @@ def test_acting_policy_samples_in_proportion_and_reports_mu() -> None:
     assert actions.shape == (4000,) and mu.dtype == np.float32
     frac = actions.mean()
     assert abs(frac - 0.75) <= 4 * math.sqrt(0.75 * 0.25 / 4000)
-    np.testing.assert_allclose(mu, np.where(actions == 1, 0.75, 0.25), rtol=1e-5)
+    np.testing.assert_allclose(mu, np.tile([0.25, 0.75], (4000, 1)), rtol=1e-5)
     np.testing.assert_array_equal(policy.greedy(obs[:3]), [1, 1, 1])
 
 

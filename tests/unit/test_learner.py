@@ -17,7 +17,7 @@ def make_batch(k: int, b: int, seed: int = 0, terminated: float = 0.0) -> Sample
         obs=rng.standard_normal((k, b, 4)).astype(np.float32), action=rng.integers(0, 2, (k, b)),
         reward=rng.standard_normal((k, b)).astype(np.float32), next_obs=rng.standard_normal((k, b, 4)).astype(np.float32),
         discount=np.full((k, b), 0.9, np.float32), terminated=np.full((k, b), terminated, np.float32),
-        behaviour_prob=np.full((k, b), 0.5, np.float32))
+        behaviour_probs=np.full((k, b, 2), 0.5, np.float32))
     return SampledBatch(data, np.zeros((k, b), np.int64), np.zeros((k, b), np.int64), np.ones((k, b), np.float32))
 
 
@@ -31,8 +31,8 @@ def test_priorities_are_td_errors_before_the_update():
     d = sampled.data
     with torch.no_grad():
         obs, nxt = torch.tensor(d.obs[0]), torch.tensor(d.next_obs[0])
-        v_next = (lr.target_actor(nxt).softmax(-1) * lr.target_critic(nxt)).sum(-1).numpy()
-        q_a = lr.critic(obs).numpy()[np.arange(16), d.action[0]]
+        v_next = (lr.algo.target_actor(nxt).softmax(-1) * lr.algo.target_critic(nxt)).sum(-1).numpy()
+        q_a = lr.algo.critic(obs).numpy()[np.arange(16), d.action[0]]
     delta = d.reward[0] + 0.9 * v_next - q_a
     prios = lr.update(sampled)
     np.testing.assert_allclose(prios[0], (np.abs(delta) + 0.01) ** 0.5, rtol=1e-5)
@@ -40,12 +40,12 @@ def test_priorities_are_td_errors_before_the_update():
 
 def test_targets_move_by_tau_on_their_period():
     lr = learner("learner.tau=0.25", "learner.target_update_period=2")
-    before = [p.detach().clone() for p in lr.target_critic.parameters()]
+    before = [p.detach().clone() for p in lr.algo.target_critic.parameters()]
     lr.update(make_batch(1, 8))
-    assert all(torch.equal(a, b) for a, b in zip(before, lr.target_critic.parameters()))  # 1 update: not yet
+    assert all(torch.equal(a, b) for a, b in zip(before, lr.algo.target_critic.parameters()))  # 1 update: not yet
     lr.update(make_batch(1, 8, seed=1))
-    online = list(lr.critic.parameters())
-    for old, new, cur in zip(before, lr.target_critic.parameters(), online):
+    online = list(lr.algo.critic.parameters())
+    for old, new, cur in zip(before, lr.algo.target_critic.parameters(), online):
         torch.testing.assert_close(new, 0.25 * cur.detach() + 0.75 * old)
 
 
@@ -62,7 +62,7 @@ def test_one_call_of_k_batches_equals_k_calls_of_one(period):
                                                     sampled.weights[k : k + 1])) for k in range(4)])
     # Equal up to float rounding: one pass over 4B rows sums in another order than four passes over B.
     np.testing.assert_allclose(prios_a, prios_b, rtol=1e-4, atol=1e-5)
-    for p, q in zip(a.critic.parameters(), b.critic.parameters()):
+    for p, q in zip(a.algo.critic.parameters(), b.algo.critic.parameters()):
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-4)
     assert a.updates == b.updates == 4
 
@@ -85,5 +85,5 @@ def test_publish_counts_versions():
     assert lr.should_publish(before)
     w1 = lr.publish()
     assert (w1.version, w1.updates) == (2, 3)
-    assert set(w1.state) == set(lr.actor.state_dict())
+    assert set(w1.state) == set(lr.algo.actor.state_dict())
     assert not lr.should_publish(lr.updates)

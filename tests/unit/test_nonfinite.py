@@ -34,13 +34,13 @@ def test_learner_skips_a_non_finite_update_and_replay_drops_its_priorities():
     lr = Learner(cfg, obs_dim=4, num_actions=2)
     sampled = make_batch(1, 16)
     sampled.data.reward[0, 3] = np.nan
-    before = [p.detach().clone() for p in [*lr.actor.parameters(), *lr.critic.parameters()]]
+    before = [p.detach().clone() for p in [*lr.algo.actor.parameters(), *lr.algo.critic.parameters()]]
     prios = lr.update(sampled)
-    after = [*lr.actor.parameters(), *lr.critic.parameters()]
+    after = [*lr.algo.actor.parameters(), *lr.algo.critic.parameters()]
     assert all(torch.equal(a, b) for a, b in zip(before, after)), "a NaN loss must not change any weight"
     assert lr.updates == 0 and lr.skipped_updates == 1
     assert np.isnan(prios).all()
-    replay = PrioritizedReplay(cfg.replay, 4, 16, 0.5, 1000)
+    replay = PrioritizedReplay(cfg.replay, 4, 2, 16, 0.5, 1000)
     replay.add(type(sampled.data)(*(a[0] for a in sampled.data)))
     total = replay.tree.total
     assert replay.update_priorities(np.arange(16), np.arange(16), prios[0]) == 0

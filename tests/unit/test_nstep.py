@@ -14,7 +14,8 @@ N, GAMMA = 3, 0.5
 def step(builder, obs, action, reward, next_obs, term, trunc, valid):
     """One vector step; obs/next_obs are per-env scalars (stored as [x, env])."""
     e = np.arange(len(obs), dtype=np.float32)
-    mu = np.array([0.01 * (a + 1) + 0.1 * i for i, a in enumerate(action)], np.float32)
+    p = np.array([0.01 * (a + 1) + 0.1 * i for i, a in enumerate(action)], np.float32)
+    mu = np.stack([p, 1 - p], 1)  # [E, A]: the first action's probability identifies the step
     return builder.add(
         np.stack([np.asarray(obs, np.float32), e], 1), np.asarray(action, np.int64), np.asarray(reward, np.float64),
         np.stack([np.asarray(next_obs, np.float32), e], 1), np.asarray(term, bool), np.asarray(trunc, bool),
@@ -30,12 +31,12 @@ def rows(batch: TransitionBatch | None) -> dict[tuple[float, float], tuple]:
         key = (float(batch.obs[i, 0]), float(batch.obs[i, 1]))
         assert batch.next_obs[i, 1] == batch.obs[i, 1], "next_obs from another env"
         out[key] = (int(batch.action[i]), float(batch.reward[i]), float(batch.next_obs[i, 0]),
-                    float(batch.discount[i]), float(batch.terminated[i]), float(batch.behaviour_prob[i]))
+                    float(batch.discount[i]), float(batch.terminated[i]), float(batch.behaviour_probs[i, 0]))
     return out
 
 
 def test_two_envs_termination_truncation_and_autoreset() -> None:
-    b = NStepBuilder(num_envs=2, obs_dim=2, n=N, gamma=GAMMA)
+    b = NStepBuilder(num_envs=2, obs_dim=2, n=N, gamma=GAMMA, num_actions=2)
     F, T = False, True
     emitted = []
     # Env 0: steps 0..3 of an episode that terminates at step 3, autoreset at 4, new episode from 5.
@@ -87,7 +88,7 @@ def test_two_envs_termination_truncation_and_autoreset() -> None:
 
 
 def test_dtypes_of_emitted_batch() -> None:
-    b = NStepBuilder(num_envs=1, obs_dim=2, n=1, gamma=0.9)
+    b = NStepBuilder(num_envs=1, obs_dim=2, n=1, gamma=0.9, num_actions=2)
     out = step(b, [0], [1], [2.5], [1], [False], [False], [True])
     assert out.obs.dtype == np.float32 and out.next_obs.dtype == np.float32
     assert out.action.dtype == np.int64 and out.reward.dtype == np.float32
@@ -96,7 +97,7 @@ def test_dtypes_of_emitted_batch() -> None:
 
 
 def test_terminated_and_truncated_same_step_counts_as_terminated() -> None:
-    b = NStepBuilder(num_envs=1, obs_dim=2, n=3, gamma=0.5)
+    b = NStepBuilder(num_envs=1, obs_dim=2, n=3, gamma=0.5, num_actions=2)
     step(b, [0], [0], [1], [1], [False], [False], [True])
     out = rows(step(b, [1], [0], [2], [9], [True], [True], [True]))
     assert out[(0.0, 0.0)][1:5] == (pytest.approx(2.0), 9.0, pytest.approx(0.25), 1.0)
@@ -104,7 +105,7 @@ def test_terminated_and_truncated_same_step_counts_as_terminated() -> None:
 
 
 def test_invalid_step_with_nothing_pending_emits_nothing() -> None:
-    b = NStepBuilder(num_envs=2, obs_dim=2, n=2, gamma=0.5)
+    b = NStepBuilder(num_envs=2, obs_dim=2, n=2, gamma=0.5, num_actions=2)
     assert step(b, [0, 0], [0, 0], [5, 5], [1, 1], [True, True], [False, False], [False, False]) is None
     np.testing.assert_array_equal(b.count, [0, 0])
 
@@ -152,10 +153,10 @@ def test_random_stream_matches_reference(n: int) -> None:
         trunc &= valid
         stream.append((obs, action, reward, next_obs, term, trunc, valid))
         just_ended = term | trunc
-    b = NStepBuilder(num_envs, 1, n, gamma)
+    b = NStepBuilder(num_envs, 1, n, gamma, num_actions=2)
     got = []
     for obs, action, reward, next_obs, term, trunc, valid in stream:
-        out = b.add(obs[:, None], action, reward, next_obs[:, None], term, trunc, np.full(num_envs, 0.5), valid)
+        out = b.add(obs[:, None], action, reward, next_obs[:, None], term, trunc, np.full((num_envs, 2), 0.5), valid)
         if out is None:
             continue
         for i in range(len(out)):

@@ -22,7 +22,7 @@ def make_batch(start: int, n: int) -> TransitionBatch:
         next_obs=np.stack([ids + 1, -ids - 1], axis=1).astype(np.float32),
         discount=np.full(n, 0.9, np.float32),
         terminated=(ids % 2).astype(np.float32),
-        behaviour_prob=np.full(n, 0.5, np.float32),
+        behaviour_probs=np.full((n, 2), 0.5, np.float32),
     )
 
 
@@ -31,7 +31,7 @@ def make_replay(capacity: int = 4, min_size: int = 1, batch_size: int = 2, prior
                 tolerance: float = 10.0) -> PrioritizedReplay:
     cfg = ReplayConfig(capacity=capacity, min_size=min_size, prioritized=prioritized, beta0=beta0,
                        rate_tolerance=tolerance)
-    return PrioritizedReplay(cfg, OBS_DIM, batch_size, replay_ratio=1.0, total_env_steps=total_env_steps, seed=seed)
+    return PrioritizedReplay(cfg, OBS_DIM, 2, batch_size, replay_ratio=1.0, total_env_steps=total_env_steps, seed=seed)
 
 
 # --- ring storage -------------------------------------------------------------------------

@@ -24,9 +24,9 @@ def test_resume_restores_counters_replay_networks_and_optimizer_exactly(tmp_path
     assert a.updates == b.updates
     assert b.weights_version == a.weights_version + 1  # the resumed backend publishes its restored actor once
     for name in ("actor", "critic", "target_actor", "target_critic"):
-        sa, sb = getattr(a, name).state_dict(), getattr(b, name).state_dict()
+        sa, sb = a.algo.networks[name].state_dict(), b.algo.networks[name].state_dict()
         assert all(torch.equal(sa[k], sb[k]) for k in sa), name
-    oa, ob = a.optimizer.state_dict()["state"], b.optimizer.state_dict()["state"]
+    oa, ob = a.algo.optimizer.state_dict()["state"], b.algo.optimizer.state_dict()["state"]
     assert oa.keys() == ob.keys() and all(torch.equal(oa[i][k], ob[i][k]) for i in oa for k in oa[i])
     ra, rb = first.replay, second.replay
     assert (ra.inserted, ra.sampled, ra.limiter.inserts, ra.limiter.updates) == \

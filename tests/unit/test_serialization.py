@@ -38,14 +38,14 @@ def random_batch(rng: np.random.Generator, n: int) -> TransitionBatch:
         next_obs=rng.standard_normal((n, OBS_DIM)).astype(np.float32),
         discount=np.full(n, 0.97, np.float32),
         terminated=(rng.random(n) < 0.2).astype(np.float32),
-        behaviour_prob=rng.random(n).astype(np.float32),
+        behaviour_probs=rng.random((n, 2)).astype(np.float32),
     )
 
 
 def used_replay(fill: int, chunk: int = 5, prioritized: bool = True) -> PrioritizedReplay:
     """A replay that took ``fill`` inserts, sampled, had priorities updated (some stale)."""
     rng = np.random.default_rng(1)
-    replay = PrioritizedReplay(replay_cfg(prioritized=prioritized), OBS_DIM, batch_size=4, replay_ratio=0.5,
+    replay = PrioritizedReplay(replay_cfg(prioritized=prioritized), OBS_DIM, 2, batch_size=4, replay_ratio=0.5,
                                total_env_steps=1000, seed=7)
     added = 0
     while added < fill:

@@ -91,7 +91,8 @@ def test_no_autoreset_step_is_stored(run3) -> None:
     # by a large distance in x (cart moves < 0.02 * |v| * 3 per transition).
     assert np.abs(data.next_obs[:, 0] - data.obs[:, 0]).max() < 0.5
     assert set(np.unique(data.action)) <= {0, 1}
-    assert ((data.behaviour_prob > 0) & (data.behaviour_prob <= 1)).all()
+    assert ((data.behaviour_probs > 0) & (data.behaviour_probs <= 1)).all()
+    np.testing.assert_allclose(data.behaviour_probs.sum(axis=1), 1.0, rtol=1e-5)
 
 
 def test_one_step_transitions_follow_cartpole_dynamics() -> None:

@@ -1,0 +1,30 @@
+"""REINFORCE with a learned baseline (Williams 1992): Monte-Carlo returns, on-policy.
+
+The same loss as ``ac`` (``policy_gradient_loss``); what differs is the return. Each
+transition's return runs to the end of its episode (the env workers' n is the env's time
+limit), so nothing is bootstrapped from V, except after a time-limit truncation, where the
+episode did not really end and ``V`` of the last state stands in for the rest.
+"""
+
+from __future__ import annotations
+
+from a2cper_dist.algos.ac import AC
+from a2cper_dist.config import Config
+from a2cper_dist.envs import EnvError, EnvInfo
+
+
+class REINFORCE(AC):
+    name = "reinforce"
+    defaults = {
+        "network": {"encoder": "mlp"},
+        "learner": {"actor_lr": 1e-3, "critic_lr": 1e-3, "batch_size": 256, "batches_per_call": 1,
+                    "publish_every": 1, "max_grad_norm": 0.5, "prefetch": False},
+        "replay": {"rate_tolerance": 2},
+    }
+
+    @staticmethod
+    def n_step(cfg: Config, info: EnvInfo) -> int:
+        if info.max_episode_steps is None:
+            raise EnvError(f"{info.env_id} has no time limit; REINFORCE's Monte-Carlo returns need episodes that end "
+                           "(wrap it in a TimeLimit, or use --algo ac)")
+        return info.max_episode_steps
