@@ -189,6 +189,7 @@ class Driver:
                 "env_steps_per_second": round((env_steps - last[1]) / dt, 1),
                 "updates_per_second": round((snap.learner["updates"] - last[2]) / dt, 1),
                 "policy_lag": round(lag, 1),
+                "eval_length_mean": float(np.mean(result.lengths)), "episodes": st["episodes"],
             }
             last = (now, env_steps, snap.learner["updates"])
             try:

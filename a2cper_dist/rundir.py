@@ -17,7 +17,7 @@ from a2cper_dist.serialization import write_atomic
 
 PROGRESS_FIELDS = [
     "env_steps", "updates", "wall_seconds", "eval_return_mean", "eval_return_std", "train_return_mean",
-    "env_steps_per_second", "updates_per_second", "policy_lag",
+    "env_steps_per_second", "updates_per_second", "policy_lag", "eval_length_mean", "episodes",
 ]
 PACKAGES = ["a2cper_dist", "ray", "torch", "gymnasium", "numpy", "msgpack", "prometheus-client", "pyyaml"]
 
@@ -50,19 +50,25 @@ class RunDir:
         self.rows.append(row)  # kept in memory even when the disk refuses the line
         path = self.path / "progress.csv"
         new = not path.exists()
+        fields = PROGRESS_FIELDS if new else self._header(path)  # a resumed run keeps its file's columns
         with open(path, "a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=PROGRESS_FIELDS)
+            writer = csv.DictWriter(f, fieldnames=fields)
             if new:
                 writer.writeheader()
-            writer.writerow({k: row[k] for k in PROGRESS_FIELDS})
+            writer.writerow({k: row.get(k, "") for k in fields})
+
+    @staticmethod
+    def _header(path: Path) -> list[str]:
+        with open(path, newline="") as f:
+            return next(csv.reader(f), None) or PROGRESS_FIELDS
 
     def load_progress(self) -> None:
         """Reads an existing progress.csv back (a resumed run continues its curve)."""
         path = self.path / "progress.csv"
         if path.exists():
             with open(path, newline="") as f:
-                self.rows = [{k: float(v) if k != "env_steps" and k != "updates" else int(float(v))
-                              for k, v in row.items()} for row in csv.DictReader(f)]
+                self.rows = [{k: int(float(v)) if k in ("env_steps", "updates", "episodes") else float(v)
+                              for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
 
     def write_summary(self, summary: dict[str, Any]) -> None:
         atomic_write(self.path / "summary.json", json.dumps(summary, indent=2) + "\n")
