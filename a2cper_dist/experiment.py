@@ -74,6 +74,12 @@ class Suite:
     def budget(self, variant: Variant, env_id: str) -> int:
         return variant.budgets.get(env_id, self.envs[env_id])
 
+    def all_variants(self) -> list[Variant]:
+        """The variants, the main comparison first, with the SB3 reference when asked for."""
+        extra = [Variant(SB3_VARIANT, SB3_VARIANT)] if self.reference and all(
+            v.name != SB3_VARIANT for v in self.variants) else []
+        return sorted(self.variants + extra, key=lambda v: v.ablation)
+
 
 @dataclass(frozen=True)
 class Job:
@@ -157,12 +163,8 @@ def load_suite(args: argparse.Namespace) -> Suite:
 
 
 def plan(suite: Suite, use_ray: bool) -> list[Job]:
-    variants = list(suite.variants)
-    if suite.reference and not any(v.name == SB3_VARIANT for v in variants):
-        variants.append(Variant(SB3_VARIANT, SB3_VARIANT))
     jobs = []
-    variants.sort(key=lambda v: v.ablation)  # the main comparison first: a grid cut short has it whole
-    for v in variants:
+    for v in suite.all_variants():  # the main comparison first: a grid cut short has it whole
         for env_id in suite.envs:
             if v.envs and env_id not in v.envs:
                 continue
@@ -219,11 +221,12 @@ def sb3_available() -> bool:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m a2cper_dist.experiment", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="python -m a2cper_dist.experiment",
+                                description="Runs a grid of (env, algorithm, seed) and writes the report.",
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog="\n\n".join(__doc__.split("\n\n")[1:]))
     p.add_argument("--preset", choices=sorted(PRESETS), help="a built-in suite (smoke: 2 seeds x 3k CartPole steps)")
-    p.add_argument("--suite", help="YAML suite: envs (id: budget), variants (name: {algo, set, budget, ablation}), "
+    p.add_argument("--suite", help="YAML suite: envs (id: budget), variants (name: {algo, set, budget, envs, ablation}), "
                                    "seeds, eval_every, eval_episodes, reference, out")
     p.add_argument("--envs", help="comma-separated env ids (without --suite)")
     p.add_argument("--algos", help=f"comma-separated algorithms (without --suite): {', '.join(ALGOS)}")
@@ -283,9 +286,7 @@ def suite_to_dict(suite: Suite) -> dict[str, Any]:
     return {"out": str(suite.out), "envs": suite.envs, "seeds": suite.seeds, "eval_every": suite.eval_every,
             "eval_episodes": suite.eval_episodes, "reference": suite.reference,
             "variants": {v.name: {"algo": v.algo, "set": list(v.overrides), "budget": v.budgets, "ablation": v.ablation,
-                                  "envs": list(v.envs)}
-                         for v in suite.variants + ([Variant(SB3_VARIANT, SB3_VARIANT)] if suite.reference and
-                                                    all(v.name != SB3_VARIANT for v in suite.variants) else [])},
+                                  "envs": list(v.envs)} for v in suite.all_variants()},
             "command": " ".join(["python -m a2cper_dist.experiment", *sys.argv[1:]])}
 
 

@@ -1,0 +1,64 @@
+"""The report's measures on hand-made curves, and the experiment's suite checks."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import pytest
+
+from a2cper_dist import experiment, report
+
+
+def rows(*points):
+    return [{"env_steps": s, "eval_return_mean": r, "episodes": e} for s, r, e in points]
+
+
+def test_first_at_threshold_auc_and_fluctuation() -> None:
+    r = rows((1000, 10.0, 50), (2000, 480.0, 90), (3000, 400.0, 120), (4000, 500.0, 130))
+    assert report.first_at(r, 475.0, "env_steps") == 2000
+    assert report.first_at(r, 475.0, "episodes") == 90
+    assert report.first_at(r, 600.0, "env_steps") == math.inf
+    # trapezoids: (10+480)/2 + (480+400)/2 + (400+500)/2, each over 1000 steps, averaged over 3000
+    assert report.auc(r) == pytest.approx((245 + 440 + 450) / 3)
+    assert report.fluctuation(r, 475.0) == pytest.approx(float(__import__("numpy").std([480, 400, 500])))
+    assert math.isnan(report.fluctuation(r, 600.0))
+
+
+def test_quantiles_keep_unsolved_seeds_infinite() -> None:
+    assert report.quantiles([3.0, 1.0, 2.0, math.inf, 5.0]) == (2.0, 3.0, 5.0)
+    lo, med, hi = report.quantiles([1.0, math.inf, math.inf, math.inf, 2.0])
+    assert lo == 2.0 and med == math.inf and hi == math.inf
+    assert report.fmt_steps((2000.0, math.inf, math.inf), 2, 5) == "not solved (2/5 solved)"
+    assert report.fmt_steps((1000.0, 1500.0, 2500.0), 5, 5) == "1.5k [1.0k, 2.5k]"
+
+
+def args(**kw):
+    base = dict(preset=None, suite=None, envs=None, algos=None, budget=None, seeds=None, out=None, reference=False)
+    return argparse.Namespace(**{**base, **kw})
+
+
+def test_suite_errors_are_messages(tmp_path) -> None:
+    with pytest.raises(experiment.ExperimentError, match="--preset, --suite"):
+        experiment.load_suite(args())
+    with pytest.raises(experiment.ExperimentError, match="unknown algorithm 'ppo'"):
+        experiment.load_suite(args(envs="CartPole-v1", algos="a2cper,ppo", budget=1000))
+    bad = tmp_path / "s.yaml"
+    bad.write_text("envs: {CartPole-v1: 1000}\nseeds: 2\nvariants: {dqn: {budget: {Pong-v5: 10}}}\n")
+    with pytest.raises(experiment.ExperimentError, match="Pong-v5"):
+        experiment.load_suite(args(suite=str(bad)))
+    with pytest.raises(experiment.ExperimentError, match="no such file"):
+        experiment.load_suite(args(suite=str(tmp_path / "missing.yaml")))
+
+
+def test_plan_covers_the_grid_main_comparison_first() -> None:
+    suite = experiment.load_suite(args(suite="configs/experiments/paper.yaml"))
+    jobs = experiment.plan(suite, use_ray=False)
+    names = [j.variant.name for j in jobs]
+    first_ablation = next(i for i, j in enumerate(jobs) if j.variant.ablation)
+    assert all(not j.variant.ablation for j in jobs[:first_ablation])
+    assert all(j.env_id == "CartPole-v1" for j in jobs if j.variant.ablation)
+    assert names.count("a2cper") == 3 * len(suite.seeds)
+    reinforce_cartpole = next(j for j in jobs if j.variant.name == "reinforce" and j.env_id == "CartPole-v1")
+    assert reinforce_cartpole.budget == 200_000 and "--no-early-stop" in reinforce_cartpole.command
+    assert len({j.run_dir for j in jobs}) == len(jobs)
