@@ -57,6 +57,8 @@ class Variant:
     """An A2CPER ablation: reported in the ablation table and figure, not in the main comparison."""
     envs: tuple[str, ...] = ()
     """The envs it runs on (empty: all of the suite's)."""
+    seeds: tuple[int, ...] = ()
+    """The seeds it runs (empty: the suite's)."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,9 @@ class Suite:
             v.name != SB3_VARIANT for v in self.variants) else []
         return sorted(self.variants + extra, key=lambda v: v.ablation)
 
+    def seeds_of(self, variant: Variant) -> list[int]:
+        return list(variant.seeds) or self.seeds
+
 
 @dataclass(frozen=True)
 class Job:
@@ -95,7 +100,7 @@ def _variant(name: str, spec: Any) -> Variant:
     spec = spec or {}
     if not isinstance(spec, dict):
         raise ExperimentError(f"variant {name!r}: expected a mapping (algo, set, budget, ablation), got {spec!r}")
-    unknown = set(spec) - {"algo", "set", "budget", "ablation", "envs"}
+    unknown = set(spec) - {"algo", "set", "budget", "ablation", "envs", "seeds"}
     if unknown:
         raise ExperimentError(f"variant {name!r}: unknown keys {sorted(unknown)}")
     algo = spec.get("algo", name)
@@ -109,8 +114,12 @@ def _variant(name: str, spec: Any) -> Variant:
     envs = spec.get("envs", [])
     if not isinstance(envs, list):
         raise ExperimentError(f"variant {name!r}: envs must be a list of env ids, got {envs!r}")
+    seeds = spec.get("seeds", [])
+    seeds = list(range(seeds)) if isinstance(seeds, int) else seeds
+    if not isinstance(seeds, list) or not all(isinstance(x, int) for x in seeds):
+        raise ExperimentError(f"variant {name!r}: seeds must be a count or a list of integers, got {seeds!r}")
     return Variant(name, algo, tuple(spec.get("set", ())), dict(budget), bool(spec.get("ablation", False)),
-                   tuple(map(str, envs)))
+                   tuple(map(str, envs)), tuple(seeds))
 
 
 def suite_from_dict(doc: dict[str, Any], origin: str) -> Suite:
@@ -164,11 +173,12 @@ def load_suite(args: argparse.Namespace) -> Suite:
 
 def plan(suite: Suite, use_ray: bool) -> list[Job]:
     jobs = []
-    for v in suite.all_variants():  # the main comparison first: a grid cut short has it whole
-        for env_id in suite.envs:
+    # Env by env, the main comparison before the ablations: a grid cut short has its first envs whole.
+    for env_id in suite.envs:
+        for v in suite.all_variants():
             if v.envs and env_id not in v.envs:
                 continue
-            for seed in suite.seeds:
+            for seed in suite.seeds_of(v):
                 run_dir = suite.out / "runs" / env_id / v.name / f"seed-{seed}"
                 budget = suite.budget(v, env_id)
                 if v.algo == SB3_VARIANT:
@@ -286,7 +296,7 @@ def suite_to_dict(suite: Suite) -> dict[str, Any]:
     return {"out": str(suite.out), "envs": suite.envs, "seeds": suite.seeds, "eval_every": suite.eval_every,
             "eval_episodes": suite.eval_episodes, "reference": suite.reference,
             "variants": {v.name: {"algo": v.algo, "set": list(v.overrides), "budget": v.budgets, "ablation": v.ablation,
-                                  "envs": list(v.envs)} for v in suite.all_variants()},
+                                  "envs": list(v.envs), "seeds": suite.seeds_of(v)} for v in suite.all_variants()},
             "command": " ".join(["python -m a2cper_dist.experiment", *sys.argv[1:]])}
 
 

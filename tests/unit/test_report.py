@@ -51,13 +51,17 @@ def test_suite_errors_are_messages(tmp_path) -> None:
         experiment.load_suite(args(suite=str(tmp_path / "missing.yaml")))
 
 
-def test_plan_covers_the_grid_main_comparison_first() -> None:
+def test_plan_goes_env_by_env_main_comparison_first() -> None:
     suite = experiment.load_suite(args(suite="configs/experiments/paper.yaml"))
     jobs = experiment.plan(suite, use_ray=False)
     names = [j.variant.name for j in jobs]
-    first_ablation = next(i for i, j in enumerate(jobs) if j.variant.ablation)
-    assert all(not j.variant.ablation for j in jobs[:first_ablation])
-    assert all(j.env_id == "CartPole-v1" for j in jobs if j.variant.ablation)
+    envs = [j.env_id for j in jobs]
+    assert envs == sorted(envs, key=list(suite.envs).index)  # env by env
+    cartpole = [j for j in jobs if j.env_id == "CartPole-v1"]
+    first_ablation = next(i for i, j in enumerate(cartpole) if j.variant.ablation)
+    assert all(not j.variant.ablation for j in cartpole[:first_ablation])
+    assert all(j.variant.ablation for j in cartpole[first_ablation:])
+    assert all(j.env_id == "CartPole-v1" and j.seed < 3 for j in jobs if j.variant.ablation)
     assert names.count("a2cper") == 3 * len(suite.seeds)
     reinforce_cartpole = next(j for j in jobs if j.variant.name == "reinforce" and j.env_id == "CartPole-v1")
     assert reinforce_cartpole.budget == 200_000 and "--no-early-stop" in reinforce_cartpole.command
