@@ -135,11 +135,37 @@ def check_address(address: str, timeout_s: float = 5.0) -> None:
                               "there?") from None
 
 
+def check_checkpoint(checkpoint, cfg: Config, info) -> None:
+    """Decodes the checkpoint's learner and replay once here: a bad part is a one-line error before any actor starts."""
+    import dataclasses
+    import warnings
+
+    import torch
+
+    from a2cper_dist.checkpoint import load_learner
+    from a2cper_dist.learner import Learner
+    from a2cper_dist.replay import snapshot
+
+    snapshot.from_bytes(checkpoint.replay, cfg.replay, cfg.checkpoint.max_bytes, obs_dim=info.encoder.dim,
+                        source=str(checkpoint.path / "replay.msgpack"))
+    on_cpu = dataclasses.replace(cfg, learner=dataclasses.replace(cfg.learner, device="cpu"))  # the driver may lack a GPU
+    rng, threads = torch.get_rng_state(), torch.get_num_threads()
+    try:
+        with warnings.catch_warnings():  # torch warns about the pickle protocol of a file it then refuses
+            warnings.simplefilter("ignore")
+            load_learner(Learner(on_cpu, info.encoder.dim, info.num_actions), checkpoint.learner,
+                         source=str(checkpoint.path / "learner.pt"))
+    finally:
+        torch.set_rng_state(rng)
+        torch.set_num_threads(threads)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from a2cper_dist.envs import EnvError, check_env
 
     from a2cper_dist.checkpoint import CheckpointError, latest_checkpoint
+    from a2cper_dist.serialization import SerializationError
 
     checkpoint = None
     try:
@@ -154,7 +180,12 @@ def main(argv: list[str] | None = None) -> int:
                               "tokens: use --set network.encoder=mlp")
         if args.address:
             check_address(args.address)
-    except (ConfigError, EnvError, CheckpointError) as exc:
+        if checkpoint is not None:
+            check_checkpoint(checkpoint, cfg, info)
+            newest = max(Path(args.resume, "checkpoints").glob("ckpt-*/manifest.json")).parent
+            if newest != checkpoint.path:
+                print(f"warning: {newest} is damaged; resuming from the older {checkpoint.path.name}", file=sys.stderr)
+    except (ConfigError, EnvError, CheckpointError, SerializationError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except ConnectionError as exc:
