@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import psutil
 
 from bench.run import BENCH_DIR, Timing, cfg_with, environment, learner_rate
@@ -77,16 +78,24 @@ def process_label(proc: psutil.Process, roles: dict[int, str]) -> str:
     return f"{script or exe} ({proc.pid})"
 
 
-def rss_by_process(roles: dict[int, str]) -> dict[str, float]:
-    """RSS in MB of the driver and everything below it (embedded Ray: gcs, raylet, agents, workers)."""
+def memory_by_process(roles: dict[int, str]) -> dict[str, dict[str, float]]:
+    """RSS, USS and shared MB of the driver and everything below it (embedded Ray: gcs, raylet, agents, workers).
+
+    RSS counts the object-store pages a process has touched (shared memory); USS is its private memory only.
+    """
     me = psutil.Process()
     out = {}
     for proc in [me, *me.children(recursive=True)]:
         try:
-            out[process_label(proc, roles)] = proc.memory_info().rss / MB
+            m = proc.memory_full_info()
         except psutil.Error:
             continue
+        out[process_label(proc, roles)] = {"rss": m.rss / MB, "uss": m.uss / MB, "shared": m.shared / MB}
     return out
+
+
+def memory_columns(mem: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
+    return {f"{kind}_mb": {name: m[kind] for name, m in mem.items()} for kind in ("rss", "uss", "shared")}
 
 
 class Sampler:
@@ -129,46 +138,67 @@ class Sampler:
         row = {"t": round(t, 1), "env_steps": sum(s.env_steps for s in snap.workers), "updates": lr["updates"],
                "replay_size": rp["size"], "replay_capacity": rp["capacity"], "insert_waits": rp["insert_waits"],
                "sample_waits": rp["sample_waits"], "restarts": sum(snap.restarts),
-               "rss_mb": rss_by_process(self.roles), "object_store": object_store()}
+               **memory_columns(memory_by_process(self.roles)), "object_store": object_store()}
         self.samples.append(row)
-        total = sum(row["rss_mb"].values())
+        total = sum(row["rss_mb"].values())  # shared pages count in every process that touched them
         store = row["object_store"]["used_bytes"] / MB if row["object_store"] else float("nan")
         self.echo(f"[{t:6.0f}s] env_steps {row['env_steps']:,}  updates {row['updates']:,}  replay "
                   f"{row['replay_size']:,}/{row['replay_capacity']:,}  RSS total {total:,.0f} MB  store {store:.1f} MB")
 
 
-def analyse(samples: list[dict[str, Any]]) -> dict[str, Any]:
-    """Per process: peak RSS, RSS when the buffer first was full and at the end, and a verdict."""
-    full = next((i for i, s in enumerate(samples) if s["replay_size"] >= s["replay_capacity"]), None)
-    names = sorted({n for s in samples for n in s["rss_mb"]}, key=lambda n: (n[0].isdigit() or "(" in n, n))
+def growth_rows(samples: list[dict[str, Any]], full: int | None, key: str) -> list[dict[str, Any]]:
+    """Per process, for ``key`` (rss_mb or uss_mb): peak, value when the buffer first was full, at the end."""
+    names = sorted({n for s in samples for n in s[key]}, key=lambda n: (n[0].isdigit() or "(" in n, n))
     rows = []
     for name in names:
-        series = [(s["t"], s["rss_mb"][name]) for s in samples if name in s["rss_mb"]]
+        series = [(s["t"], s[key][name]) for s in samples if name in s[key]]
         row = {"process": name, "peak_mb": max(v for _, v in series), "first_t": series[0][0], "last_t": series[-1][0],
                "at_full_mb": None, "end_mb": series[-1][1], "growth_mb": None, "growth_pct": None, "flat": None}
-        at_full = samples[full]["rss_mb"].get(name) if full is not None else None
-        if at_full is not None and samples[-1]["rss_mb"].get(name) is not None and full < len(samples) - 1:
+        at_full = samples[full][key].get(name) if full is not None else None
+        if at_full is not None and samples[-1][key].get(name) is not None and full < len(samples) - 1:
             growth = row["end_mb"] - at_full
+            after = [(t, v) for t, v in series if t >= samples[full]["t"]]
+            slope = np.polyfit([t for t, _ in after], [v for _, v in after], 1)[0] * 3600 if len(after) > 2 else None
             row.update(at_full_mb=at_full, growth_mb=growth, growth_pct=100 * growth / at_full,
-                       flat=growth <= max(TOLERANCE_MB, TOLERANCE_FRACTION * at_full))
+                       flat=growth <= max(TOLERANCE_MB, TOLERANCE_FRACTION * at_full), slope_mb_per_hour=slope)
         rows.append(row)
-    stores = [s["object_store"] for s in samples if s["object_store"]]
+    return rows
+
+
+def verdict(rows: list[dict[str, Any]]) -> str | None:
     judged = [r for r in rows if r["flat"] is not None]
-    return {"buffer_full_at_s": samples[full]["t"] if full is not None else None, "processes": rows,
+    return None if not judged else ("flat" if all(r["flat"] for r in judged) else "growing")
+
+
+def analyse(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    """RSS and USS per process (peak, at buffer full, at the end), a verdict for each, the object store's peak."""
+    full = next((i for i, s in enumerate(samples) if s["replay_size"] >= s["replay_capacity"]), None)
+    rss, uss = growth_rows(samples, full, "rss_mb"), growth_rows(samples, full, "uss_mb")
+    stores = [s["object_store"] for s in samples if s["object_store"]]
+    return {"buffer_full_at_s": samples[full]["t"] if full is not None else None, "processes": rss,
+            "processes_uss": uss, "verdict": verdict(rss), "verdict_uss": verdict(uss),
             "object_store_peak_bytes": max((s["used_bytes"] for s in stores), default=None),
             "object_store_end_bytes": stores[-1]["used_bytes"] if stores else None,
-            "verdict": None if not judged else ("flat" if all(r["flat"] for r in judged) else "growing"),
-            "not_judged": [r["process"] for r in rows if r["flat"] is None]}
+            "not_judged": [r["process"] for r in rss if r["flat"] is None]}
 
 
 def fmt_mb(v: float | None) -> str:
     return "-" if v is None else f"{v:,.1f}"
 
 
+def flat_cell(flat: bool | None) -> str:
+    return "-" if flat is None else ("yes" if flat else "NO")
+
+
 def table(result: dict[str, Any]) -> str:
-    head = ["process", "peak MB", "at full MB", "end MB", "growth MB", "growth %", "flat"]
+    head = ["process", "RSS peak", "RSS at full", "RSS end", "growth MB", "growth %", "MB/h fit", "flat", "USS at full",
+            "USS end", "USS growth", "MB/h fit", "flat"]
+    uss = {r["process"]: r for r in result["processes_uss"]}
     body = [[r["process"], fmt_mb(r["peak_mb"]), fmt_mb(r["at_full_mb"]), fmt_mb(r["end_mb"]), fmt_mb(r["growth_mb"]),
-             fmt_mb(r["growth_pct"]), "-" if r["flat"] is None else ("yes" if r["flat"] else "NO")]
+             fmt_mb(r["growth_pct"]), fmt_mb(r.get("slope_mb_per_hour")), flat_cell(r["flat"]),
+             fmt_mb(uss[r["process"]]["at_full_mb"]), fmt_mb(uss[r["process"]]["end_mb"]),
+             fmt_mb(uss[r["process"]]["growth_mb"]), fmt_mb(uss[r["process"]].get("slope_mb_per_hour")),
+             flat_cell(uss[r["process"]]["flat"])]
             for r in result["processes"]]
     widths = [max(len(x[i]) for x in [head, *body]) for i in range(len(head))]
     line = lambda cells: "  ".join(c.ljust(w) if i == 0 else c.rjust(w)  # noqa: E731
@@ -208,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = {"command": " ".join(sys.argv), "minutes": args.minutes, "ended": ended,
            "wall_seconds": round(time.time() - t0, 1), "slowdown": slow, "slow_overrides": list(SLOW),
            "tolerance": {"mb": TOLERANCE_MB, "fraction": TOLERANCE_FRACTION,
-                         "rule": "flat if RSS(end) - RSS(buffer full) <= max(50 MB, 10% of RSS(buffer full))"},
+                         "rule": "flat if M(end) - M(buffer full) <= max(50 MB, 10% of M(buffer full)), M = RSS, and again M = USS"},
            "environment": environment("cpu"), "config": cfg.to_dict(), "result": result, "samples": sampler.samples}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -219,8 +249,11 @@ def main(argv: list[str] | None = None) -> int:
           f"{fmt_mb(result['object_store_peak_bytes'] / MB if result['object_store_peak_bytes'] is not None else None)}"
           f" MB, at the end {fmt_mb(result['object_store_end_bytes'] / MB if result['object_store_end_bytes'] is not None else None)} MB\n")
     print(table(result))
-    print(f"\nverdict: {result['verdict'] or 'none (the buffer was not full before the last sample)'} "
-          f"(flat = growth after buffer full <= max({TOLERANCE_MB:.0f} MB, {TOLERANCE_FRACTION:.0%}) per process)")
+    none = "none (the buffer was not full before the last sample)"
+    print(f"\nverdict, RSS: {result['verdict'] or none}; private memory (USS): {result['verdict_uss'] or none} "
+          f"(flat = growth after buffer full <= max({TOLERANCE_MB:.0f} MB, {TOLERANCE_FRACTION:.0%}) per process; "
+          "MB; MB/h fit: slope of a line through the samples after buffer full; "
+          "RSS includes the object-store pages a process touched)")
     print(f"JSON: {out}")
     return 0
 
