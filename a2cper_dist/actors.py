@@ -242,13 +242,20 @@ class EnvWorkerShell(_Placement):
         self._thread.join(timeout=5)
 
 
+TASK_EVENTS = False
+"""Ray records every actor call as a task event, kept by gcs_server up to 100k tasks (and buffered
+by the caller). These actors make hundreds of calls a second, so with events on, gcs_server's
+memory grew for the whole 20-minute soak benchmark; the run's own metrics cover what they showed."""
+
+
 def remote_classes(cfg: Config) -> tuple[Any, Any, Any]:
     """The three shells as Ray actor classes with the configured resources."""
     res = cfg.resources
-    replay = ray.remote(num_cpus=res.replay_cpus, max_concurrency=1000)(ReplayShell)
+    replay = ray.remote(num_cpus=res.replay_cpus, max_concurrency=1000, enable_task_events=TASK_EVENTS)(ReplayShell)
     custom = dict(res.learner_resources)
     gpus = custom.pop("GPU", 0.0)
     learner = ray.remote(num_cpus=res.learner_cpus, num_gpus=gpus, resources=custom or None,
-                         max_concurrency=cfg.worker.num_workers + 4)(LearnerShell)
-    worker = ray.remote(num_cpus=res.worker_cpus, max_restarts=cfg.worker.max_restarts)(EnvWorkerShell)
+                         max_concurrency=cfg.worker.num_workers + 4, enable_task_events=TASK_EVENTS)(LearnerShell)
+    worker = ray.remote(num_cpus=res.worker_cpus, max_restarts=cfg.worker.max_restarts,
+                        enable_task_events=TASK_EVENTS)(EnvWorkerShell)
     return replay, learner, worker

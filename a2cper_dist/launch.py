@@ -147,10 +147,10 @@ def check_checkpoint(checkpoint, cfg: Config, info) -> None:
 
     from a2cper_dist.checkpoint import load_learner
     from a2cper_dist.learner import Learner
-    from a2cper_dist.replay import snapshot
+    from a2cper_dist.replay import store
 
-    snapshot.from_bytes(checkpoint.replay, cfg.replay, cfg.checkpoint.max_bytes, obs_dim=info.encoder.dim,
-                        source=str(checkpoint.path / "replay.msgpack"))
+    store.from_bytes(checkpoint.replay, cfg, info.encoder.dim, info.num_actions,
+                     source=str(checkpoint.path / "replay.msgpack"))
     on_cpu = dataclasses.replace(cfg, learner=dataclasses.replace(cfg.learner, device="cpu"))  # the driver may lack a GPU
     rng, threads = torch.get_rng_state(), torch.get_num_threads()
     try:

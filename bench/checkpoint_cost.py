@@ -67,7 +67,7 @@ def filled_replay(cfg: Any, rng: np.random.Generator) -> Any:
     from a2cper_dist.replay import PrioritizedReplay
 
     cap = cfg.replay.capacity
-    replay = PrioritizedReplay(cfg.replay, OBS_DIM, cfg.learner.batch_size, cfg.learner.replay_ratio,
+    replay = PrioritizedReplay(cfg.replay, OBS_DIM, NUM_ACTIONS, cfg.learner.batch_size, cfg.learner.replay_ratio,
                                cfg.run.total_env_steps, seed=0)
     while replay.inserted < cap:
         replay.add(random_transitions(rng, min(FILL_CHUNK, cap - replay.inserted)))

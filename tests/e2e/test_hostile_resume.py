@@ -51,7 +51,7 @@ def build_run(run_dir: Path, tags: tuple[int, ...]) -> None:
     """config.yaml and one intact checkpoint per tag, written by the package's own writers."""
     cfg = config.load(None, OVERRIDES)
     RunDir(run_dir).write_config(cfg, {"reward_threshold": 475.0, "address": "embedded"})
-    replay = PrioritizedReplay(cfg.replay, 4, cfg.learner.batch_size, cfg.learner.replay_ratio,
+    replay = PrioritizedReplay(cfg.replay, 4, 2, cfg.learner.batch_size, cfg.learner.replay_ratio,
                                cfg.run.total_env_steps, seed=0)
     learner = Learner(cfg, 4, 2)
     rng = np.random.default_rng(0)
