@@ -150,17 +150,27 @@ def table_markdown(rows: list[dict[str, Any]]) -> str:
 
 
 def aligned(runs: list[dict[str, Any]], key: str, eval_every: int) -> tuple[np.ndarray, np.ndarray]:
-    """Runs' ``key`` on a common grid of eval points (k * eval_every env steps): x [T], y [seeds, T]."""
-    series = []
-    for r in runs:
-        pts = {int(round(row["env_steps"] / eval_every)): row.get(key, math.nan) for row in r["rows"]}
-        series.append(pts)
-    ks = sorted(set.intersection(*(set(s) for s in series))) if series else []
-    return np.array(ks) * eval_every, np.array([[s[k] for k in ks] for s in series], dtype=float)
+    """Runs' ``key`` interpolated onto one grid of env steps (multiples of eval_every that every run spans).
+
+    Evaluations land a little after each multiple (the driver checks between polls; fast
+    on-policy runs overshoot by up to a poll's worth of steps), so the curves are interpolated.
+
+    Returns:
+        x [T], y [seeds, T]
+    """
+    series = [(np.array([row["env_steps"] for row in r["rows"]], float),
+               np.array([row.get(key, math.nan) for row in r["rows"]], float)) for r in runs]
+    if not series:
+        return np.zeros(0), np.zeros((0, 0))
+    start, stop = max(xs[0] for xs, _ in series), min(xs[-1] for xs, _ in series)
+    grid = np.arange(math.ceil(start / eval_every), math.floor(stop / eval_every) + 1) * eval_every
+    grid = np.unique(np.concatenate([[start], grid[(grid >= start) & (grid <= stop)], [stop]]))
+    return grid, np.array([np.interp(grid, xs, ys) for xs, ys in series])
 
 
 def plot_env(runs: list[dict[str, Any]], env_id: str, variants: list[str], eval_every: int, path: Path,
-             title: str) -> None:
+             title: str, xmax: int | None = None) -> None:
+    """Mean over seeds, and a band of one standard deviation clipped to the seeds' range; up to ``xmax`` steps."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -177,9 +187,13 @@ def plot_env(runs: list[dict[str, Any]], env_id: str, variants: list[str], eval_
             x, y = aligned(mine, key, eval_every)
             if not len(x):
                 continue
+            if xmax is not None:
+                keep = x <= xmax
+                x, y = x[keep], y[:, keep]
             mean, std = np.nanmean(y, axis=0), np.nanstd(y, axis=0)
+            low, high = np.maximum(mean - std, np.nanmin(y, axis=0)), np.minimum(mean + std, np.nanmax(y, axis=0))
             ax.plot(x, mean, color=colour, linestyle=style, linewidth=1.8, label=f"{variant} ({len(mine)} seeds)")
-            ax.fill_between(x, mean - std, mean + std, color=colour, alpha=0.15, linewidth=0)
+            ax.fill_between(x, low, high, color=colour, alpha=0.15, linewidth=0)
     if threshold is not None:
         axes[0].axhline(threshold, color="#777777", linestyle=":", linewidth=1, label=f"threshold {threshold:g}")
     axes[0].set_ylabel("mean greedy eval return")
@@ -188,7 +202,7 @@ def plot_env(runs: list[dict[str, Any]], env_id: str, variants: list[str], eval_
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    fig.suptitle(f"{title} (line: mean over seeds; band: ± one standard deviation)")
+    fig.suptitle(f"{title} (line: mean over seeds; band: ± one standard deviation, within the seeds' range)")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -196,6 +210,10 @@ def plot_env(runs: list[dict[str, Any]], env_id: str, variants: list[str], eval_
 
 def ordered(names: set[str]) -> list[str]:
     return [n for n in MAIN_ORDER if n in names] + sorted(names - set(MAIN_ORDER))
+
+
+def _median_text(q: tuple[float, float, float] | None) -> str:
+    return f"{q[1]:,.0f}" if q is not None and math.isfinite(q[1]) else "not solved"
 
 
 def claims(rows: list[dict[str, Any]], envs: list[str]) -> list[str]:
@@ -212,9 +230,12 @@ def claims(rows: list[dict[str, Any]], envs: list[str]) -> list[str]:
         if iters is not None:
             holds = math.isfinite(med_ep) and med_ep <= CLAIM_SLACK * iters
             got = f"{med_ep:,.0f} training episodes" if math.isfinite(med_ep) else "not solved in most seeds"
+            rest = [r for (e, v), r in by.items() if e == env_id and v != "a2cper" and not v.startswith("a2cper-")]
+            theirs = ", ".join(f"{r['variant']} {_median_text(r['episodes_quantiles'])}" for r in rest)
             out.append(f"- **{env_id}**, paper: \"{text}\" Measured: A2CPER's median is {got} to the threshold "
                        f"({mine['solved']}/{mine['seeds']} seeds solved). **{'Holds' if holds else 'Does not hold'}** "
-                       f"(criterion: at most {CLAIM_SLACK:g} x {iters} episodes).")
+                       f"(criterion: at most {CLAIM_SLACK:g} x {iters} episodes)."
+                       + (f" The others' medians, in episodes: {theirs}." if rest else ""))
         others = [r for (e, v), r in by.items() if e == env_id and v not in ("a2cper",) and not v.startswith("a2cper-")]
         faster = []
         slower = []
@@ -228,6 +249,11 @@ def claims(rows: list[dict[str, Any]], envs: list[str]) -> list[str]:
             out.append(f"- **{env_id}**, faster convergence: A2CPER's median env steps to the threshold is {ours}. "
                        f"Fewer than: {', '.join(faster) or 'none'}. Not fewer than: {', '.join(slower) or 'none'}. "
                        f"**{verdict}**" + (" against every baseline." if not slower else "."))
+            above = [r for r in others if r["auc"] >= mine["auc"]]
+            out.append(f"- **{env_id}**, area under the curve (learning early and staying there; not a claim of the "
+                       f"paper): A2CPER {fmt_num(mine['auc'])}; "
+                       + ("the highest of all." if not above else
+                          "not the highest: " + ", ".join(f"{r['variant']} ({fmt_num(r['auc'])})" for r in above) + "."))
             rivals = [r for r in others if math.isfinite(r["fluctuation"])]
             if math.isfinite(mine["fluctuation"]) and rivals:
                 steadier = [r for r in rivals if mine["fluctuation"] < r["fluctuation"]]
@@ -260,9 +286,14 @@ def write_report(out: Path, suite: dict[str, Any]) -> Path:
             if row:
                 main_rows.append(row)
         if main:
+            common = int(suite["envs"][env_id])
             name = f"{env_id}.png"
-            plot_env(runs, env_id, main, eval_every, rep / name, env_id)
+            plot_env(runs, env_id, main, eval_every, rep / name, f"{env_id}, the first {common:,} env steps", common)
             figures.append(name)
+            if any(r["budget"] > common for r in main_rows if r["env"] == env_id):
+                name = f"{env_id}-full.png"
+                plot_env(runs, env_id, main, eval_every, rep / name, f"{env_id}, every run's whole budget")
+                figures.append(name)
         abl = sorted(present & ablations)
         if abl:
             for v in ["a2cper", *abl] if "a2cper" in present else abl:

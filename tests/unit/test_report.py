@@ -66,3 +66,12 @@ def test_plan_goes_env_by_env_main_comparison_first() -> None:
     reinforce_cartpole = next(j for j in jobs if j.variant.name == "reinforce" and j.env_id == "CartPole-v1")
     assert reinforce_cartpole.budget == 200_000 and "--no-early-stop" in reinforce_cartpole.command
     assert len({j.run_dir for j in jobs}) == len(jobs)
+
+
+def test_curves_are_interpolated_onto_a_common_grid() -> None:
+    a = {"rows": rows((1000, 0.0, 1), (2100, 110.0, 2), (3000, 200.0, 3))}
+    b = {"rows": rows((1200, 10.0, 1), (2000, 20.0, 2), (3300, 30.0, 3))}
+    x, y = report.aligned([a, b], "eval_return_mean", 1000)
+    assert x.tolist() == [1200, 2000, 3000]  # from the latest start to the earliest end
+    assert y[0].tolist() == pytest.approx([20.0, 100.0, 200.0])
+    assert y[1].tolist() == pytest.approx([10.0, 20.0, 20.0 + 10.0 * 1000 / 1300])
