@@ -94,8 +94,10 @@ def quantiles(values: list[float]) -> tuple[float, float, float]:
     return tuple(float(np.quantile(a, q, method="nearest")) for q in (0.25, 0.5, 0.75))  # type: ignore[return-value]
 
 
-def summarize(runs: list[dict[str, Any]], env_id: str, variant: str) -> dict[str, Any] | None:
-    mine = [r for r in runs if r["env"] == env_id and r["variant"] == variant]
+def summarize(runs: list[dict[str, Any]], env_id: str, variant: str,
+              seeds: set[int] | None = None) -> dict[str, Any] | None:
+    """The table row of one (env, variant) over its seeds (or only ``seeds``)."""
+    mine = [r for r in runs if r["env"] == env_id and r["variant"] == variant and (seeds is None or r["seed"] in seeds)]
     ok = [r for r in mine if not r["failed"] and r["rows"]]
     if not mine:
         return None
@@ -269,6 +271,26 @@ def claims(rows: list[dict[str, Any]], envs: list[str]) -> list[str]:
     return out
 
 
+def ablation_lines(rows: list[dict[str, Any]], suite: dict[str, Any]) -> list[str]:
+    """One line per ablation: what removing the component changed, measured."""
+    full = {r["env"]: r for r in rows if r["variant"] == "a2cper"}
+    out = []
+    for r in rows:
+        base = full.get(r["env"])
+        if r["variant"] == "a2cper" or base is None:
+            continue
+        change = ", ".join(suite["variants"].get(r["variant"], {}).get("set", [])) or "?"
+        steps = lambda x: _median_text(x["steps_quantiles"]) if not x["steps_quantiles"] or not math.isfinite(  # noqa: E731
+            x["steps_quantiles"][1]) else f"{x['steps_quantiles'][1] / 1000:.1f}k"
+        out.append(f"- **{r['variant']}** (`{change}`, {r['env']}): median env steps to the threshold "
+                   f"{steps(base)} -> {steps(r)}, solved {base['solved']}/{base['seeds']} -> {r['solved']}/{r['seeds']}, "
+                   f"AUC {fmt_num(base['auc'])} -> {fmt_num(r['auc'])}, fluctuation {fmt_num(base['fluctuation'])} -> "
+                   f"{fmt_num(r['fluctuation'])}, final {fmt_num(base['final_return_mean'])} -> "
+                   f"{fmt_num(r['final_return_mean'])}, wall {fmt_num(base['wall_seconds'], 0)} -> "
+                   f"{fmt_num(r['wall_seconds'], 0)} s.")
+    return out
+
+
 def write_report(out: Path, suite: dict[str, Any]) -> Path:
     """Writes OUT/report/{report.md, table.md, results.json, <env>.png, ablations-<env>.png}; returns report.md."""
     runs = load_runs(out)
@@ -296,13 +318,16 @@ def write_report(out: Path, suite: dict[str, Any]) -> Path:
                 figures.append(name)
         abl = sorted(present & ablations)
         if abl:
+            # A2CPER on the ablations' seeds only, so that every row of the table has the same seeds.
+            seeds = {r["seed"] for r in runs if r["env"] == env_id and r["variant"] in abl}
             for v in ["a2cper", *abl] if "a2cper" in present else abl:
-                row = summarize(runs, env_id, v)
+                row = summarize(runs, env_id, v, seeds)
                 if row:
                     ablation_rows.append(row)
             name = f"ablations-{env_id}.png"
-            plot_env(runs, env_id, ["a2cper", *abl] if "a2cper" in present else abl, eval_every, rep / name,
-                     f"{env_id}: A2CPER ablations")
+            same = [r for r in runs if r["seed"] in seeds]
+            plot_env(same, env_id, ["a2cper", *abl] if "a2cper" in present else abl, eval_every, rep / name,
+                     f"{env_id}: A2CPER ablations, seeds {sorted(seeds)}")
             figures.append(name)
     table = table_markdown(main_rows)
     (rep / "table.md").write_text(table)
@@ -321,12 +346,14 @@ def write_report(out: Path, suite: dict[str, Any]) -> Path:
         "'not solved' counts as infinite. Episodes: training episodes (all env workers) by then. Final: the last "
         "evaluation, mean ± std over seeds. AUC: eval return averaged over the budget. Fluctuation: std of the eval "
         "return from the first evaluation at the threshold to the end, mean over the seeds that reached it (lower is "
-        "steadier).", "",
+        "steadier). Wall: seconds per run, with `--jobs` runs sharing the machine (and whatever else ran on it): "
+        "a rough cost, not a benchmark.", "",
         *[f"![{f}]({f})" for f in figures if not f.startswith("ablations")], "",
         "## The paper's claims, measured", "", *claims(main_rows, envs), "",
     ]
     if ablation_rows:
-        lines += ["## Ablations of A2CPER", "", table_markdown(ablation_rows),
+        lines += ["## Ablations of A2CPER", "", "Every row on the same seeds. Against full A2CPER:", "",
+                  *ablation_lines(ablation_rows, suite), "", table_markdown(ablation_rows),
                   *[f"![{f}]({f})" for f in figures if f.startswith("ablations")], ""]
     path = rep / "report.md"
     path.write_text("\n".join(lines))

@@ -75,3 +75,14 @@ def test_curves_are_interpolated_onto_a_common_grid() -> None:
     assert x.tolist() == [1200, 2000, 3000]  # from the latest start to the earliest end
     assert y[0].tolist() == pytest.approx([20.0, 100.0, 200.0])
     assert y[1].tolist() == pytest.approx([10.0, 20.0, 20.0 + 10.0 * 1000 / 1300])
+
+
+def test_ablation_lines_compare_with_full_a2cper() -> None:
+    def row(variant, steps, auc):
+        return {"env": "CartPole-v1", "variant": variant, "steps_quantiles": (steps, steps, steps), "solved": 3,
+                "seeds": 3, "auc": auc, "fluctuation": 1.0, "final_return_mean": 500.0, "wall_seconds": 10.0}
+
+    suite = {"variants": {"a2cper-uniform": {"set": ["replay.prioritized=false"]}}}
+    lines = report.ablation_lines([row("a2cper", 15000.0, 450.0), row("a2cper-uniform", 10000.0, math.inf)], suite)
+    assert len(lines) == 1
+    assert "`replay.prioritized=false`" in lines[0] and "15.0k -> 10.0k" in lines[0] and "AUC 450.0 -> -" in lines[0]
