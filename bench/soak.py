@@ -35,10 +35,11 @@ class SoakDone(Exception):
     """Raised from the poll hook when the time is up; the driver then stops the backend and Ray."""
 
 
-def soak_config(capacity: int, min_size: int) -> Any:
+def soak_config(capacity: int, min_size: int, overrides: list[str] = ()) -> Any:
     return cfg_with("run.env_id=CartPole-v1", "worker.num_workers=2", "run.total_env_steps=1000000000",
                     "run.early_stop=false", "checkpoint.every_seconds=0", "eval.episodes=2",
-                    "eval.every_env_steps=5000", f"replay.capacity={capacity}", f"replay.min_size={min_size}", *SLOW)
+                    "eval.every_env_steps=5000", f"replay.capacity={capacity}", f"replay.min_size={min_size}", *SLOW,
+                    *overrides)
 
 
 def slowdown() -> dict[str, float]:
@@ -212,6 +213,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sample-every", type=float, default=10.0, help="seconds between samples (default 10)")
     p.add_argument("--capacity", type=int, default=4000, help="replay capacity (default 4000: full in a few minutes)")
     p.add_argument("--min-size", type=int, default=2000, help="replay.min_size (default 2000)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="a config override on top of the soak's config (repeatable)")
     p.add_argument("--out", default=str(BENCH_DIR / "results" / "soak.json"), help="JSON path")
     args = p.parse_args(argv)
 
@@ -225,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     slow = slowdown()
     echo(f"learner slowed {slow['factor']:.1f}x: {slow['default_updates_per_second']:.1f} -> "
          f"{slow['slow_updates_per_second']:.1f} updates/s standalone")
-    cfg = soak_config(args.capacity, args.min_size)
+    cfg = soak_config(args.capacity, args.min_size, args.overrides)
     sampler = Sampler(args.minutes * 60, args.sample_every, echo)
     t0 = time.time()
     with tempfile.TemporaryDirectory(prefix="a2cper-soak-") as tmp:
