@@ -36,10 +36,13 @@ def test_full_disk_keeps_the_previous_checkpoint_and_says_so(small_disk):
     proc = subprocess.run(
         [sys.executable, "-m", "a2cper_dist.launch", "--in-process", "--metrics-port", "0", "--run-dir", str(run_dir),
          "--total-env-steps", "14000", "--no-early-stop", "--set", "eval.every_env_steps=7000",
-         "--set", "eval.episodes=2", "--set", "checkpoint.every_seconds=1", "--set", "checkpoint.keep=3"],
+         "--set", "eval.episodes=2", "--set", "checkpoint.every_seconds=1", "--set", "checkpoint.keep=1"],
         cwd=REPO, capture_output=True, text=True, timeout=300, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "checkpoint FAILED" in proc.stdout and "No space left on device" in proc.stdout, proc.stdout[-3000:]
     ck = latest_checkpoint(run_dir / "checkpoints", max_bytes=10**9)  # the survivor loads and checks out
     assert 0 < ck.driver["env_steps"] < 14000
+    # keep=1: while the next (larger) checkpoint is written only one other is on disk, so once it fails the free
+    # space is about half the disk, and the summary must fit.
+    assert (run_dir / "summary.json").exists(), proc.stdout[-3000:]
     assert json.loads((run_dir / "summary.json").read_text())["env_steps"] >= 14000
