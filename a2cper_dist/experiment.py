@@ -297,7 +297,7 @@ def suite_to_dict(suite: Suite) -> dict[str, Any]:
             "eval_episodes": suite.eval_episodes, "reference": suite.reference,
             "variants": {v.name: {"algo": v.algo, "set": list(v.overrides), "budget": v.budgets, "ablation": v.ablation,
                                   "envs": list(v.envs), "seeds": suite.seeds_of(v)} for v in suite.all_variants()},
-            "command": " ".join(["python -m a2cper_dist.experiment", *sys.argv[1:]])}
+            "command": " ".join(["python -m a2cper_dist.experiment", *(a for a in sys.argv[1:] if a != "--report-only")])}
 
 
 if __name__ == "__main__":
