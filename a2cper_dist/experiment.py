@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import dataclasses
 import json
 import os
 import shutil
@@ -263,8 +264,8 @@ def main(argv: list[str] | None = None) -> int:
     if suite.reference and not sb3_available():
         print(f"note: stable-baselines3 is not installed; {SB3_VARIANT} is left out (pip install stable-baselines3)",
               file=sys.stderr)
-        suite = Suite(suite.out, suite.envs, [v for v in suite.variants if v.name != SB3_VARIANT], suite.seeds,
-                      suite.eval_every, suite.eval_episodes, False)
+        suite = dataclasses.replace(suite, variants=[v for v in suite.variants if v.name != SB3_VARIANT],
+                                    reference=False)
     jobs = plan(suite, args.ray)
     suite.out.mkdir(parents=True, exist_ok=True)
     (suite.out / "suite.json").write_text(json.dumps(suite_to_dict(suite), indent=2) + "\n")

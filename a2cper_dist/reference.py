@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     eval_cfg = config_mod.EvalConfig()
     evaluator = Evaluator(info, args.eval_episodes, eval_cfg.seed_offset + 100 * args.seed)
     doc = {"run": {"env_id": args.env, "algo": "sb3-dqn-zoo", "seed": args.seed, "total_env_steps": budget},
-           "sb3_dqn": {k: v for k, v in hp.items()}, "eval": {"episodes": args.eval_episodes,
+           "sb3_dqn": dict(hp), "eval": {"episodes": args.eval_episodes,
                                                                "every_env_steps": args.eval_every},
            "versions": {**versions(), "stable-baselines3": __import__("stable_baselines3").__version__}}
     import yaml

@@ -219,29 +219,27 @@ def _median_text(q: tuple[float, float, float] | None) -> str:
 
 
 def claims(rows: list[dict[str, Any]], envs: list[str]) -> list[str]:
-    """The paper's claims next to the measurements, each with a plain verdict."""
+    """The paper's claims next to the measurements, each with a plain verdict (``rows`` in the table's order)."""
     out = []
     by = {(r["env"], r["variant"]): r for r in rows}
     for env_id in envs:
         mine = by.get((env_id, "a2cper"))
         if mine is None:
             continue
+        others = [r for (e, v), r in by.items() if e == env_id and v != "a2cper" and not v.startswith("a2cper-")]
         text, iters = PAPER_CLAIMS.get(env_id, ("", None))
         med_ep = mine["episodes_quantiles"][1] if mine["episodes_quantiles"] else math.inf
         med_steps = mine["steps_quantiles"][1] if mine["steps_quantiles"] else math.inf
         if iters is not None:
             holds = math.isfinite(med_ep) and med_ep <= CLAIM_SLACK * iters
             got = f"{med_ep:,.0f} training episodes" if math.isfinite(med_ep) else "not solved in most seeds"
-            rest = [r for (e, v), r in by.items() if e == env_id and v != "a2cper" and not v.startswith("a2cper-")]
-            theirs = ", ".join(f"{r['variant']} {_median_text(r['episodes_quantiles'])}" for r in rest)
+            theirs = ", ".join(f"{r['variant']} {_median_text(r['episodes_quantiles'])}" for r in others)
             out.append(f"- **{env_id}**, paper: \"{text}\" Measured: A2CPER's median is {got} to the threshold "
                        f"({mine['solved']}/{mine['seeds']} seeds solved). **{'Holds' if holds else 'Does not hold'}** "
                        f"(criterion: at most {CLAIM_SLACK:g} x {iters} episodes)."
-                       + (f" The others' medians, in episodes: {theirs}." if rest else ""))
-        others = [r for (e, v), r in by.items() if e == env_id and v not in ("a2cper",) and not v.startswith("a2cper-")]
-        faster = []
-        slower = []
-        for r in sorted(others, key=lambda r: MAIN_ORDER.index(r["variant"]) if r["variant"] in MAIN_ORDER else 99):
+                       + (f" The others' medians, in episodes: {theirs}." if others else ""))
+        faster, slower = [], []
+        for r in others:
             theirs = r["steps_quantiles"][1] if r["steps_quantiles"] else math.inf
             (faster if med_steps < theirs else slower).append(
                 f"{r['variant']} ({theirs / 1000:.1f}k)" if math.isfinite(theirs) else f"{r['variant']} (not solved)")

@@ -5,11 +5,10 @@ from __future__ import annotations
 import copy
 
 import torch
-from torch import nn
 
 from a2cper_dist import losses
 from a2cper_dist.algos.base import Algorithm, Step
-from a2cper_dist.config import Config, NetworkConfig
+from a2cper_dist.config import Config
 from a2cper_dist.policy import build_actor, build_critic
 from a2cper_dist.types import TransitionBatch
 
@@ -27,14 +26,6 @@ class A2CPER(Algorithm):
         self.actor, self.critic = self.networks["actor"], self.networks["critic"]
         self.target_actor, self.target_critic = self.networks["target_actor"], self.networks["target_critic"]
         self.make_optimizer([(self.actor, cfg.learner.actor_lr), (self.critic, cfg.learner.critic_lr)])
-
-    @staticmethod
-    def build_acting(net: NetworkConfig, obs_dim: int, num_actions: int) -> nn.Module:
-        return build_actor(net, obs_dim, num_actions)
-
-    @property
-    def acting(self) -> nn.Module:
-        return self.actor
 
     @torch.no_grad()
     def precompute(self, data: TransitionBatch, first: int) -> torch.Tensor:

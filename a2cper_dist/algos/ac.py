@@ -6,11 +6,10 @@ Fresh transitions are used once, in the order they arrive; the critic is a state
 from __future__ import annotations
 
 import torch
-from torch import nn
 
 from a2cper_dist import losses
 from a2cper_dist.algos.base import Algorithm, Step
-from a2cper_dist.config import Config, NetworkConfig
+from a2cper_dist.config import Config
 from a2cper_dist.policy import build_actor, build_value
 from a2cper_dist.types import TransitionBatch
 
@@ -57,14 +56,6 @@ class AC(Algorithm):
         self.add_networks(actor=build_actor(cfg.network, obs_dim, num_actions), value=build_value(cfg.network, obs_dim))
         self.actor, self.value = self.networks["actor"], self.networks["value"]
         self.make_optimizer([(self.actor, cfg.learner.actor_lr), (self.value, cfg.learner.critic_lr)])
-
-    @staticmethod
-    def build_acting(net: NetworkConfig, obs_dim: int, num_actions: int) -> nn.Module:
-        return build_actor(net, obs_dim, num_actions)
-
-    @property
-    def acting(self) -> nn.Module:
-        return self.actor
 
     def loss(self, b: TransitionBatch, w: torch.Tensor, targets: torch.Tensor | None) -> Step:
         values = self.value(torch.cat([b.obs, b.next_obs]))  # one pass for V(s) and V(s')

@@ -22,7 +22,7 @@ from torch import nn
 from a2cper_dist import losses
 from a2cper_dist.config import Config, NetworkConfig
 from a2cper_dist.envs import EnvInfo
-from a2cper_dist.policy import softmax_probs
+from a2cper_dist.policy import build_actor, softmax_probs
 from a2cper_dist.types import TransitionBatch
 
 Behaviour = Callable[[torch.Tensor, float], torch.Tensor]
@@ -73,8 +73,8 @@ class Algorithm:
     # ------------------------------------------------------------------ acting (env workers, evaluation)
     @staticmethod
     def build_acting(net: NetworkConfig, obs_dim: int, num_actions: int) -> nn.Module:
-        """The network env workers act with; ``acting`` is its trained copy."""
-        raise NotImplementedError
+        """The network env workers act with (by default an actor); ``acting`` is its trained copy."""
+        return build_actor(net, obs_dim, num_actions)
 
     @staticmethod
     def behaviour(cfg: Config) -> Behaviour:
@@ -87,7 +87,7 @@ class Algorithm:
 
     @property
     def acting(self) -> nn.Module:
-        raise NotImplementedError
+        return self.networks["actor"]
 
     # ------------------------------------------------------------------ learning
     def add_networks(self, **modules: nn.Module) -> None:
