@@ -88,6 +88,10 @@ class LearnerConfig:
     """``auto`` (CUDA when present), ``cpu`` or ``cuda``."""
     torch_threads: int = 1
     """Torch intra-op threads of the learner."""
+    malloc_mmap_threshold: int = 1048576
+    """Bytes: in the learner's process, blocks this large get their own mmap, so long runs cannot fragment
+    its heap (glibc only; see ``a2cper_dist/heap.py``). 0 keeps glibc's dynamic threshold: 10 to 25%
+    more updates/s with batches of 1024 (measured), but the learner's memory grows through the run."""
 
 
 @dataclass(frozen=True)
@@ -366,6 +370,8 @@ def validate(cfg: Config) -> None:
     _check(lr.batches_per_call >= 1, f"learner.batches_per_call must be >= 1, got {lr.batches_per_call}")
     _check(lr.device in ("auto", "cpu", "cuda"), f"learner.device must be 'auto', 'cpu' or 'cuda', got {lr.device!r}")
     _check(lr.torch_threads >= 1, f"learner.torch_threads must be >= 1, got {lr.torch_threads}")
+    _check(0 <= lr.malloc_mmap_threshold <= 2**31 - 1,
+           f"learner.malloc_mmap_threshold must be in [0, 2**31 - 1] bytes, got {lr.malloc_mmap_threshold}")
     _check(rp.capacity >= 1, f"replay.capacity must be >= 1, got {rp.capacity}")
     _check(rp.alpha >= 0, f"replay.alpha must be >= 0, got {rp.alpha}")
     _check(0.0 <= rp.beta0 <= 1.0, f"replay.beta0 must be in [0, 1], got {rp.beta0}")

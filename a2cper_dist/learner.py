@@ -7,7 +7,7 @@ import time
 import numpy as np
 import torch
 
-from a2cper_dist import algos
+from a2cper_dist import algos, heap
 from a2cper_dist.algos.base import Algorithm, priorities_or_none
 from a2cper_dist.config import Config
 from a2cper_dist.histogram import UPDATE_SECONDS_BUCKETS, Histogram
@@ -29,6 +29,7 @@ class Learner:
     def __init__(self, cfg: Config, obs_dim: int, num_actions: int) -> None:
         self.cfg = cfg
         torch.set_num_threads(cfg.learner.torch_threads)
+        heap.fix_mmap_threshold(cfg.learner.malloc_mmap_threshold)
         torch.manual_seed(cfg.run.seed)
         self.device = pick_device(cfg.learner.device)
         self.algo: Algorithm = algos.get(cfg.run.algo)(cfg, obs_dim, num_actions, self.device)

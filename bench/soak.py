@@ -99,6 +99,13 @@ def memory_columns(mem: dict[str, dict[str, float]]) -> dict[str, dict[str, floa
     return {f"{kind}_mb": {name: m[kind] for name, m in mem.items()} for kind in ("rss", "uss", "shared")}
 
 
+def learner_heap(shell: Any) -> dict[str, int] | None:
+    """Runs inside the learner actor (``__ray_call__``): its malloc heap, to tell a leak from fragmentation."""
+    from a2cper_dist import heap
+
+    return heap.stats()
+
+
 class Sampler:
     """The driver's ``on_poll`` hook: a sample every ``every`` seconds, ``SoakDone`` after ``seconds``."""
 
@@ -109,6 +116,7 @@ class Sampler:
         self.t0: float | None = None
         self.next_at = 0.0
         self.restarts_seen = 0
+        self.backend: Any = None
 
     def actor_roles(self, backend: Any) -> None:
         ray = backend.ray
@@ -122,6 +130,7 @@ class Sampler:
 
     def __call__(self, backend: Any, snap: Any) -> None:
         now = time.monotonic()
+        self.backend = backend
         if self.t0 is None:
             self.t0 = now
             self.actor_roles(backend)
@@ -134,17 +143,28 @@ class Sampler:
         if now - self.t0 >= self.seconds:
             raise SoakDone
 
+    def heap_mb(self) -> dict[str, float] | None:
+        try:
+            raw = self.backend.ray.get(self.backend.learner.__ray_call__.remote(learner_heap), timeout=30)
+        except Exception:  # a private hook on a busy actor: a sample without it is still a sample
+            return None
+        return None if raw is None else {k: round(v / MB, 1) for k, v in raw.items()}
+
     def sample(self, t: float, snap: Any) -> None:
         rp, lr = snap.replay, snap.learner
         row = {"t": round(t, 1), "env_steps": sum(s.env_steps for s in snap.workers), "updates": lr["updates"],
                "replay_size": rp["size"], "replay_capacity": rp["capacity"], "insert_waits": rp["insert_waits"],
                "sample_waits": rp["sample_waits"], "restarts": sum(snap.restarts),
-               **memory_columns(memory_by_process(self.roles)), "object_store": object_store()}
+               **memory_columns(memory_by_process(self.roles)), "object_store": object_store(),
+               "learner_heap_mb": self.heap_mb()}
         self.samples.append(row)
         total = sum(row["rss_mb"].values())  # shared pages count in every process that touched them
         store = row["object_store"]["used_bytes"] / MB if row["object_store"] else float("nan")
+        h = row["learner_heap_mb"]
+        heap = f"  learner heap in use {h['in_use']:,.0f} MB, free {h['free']:,.0f} MB" if h else ""
         self.echo(f"[{t:6.0f}s] env_steps {row['env_steps']:,}  updates {row['updates']:,}  replay "
-                  f"{row['replay_size']:,}/{row['replay_capacity']:,}  RSS total {total:,.0f} MB  store {store:.1f} MB")
+                  f"{row['replay_size']:,}/{row['replay_capacity']:,}  RSS total {total:,.0f} MB  store {store:.1f} MB"
+                  + heap)
 
 
 def growth_rows(samples: list[dict[str, Any]], full: int | None, key: str) -> list[dict[str, Any]]:
@@ -171,6 +191,17 @@ def verdict(rows: list[dict[str, Any]]) -> str | None:
     return None if not judged else ("flat" if all(r["flat"] for r in judged) else "growing")
 
 
+def heap_summary(samples: list[dict[str, Any]], full: int | None) -> dict[str, Any] | None:
+    """The learner's malloc heap (MB) when the buffer first was full, at the end, and its peaks."""
+    heaps = [s.get("learner_heap_mb") for s in samples]
+    seen = [h for h in heaps if h]
+    if not seen:
+        return None
+    at_full = next((h for h in heaps[full:] if h), None) if full is not None else None
+    return {"at_full": at_full, "end": seen[-1], "peak_in_use": max(h["in_use"] for h in seen),
+            "peak_free": max(h["free"] for h in seen), "peak_arena": max(h["arena"] for h in seen)}
+
+
 def analyse(samples: list[dict[str, Any]]) -> dict[str, Any]:
     """RSS and USS per process (peak, at buffer full, at the end), a verdict for each, the object store's peak."""
     full = next((i for i, s in enumerate(samples) if s["replay_size"] >= s["replay_capacity"]), None)
@@ -180,6 +211,7 @@ def analyse(samples: list[dict[str, Any]]) -> dict[str, Any]:
             "processes_uss": uss, "verdict": verdict(rss), "verdict_uss": verdict(uss),
             "object_store_peak_bytes": max((s["used_bytes"] for s in stores), default=None),
             "object_store_end_bytes": stores[-1]["used_bytes"] if stores else None,
+            "learner_heap_mb": heap_summary(samples, full),
             "not_judged": [r["process"] for r in rss if r["flat"] is None]}
 
 
@@ -218,8 +250,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=str(BENCH_DIR / "results" / "soak.json"), help="JSON path")
     args = p.parse_args(argv)
 
+    from a2cper_dist.config import ConfigError
     from a2cper_dist.driver import Driver
     from a2cper_dist.envs import check_env
+
+    try:
+        cfg = soak_config(args.capacity, args.min_size, args.overrides)
+    except ConfigError as exc:
+        p.error(str(exc))
 
     def echo(line: str) -> None:
         print(f"  {line}", file=sys.stderr, flush=True)
@@ -228,7 +266,6 @@ def main(argv: list[str] | None = None) -> int:
     slow = slowdown()
     echo(f"learner slowed {slow['factor']:.1f}x: {slow['default_updates_per_second']:.1f} -> "
          f"{slow['slow_updates_per_second']:.1f} updates/s standalone")
-    cfg = soak_config(args.capacity, args.min_size, args.overrides)
     sampler = Sampler(args.minutes * 60, args.sample_every, echo)
     t0 = time.time()
     with tempfile.TemporaryDirectory(prefix="a2cper-soak-") as tmp:
@@ -252,6 +289,11 @@ def main(argv: list[str] | None = None) -> int:
           f"{fmt_mb(result['object_store_peak_bytes'] / MB if result['object_store_peak_bytes'] is not None else None)}"
           f" MB, at the end {fmt_mb(result['object_store_end_bytes'] / MB if result['object_store_end_bytes'] is not None else None)} MB\n")
     print(table(result))
+    h = result["learner_heap_mb"]
+    if h and h["at_full"]:
+        print(f"\nlearner malloc heap (MB; in use / free but kept / arena): at buffer full {h['at_full']['in_use']:,.0f} / "
+              f"{h['at_full']['free']:,.0f} / {h['at_full']['arena']:,.0f}, at the end {h['end']['in_use']:,.0f} / "
+              f"{h['end']['free']:,.0f} / {h['end']['arena']:,.0f}; peak free {h['peak_free']:,.0f}")
     none = "none (the buffer was not full before the last sample)"
     print(f"\nverdict, RSS: {result['verdict'] or none}; private memory (USS): {result['verdict_uss'] or none} "
           f"(flat = growth after buffer full <= max({TOLERANCE_MB:.0f} MB, {TOLERANCE_FRACTION:.0%}) per process; "

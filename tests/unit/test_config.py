@@ -163,6 +163,8 @@ def test_non_finite_int_is_a_config_error(override: str) -> None:
     ("learner.critic_loss=l1", "learner.critic_loss"),
     ("learner.actor_loss=ppo", "learner.actor_loss"),
     ("learner.device=tpu", "learner.device"),
+    ("learner.malloc_mmap_threshold=-1", "learner.malloc_mmap_threshold"),
+    ("learner.malloc_mmap_threshold=4294967296", "learner.malloc_mmap_threshold"),  # over mallopt's int
     ("run.algo=ppo", "run.algo"),
     ("run.total_env_steps=0", "run.total_env_steps"),
     ("replay.rate_tolerance=1", "replay.rate_tolerance"),  # < batches_per_call = 4
