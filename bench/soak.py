@@ -42,11 +42,11 @@ def soak_config(capacity: int, min_size: int, overrides: list[str] = ()) -> Any:
                     *overrides)
 
 
-def slowdown() -> dict[str, float]:
-    """Standalone learner updates/s of the default config and of the slowed one."""
+def slowdown(cfg: Any) -> dict[str, float]:
+    """Standalone learner updates/s of the default config and of the soak's (slowed, plus any --set)."""
     timing = Timing(2.0, 1, 2)
     default, _ = learner_rate(cfg_with(), timing)
-    slow, _ = learner_rate(cfg_with("replay.min_size=1024", *SLOW), timing)
+    slow, _ = learner_rate(cfg, timing)
     return {"default_updates_per_second": default, "slow_updates_per_second": slow, "factor": default / slow}
 
 
@@ -263,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {line}", file=sys.stderr, flush=True)
 
     echo("standalone learner rates (default vs slowed config) ...")
-    slow = slowdown()
+    slow = slowdown(cfg)
     echo(f"learner slowed {slow['factor']:.1f}x: {slow['default_updates_per_second']:.1f} -> "
          f"{slow['slow_updates_per_second']:.1f} updates/s standalone")
     sampler = Sampler(args.minutes * 60, args.sample_every, echo)
@@ -276,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
             ended = "stopped after the given minutes"
     result = analyse(sampler.samples)
     doc = {"command": " ".join(sys.argv), "minutes": args.minutes, "ended": ended,
-           "wall_seconds": round(time.time() - t0, 1), "slowdown": slow, "slow_overrides": list(SLOW),
+           "wall_seconds": round(time.time() - t0, 1), "slowdown": slow, "slow_overrides": list(SLOW), "overrides": args.overrides,
            "tolerance": {"mb": TOLERANCE_MB, "fraction": TOLERANCE_FRACTION,
                          "rule": "flat if M(end) - M(buffer full) <= max(50 MB, 10% of M(buffer full)), M = RSS, and again M = USS"},
            "environment": environment("cpu"), "config": cfg.to_dict(), "result": result, "samples": sampler.samples}
