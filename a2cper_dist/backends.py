@@ -80,7 +80,10 @@ class InProcessBackend:
         for w in self.workers:
             w.set_weights(self._weights)
 
-    def advance(self) -> None:
+    def advance(self, until_env_steps: int | None = None) -> None:
+        """Step and train for up to a poll interval; return early once the workers' steps reach
+        ``until_env_steps`` (the next evaluation), so evaluations fall at the same point of the
+        same run whatever the machine's speed: a fixed seed then gives the same curve."""
         end = time.perf_counter() + POLL_INTERVAL_S
         k = self.cfg.learner.batches_per_call
         while time.perf_counter() < end:
@@ -103,6 +106,8 @@ class InProcessBackend:
                         w.set_weights(self._weights)
                 progressed = True
             if not progressed:
+                return
+            if until_env_steps is not None and sum(w.env_steps for w in self.workers) >= until_env_steps:
                 return
 
     def poll(self) -> Snapshot:
@@ -189,7 +194,7 @@ class RayBackend:
         except ray.exceptions.RayActorError as exc:
             raise BackendError(f"an actor failed to start: {exc}") from None
 
-    def advance(self) -> None:
+    def advance(self, until_env_steps: int | None = None) -> None:
         time.sleep(POLL_INTERVAL_S)
 
     def poll(self) -> Snapshot:

@@ -154,7 +154,7 @@ class Driver:
         last = (train_t0, self._base_steps, snap.learner["updates"])  # time, env_steps, updates of the previous row
         solved_at = tuple(st["solved_at"]) if st["solved_at"] else None
         while True:
-            backend.advance()
+            backend.advance(next_eval - self._base_steps)
             snap = backend.poll()
             env_steps = self._base_steps + sum(s.env_steps for s in snap.workers)
             st.update(env_steps=env_steps, episodes=self._base_episodes + sum(s.episodes for s in snap.workers))

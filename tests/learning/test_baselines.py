@@ -1,4 +1,5 @@
-"""Each baseline learns CartPole-v1 in the same runtime: fixed seed, in-process (deterministic).
+"""Each baseline learns CartPole-v1 in the same runtime: fixed seed, in-process (deterministic: evaluations
+fall at fixed step counts, see ``InProcessBackend.advance``).
 
 Budgets are about twice what seed 0 needed when measured (dqn 10.4k, acer 18.9k, ac 15.7k,
 reinforce 44.5k env steps to a greedy mean of 475), far below the issue's usual budgets
