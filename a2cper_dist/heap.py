@@ -47,6 +47,8 @@ def _glibc() -> Any | None:
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
         libc.mallopt.argtypes, libc.mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+        if hasattr(libc, "mallinfo2"):
+            libc.mallinfo2.restype = _Mallinfo2
         return libc
     except (OSError, AttributeError):
         return None
@@ -69,9 +71,7 @@ def fix_mmap_threshold(nbytes: int) -> bool:
 def stats() -> dict[str, int] | None:
     """Heap bytes over all arenas: ``arena`` (taken from the OS), ``in_use``, ``free`` (kept, not in
     use) and ``mmapped`` (large blocks); None without glibc 2.33's ``mallinfo2``."""
-    fn = getattr(_LIBC, "mallinfo2", None)
-    if fn is None:
+    if _LIBC is None or not hasattr(_LIBC, "mallinfo2"):
         return None
-    fn.restype = _Mallinfo2
-    m = fn()
+    m = _LIBC.mallinfo2()
     return {"arena": m.arena, "in_use": m.uordblks, "free": m.fordblks, "mmapped": m.hblkhd}

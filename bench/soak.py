@@ -116,7 +116,6 @@ class Sampler:
         self.t0: float | None = None
         self.next_at = 0.0
         self.restarts_seen = 0
-        self.backend: Any = None
 
     def actor_roles(self, backend: Any) -> None:
         ray = backend.ray
@@ -130,7 +129,6 @@ class Sampler:
 
     def __call__(self, backend: Any, snap: Any) -> None:
         now = time.monotonic()
-        self.backend = backend
         if self.t0 is None:
             self.t0 = now
             self.actor_roles(backend)
@@ -139,24 +137,25 @@ class Sampler:
             self.actor_roles(backend)  # a restarted worker has a new pid
         if now >= self.next_at:
             self.next_at = now + self.every
-            self.sample(now - self.t0, snap)
+            self.sample(now - self.t0, backend, snap)
         if now - self.t0 >= self.seconds:
             raise SoakDone
 
-    def heap_mb(self) -> dict[str, float] | None:
+    @staticmethod
+    def heap_mb(backend: Any) -> dict[str, float] | None:
         try:
-            raw = self.backend.ray.get(self.backend.learner.__ray_call__.remote(learner_heap), timeout=30)
+            raw = backend.ray.get(backend.learner.__ray_call__.remote(learner_heap), timeout=30)
         except Exception:  # a private hook on a busy actor: a sample without it is still a sample
             return None
         return None if raw is None else {k: round(v / MB, 1) for k, v in raw.items()}
 
-    def sample(self, t: float, snap: Any) -> None:
+    def sample(self, t: float, backend: Any, snap: Any) -> None:
         rp, lr = snap.replay, snap.learner
         row = {"t": round(t, 1), "env_steps": sum(s.env_steps for s in snap.workers), "updates": lr["updates"],
                "replay_size": rp["size"], "replay_capacity": rp["capacity"], "insert_waits": rp["insert_waits"],
                "sample_waits": rp["sample_waits"], "restarts": sum(snap.restarts),
                **memory_columns(memory_by_process(self.roles)), "object_store": object_store(),
-               "learner_heap_mb": self.heap_mb()}
+               "learner_heap_mb": self.heap_mb(backend)}
         self.samples.append(row)
         total = sum(row["rss_mb"].values())  # shared pages count in every process that touched them
         store = row["object_store"]["used_bytes"] / MB if row["object_store"] else float("nan")
@@ -276,7 +275,8 @@ def main(argv: list[str] | None = None) -> int:
             ended = "stopped after the given minutes"
     result = analyse(sampler.samples)
     doc = {"command": " ".join(sys.argv), "minutes": args.minutes, "ended": ended,
-           "wall_seconds": round(time.time() - t0, 1), "slowdown": slow, "slow_overrides": list(SLOW), "overrides": args.overrides,
+           "wall_seconds": round(time.time() - t0, 1), "slowdown": slow, "slow_overrides": list(SLOW),
+           "overrides": args.overrides,
            "tolerance": {"mb": TOLERANCE_MB, "fraction": TOLERANCE_FRACTION,
                          "rule": "flat if M(end) - M(buffer full) <= max(50 MB, 10% of M(buffer full)), M = RSS, and again M = USS"},
            "environment": environment("cpu"), "config": cfg.to_dict(), "result": result, "samples": sampler.samples}

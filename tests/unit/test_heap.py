@@ -39,9 +39,14 @@ print(json.dumps({"mmapped": during["mmapped"] - before["mmapped"], "in_use": du
 """
 
 
-def heap_growth(mode: str) -> dict[str, int]:
-    out = subprocess.run([sys.executable, "-c", SCRIPT, mode], capture_output=True, text=True, timeout=120, check=True)
+def run_fresh(script: str, *args: str) -> dict:
+    """``script``'s JSON output, run in a new interpreter."""
+    out = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, timeout=120, check=True)
     return json.loads(out.stdout)
+
+
+def heap_growth(mode: str) -> dict[str, int]:
+    return run_fresh(SCRIPT, mode)
 
 
 @pytest.mark.parametrize("mode", ["dynamic", "zero", "learner=0"])
@@ -70,8 +75,7 @@ print(json.dumps({"before": before, "during": during, "after": after}))
 
 
 def test_stats_see_blocks_in_use_and_then_kept_free() -> None:
-    out = subprocess.run([sys.executable, "-c", STATS_SCRIPT], capture_output=True, text=True, timeout=120, check=True)
-    s = json.loads(out.stdout)
+    s = run_fresh(STATS_SCRIPT)
     assert s["during"]["in_use"] - s["before"]["in_use"] > 30 * MB
     assert s["during"]["in_use"] - s["after"]["in_use"] > 30 * MB
     assert s["after"]["free"] - s["before"]["free"] > 30 * MB
