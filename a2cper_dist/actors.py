@@ -105,7 +105,7 @@ class LearnerShell(_Placement):
 
     def __init__(self, cfg: Config, obs_dim: int, num_actions: int, replay: Any, state: bytes | None = None) -> None:
         self.cfg = cfg
-        self.learner = Learner(cfg, obs_dim, num_actions)
+        self.learner = Learner(cfg, obs_dim, num_actions, auto_compile="background")
         if state is not None:
             load_learner(self.learner, state, source="checkpoint learner.pt")
         self.replay = replay

@@ -88,6 +88,11 @@ class LearnerConfig:
     """``auto`` (CUDA when present), ``cpu`` or ``cuda``."""
     torch_threads: int = 1
     """Torch intra-op threads of the learner."""
+    compile: str = "auto"
+    """torch.compile of the update (same maths, a few fused kernels; see ``a2cper_dist/compiled.py``): ``eager``,
+    ``blocking`` (compile before the first update: tens of seconds on a machine whose inductor cache is empty,
+    about two after), ``background`` (eager updates until the compiled ones are ready), ``auto``
+    (``background`` under Ray, ``eager`` in-process, which keeps in-process runs deterministic)."""
     malloc_mmap_threshold: int = 1048576
     """Bytes: in the learner's process, blocks this large get their own mmap, so long runs cannot fragment
     its heap (glibc only; see ``a2cper_dist/heap.py``). 0 keeps glibc's dynamic threshold: 10 to 25%
@@ -370,6 +375,8 @@ def validate(cfg: Config) -> None:
     _check(lr.batches_per_call >= 1, f"learner.batches_per_call must be >= 1, got {lr.batches_per_call}")
     _check(lr.device in ("auto", "cpu", "cuda"), f"learner.device must be 'auto', 'cpu' or 'cuda', got {lr.device!r}")
     _check(lr.torch_threads >= 1, f"learner.torch_threads must be >= 1, got {lr.torch_threads}")
+    _check(lr.compile in ("auto", "eager", "blocking", "background"),
+           f"learner.compile must be auto, eager, blocking or background, got {lr.compile!r}")
     _check(0 <= lr.malloc_mmap_threshold <= 2**31 - 1,
            f"learner.malloc_mmap_threshold must be in [0, 2**31 - 1] bytes, got {lr.malloc_mmap_threshold}")
     _check(rp.capacity >= 1, f"replay.capacity must be >= 1, got {rp.capacity}")

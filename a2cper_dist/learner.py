@@ -26,13 +26,16 @@ def pick_device(name: str) -> torch.device:
 class Learner:
     """Owns the algorithm (its networks and optimizer) and the counters the driver reports."""
 
-    def __init__(self, cfg: Config, obs_dim: int, num_actions: int) -> None:
+    def __init__(self, cfg: Config, obs_dim: int, num_actions: int, auto_compile: str = "eager") -> None:
+        """``auto_compile`` is what ``learner.compile: auto`` means here (the Ray shell: ``background``)."""
         self.cfg = cfg
         torch.set_num_threads(cfg.learner.torch_threads)
         heap.fix_mmap_threshold(cfg.learner.malloc_mmap_threshold)
         torch.manual_seed(cfg.run.seed)
         self.device = pick_device(cfg.learner.device)
         self.algo: Algorithm = algos.get(cfg.run.algo)(cfg, obs_dim, num_actions, self.device)
+        mode = cfg.learner.compile
+        self.algo.compile(auto_compile if mode == "auto" else mode)
         self.weights_version = 0
         self.busy_seconds = 0.0
         self.skipped_updates = 0
@@ -67,7 +70,7 @@ class Learner:
         """Counters and the latest losses, for the driver."""
         return {"updates": self.updates, "weights_version": self.weights_version, "busy_seconds": self.busy_seconds,
                 "skipped_updates": self.skipped_updates, "algo": self.cfg.run.algo,
-                "device": str(self.device), "update_seconds": self.update_seconds.to_dict(), **self.metrics}
+                "device": str(self.device), "compile": self.algo.compile_status(), "update_seconds": self.update_seconds.to_dict(), **self.metrics}
 
     def publish(self) -> Weights:
         """The acting network as a new weights version (CPU numpy arrays)."""

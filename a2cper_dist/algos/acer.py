@@ -19,8 +19,6 @@ import torch
 
 from a2cper_dist import losses
 from a2cper_dist.algos.a2cper import A2CPER
-from a2cper_dist.algos.base import Step
-from a2cper_dist.types import TransitionBatch
 
 
 def acer_actor_loss(logits: torch.Tensor, actions: torch.Tensor, q: torch.Tensor, q_ret: torch.Tensor,
@@ -60,15 +58,14 @@ class ACER(A2CPER):
         "replay": {"prioritized": False},
     }
 
-    def loss(self, b: TransitionBatch, w: torch.Tensor, q_ret: torch.Tensor | None) -> Step:
+    def loss_fn(self, flat: torch.Tensor, obs: torch.Tensor, action: torch.Tensor, behaviour_probs: torch.Tensor,
+                q_ret: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
         """``q_ret`` is ``precompute``'s one-step Retrace target, from the target networks."""
         lc = self.cfg.learner
-        assert q_ret is not None
-        q = self.critic(b.obs)
-        q_a = q.gather(1, b.action.unsqueeze(1)).squeeze(1)
+        logits, q = self.actor_critic(obs, flat)
+        q_a = q.gather(1, action.unsqueeze(1)).squeeze(1)
         delta = q_ret - q_a
         critic_loss = losses.critic_loss(delta, w, lc.critic_loss)
-        actor_loss, ent = acer_actor_loss(self.actor(b.obs), b.action, q, q_ret, b.behaviour_probs, w,
-                                          lc.ratio_clip, lc.entropy_coef)
+        actor_loss, ent = acer_actor_loss(logits, action, q, q_ret, behaviour_probs, w, lc.ratio_clip, lc.entropy_coef)
         stats = {"critic_loss": critic_loss, "actor_loss": actor_loss, "entropy": ent, "q_mean": q_a.mean()}
-        return Step(critic_loss + actor_loss, delta, stats)
+        return critic_loss + actor_loss, delta, stats

@@ -13,7 +13,7 @@ is the same for every algorithm. A plug-in says:
 
 from __future__ import annotations
 
-from typing import Any, Callable, ClassVar, NamedTuple
+from typing import Any, Callable, ClassVar, Iterable, NamedTuple
 
 import numpy as np
 import torch
@@ -100,6 +100,12 @@ class Algorithm:
         self.optimizer = torch.optim.Adam([{"params": p, "lr": lr} for p, (_, lr) in zip(self.param_groups, groups)],
                                           fused=True)
 
+    def compile(self, mode: str) -> None:
+        """Starts compiling the update (``compiled.MODES``); plug-ins without pure loss functions stay eager."""
+
+    def compile_status(self) -> str:
+        return "eager"
+
     def precompute(self, data: TransitionBatch, first: int) -> torch.Tensor | None:
         """Targets [K - first, B] for batches ``first..K-1`` in one pass, or None to compute them per batch.
 
@@ -155,13 +161,12 @@ class Algorithm:
         self.optimizer.step()
         return True
 
-    def soft_update(self, pairs: list[tuple[nn.Module, nn.Module]]) -> bool:
-        """Polyak-updates (online, target) pairs every ``target_update_period`` updates; True when it did."""
+    def soft_update(self, online: Iterable[torch.Tensor], target: Iterable[torch.Tensor]) -> bool:
+        """Polyak-updates ``target`` towards ``online`` every ``target_update_period`` updates; True when it did."""
         lc = self.cfg.learner
         if self.updates % lc.target_update_period:
             return False
-        for online, target in pairs:
-            losses.polyak_update(online.parameters(), target.parameters(), lc.tau)
+        losses.polyak_update(online, target, lc.tau)
         return True
 
 

@@ -79,4 +79,4 @@ class DQN(Algorithm):
         return Step(loss, delta, {"critic_loss": loss, "q_mean": q_a.mean()})
 
     def after_step(self) -> bool:
-        return self.soft_update([(self.q, self.target_q)])
+        return self.soft_update(self.q.parameters(), self.target_q.parameters())

@@ -30,8 +30,9 @@ def test_round_trip_is_exact_and_training_continues_identically():
     for name in ("actor", "critic", "target_actor", "target_critic"):
         sa, sb = a.algo.networks[name].state_dict(), b.algo.networks[name].state_dict()
         assert all(torch.equal(sa[k], sb[k]) for k in sa), name
-    oa, ob = a.algo.optimizer.state_dict()["state"], b.algo.optimizer.state_dict()["state"]
-    assert all(torch.equal(oa[i][k], ob[i][k]) for i in oa for k in oa[i])
+    oa, ob = a.algo.optimizer.state_dict(), b.algo.optimizer.state_dict()
+    assert oa["steps"] == ob["steps"] == 12
+    assert all(torch.equal(oa[k], ob[k]) for k in ("exp_avg", "exp_avg_sq"))
     assert (b.updates, b.weights_version) == (a.updates, a.weights_version) == (12, 0)
     pa, pb = a.update(make_batch(4, 16, seed=9)), b.update(make_batch(4, 16, seed=9))
     assert (pa == pb).all()

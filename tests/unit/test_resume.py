@@ -26,8 +26,9 @@ def test_resume_restores_counters_replay_networks_and_optimizer_exactly(tmp_path
     for name in ("actor", "critic", "target_actor", "target_critic"):
         sa, sb = a.algo.networks[name].state_dict(), b.algo.networks[name].state_dict()
         assert all(torch.equal(sa[k], sb[k]) for k in sa), name
-    oa, ob = a.algo.optimizer.state_dict()["state"], b.algo.optimizer.state_dict()["state"]
-    assert oa.keys() == ob.keys() and all(torch.equal(oa[i][k], ob[i][k]) for i in oa for k in oa[i])
+    oa, ob = a.algo.optimizer.state_dict(), b.algo.optimizer.state_dict()
+    assert oa["steps"] == ob["steps"] == a.updates
+    assert all(torch.equal(oa[k], ob[k]) for k in ("exp_avg", "exp_avg_sq"))
     ra, rb = first.replay, second.replay
     assert (ra.inserted, ra.sampled, ra.limiter.inserts, ra.limiter.updates) == \
         (rb.inserted, rb.sampled, rb.limiter.inserts, rb.limiter.updates)
