@@ -23,7 +23,7 @@ from a2cper_dist.envs import EnvInfo
 from a2cper_dist.evaluation import Evaluator
 from a2cper_dist.histogram import Histogram
 from a2cper_dist.metrics import MetricsServer, RunMetrics
-from a2cper_dist.policy import ActingPolicy, load_numpy_state
+from a2cper_dist.policy import ActingPolicy
 from a2cper_dist.rundir import RunDir
 
 RECENT_EPISODES = 100
@@ -153,11 +153,15 @@ class Driver:
         self._start_updates = snap.learner["updates"]
         last = (train_t0, self._base_steps, snap.learner["updates"])  # time, env_steps, updates of the previous row
         solved_at = tuple(st["solved_at"]) if st["solved_at"] else None
+        first_step_at: float | None = None
         while True:
             backend.advance(next_eval - self._base_steps)
             snap = backend.poll()
             env_steps = self._base_steps + sum(s.env_steps for s in snap.workers)
             st.update(env_steps=env_steps, episodes=self._base_episodes + sum(s.episodes for s in snap.workers))
+            started = [s.first_step_at for s in snap.workers if s.first_step_at]
+            if started and first_step_at is None:
+                first_step_at = min(started)
             self._collect(snap)
             self._update_metrics(snap, env_steps)
             if self.on_poll is not None:
@@ -176,7 +180,7 @@ class Driver:
             if env_steps < next_eval:
                 continue
             weights = backend.latest_weights()
-            load_numpy_state(self.eval_policy.actor, weights.state)
+            self.eval_policy.load(weights.state)
             result = self.evaluator.run(self.eval_policy)
             self.metrics.set(a2cper_eval_return_mean=result.mean, a2cper_eval_return_std=result.std)
             now = time.time()
@@ -224,6 +228,8 @@ class Driver:
             "worker_restarts": sum(snap.restarts),
             "workers_alive": snap.workers_alive,
             "learner_device": snap.learner.get("device"),
+            "learner_compile": snap.learner.get("compile"),
+            "startup_seconds": round(first_step_at - self.t0, 2) if first_step_at and self.resume is None else None,
             "replay": snap.replay,
         }
 

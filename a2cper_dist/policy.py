@@ -8,7 +8,9 @@ import numpy as np
 import torch
 
 from a2cper_dist.config import NetworkConfig
-from a2cper_dist.networks import Actor, QCritic, ValueCritic, make_encoder
+from a2cper_dist import stacked
+from a2cper_dist.numpy_net import NumpyNetwork, softmax
+from a2cper_dist.networks import Actor, AttentionEncoder, DiscreteHead, MLPEncoder, QCritic, ValueCritic, make_encoder
 
 
 def build_actor(cfg: NetworkConfig, obs_dim: int, num_actions: int) -> Actor:
@@ -50,20 +52,48 @@ def softmax_probs(outputs: torch.Tensor) -> torch.Tensor:
 class ActingPolicy:
     """A copy of the acting network for batched inference: samples actions or acts greedily.
 
-    ``probs_fn`` turns the network's outputs into the behaviour policy: a softmax over an
-    actor's logits (the default), or epsilon-greedy over a Q-network's values (DQN).
-    Greedy acting takes the argmax of the outputs either way.
+    ``probs_fn`` turns the network's outputs into the behaviour policy: by default (None) a
+    softmax over an actor's logits, or for example epsilon-greedy over a Q-network's values
+    (DQN). Greedy acting takes the argmax of the outputs either way. An actor or Q-network
+    (``DiscreteHead``) runs as numpy (``numpy_net``) from ``stacked``'s constants, computed once
+    per weights version (``load``); any other module runs through torch.
     """
 
-    def __init__(self, actor: torch.nn.Module, seed: int, probs_fn: ProbsFn = softmax_probs) -> None:
+    def __init__(self, actor: torch.nn.Module, seed: int, probs_fn: ProbsFn | None = None) -> None:
         self.actor = actor.eval()
         self.rng = np.random.default_rng(seed)
         self.probs_fn = probs_fn
+        self._fast = isinstance(actor, DiscreteHead) and isinstance(actor.encoder, (AttentionEncoder, MLPEncoder))
+        self._net: NumpyNetwork | None = None
+
+    def load(self, state: dict[str, np.ndarray]) -> None:
+        """New weights (numpy arrays, as published)."""
+        load_numpy_state(self.actor, state)
+        self._net = None
+
+    def outputs(self, obs: np.ndarray) -> np.ndarray:
+        """[E, F] -> the network's outputs [E, A] (float32)."""
+        if not self._fast:
+            with torch.inference_mode():
+                return self.actor(torch.from_numpy(obs)).numpy()
+        if self._net is None:
+            encoder = "attention" if isinstance(self.actor.encoder, AttentionEncoder) else "mlp"
+            heads = self.actor.encoder.attention.num_heads if encoder == "attention" else 1
+            with torch.inference_mode():
+                params = {k: v.detach().unsqueeze(0) for k, v in self.actor.named_parameters()}
+                fused = {g: torch.cat([params[n] for n in names], 1) for g, names in stacked.FUSED.items()
+                         if all(n in params for n in names)}
+                prepared = stacked.prepare({**params, **fused}, encoder, heads)
+            self._net = NumpyNetwork({k: v[0].numpy() for k, v in prepared.items()}, encoder)
+        return self._net(obs)
 
     def probs(self, obs: np.ndarray) -> np.ndarray:
         """[E, F] -> [E, A] float64 action probabilities."""
+        out = self.outputs(obs)
+        if self.probs_fn is None:
+            return softmax(out)
         with torch.inference_mode():
-            return self.probs_fn(self.actor(torch.from_numpy(obs))).double().numpy()
+            return self.probs_fn(torch.from_numpy(out)).double().numpy()
 
     def sample(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Returns actions [E] int64 and the behaviour distribution mu(.|s) [E, A] float32."""
@@ -74,5 +104,4 @@ class ActingPolicy:
         return actions, p.astype(np.float32)
 
     def greedy(self, obs: np.ndarray) -> np.ndarray:
-        with torch.inference_mode():
-            return self.actor(torch.from_numpy(obs)).argmax(dim=-1).numpy()
+        return self.outputs(obs).argmax(axis=-1)

@@ -63,20 +63,21 @@ def score_index(f: int, h: int) -> torch.Tensor:
     if (f, h) in _SCORE_INDEX:
         return _SCORE_INDEX[f, h]
     zero = 4 * f * f * h
-    index = torch.full((f + 1, f + 1, f, f, h), zero, dtype=torch.long)
-    g = torch.arange(zero).view(2, 2, f, f, h)
-    for i in range(f):
-        for j in range(f):
-            for a, p in ((0, i), (1, f)):
-                for c, r in ((0, j), (1, f)):
-                    index[p, r, j, i] = g[a, c, j, i]
+    with torch.inference_mode(False):  # a normal tensor, even when first asked for while acting
+        index = torch.full((f + 1, f + 1, f, f, h), zero, dtype=torch.long)
+        g = torch.arange(zero).view(2, 2, f, f, h)
+        for i in range(f):
+            for j in range(f):
+                for a, p in ((0, i), (1, f)):
+                    for c, r in ((0, j), (1, f)):
+                        index[p, r, j, i] = g[a, c, j, i]
     _SCORE_INDEX[f, h] = index.view(-1)
     return _SCORE_INDEX[f, h]
 
 
 def attention_encoder(x: torch.Tensor, p: Params, num_heads: int) -> torch.Tensor:
     """``networks.AttentionEncoder`` for N networks: [B, F] -> [N, B, hidden]."""
-    probs, attended_plus_tokens = _attention(x, p, num_heads, want_output=True)
+    probs, attended_plus_tokens = _attention(x, p if "coef" in p else {**p, **attention_consts(p, num_heads)}, True)
     n, b = probs.shape[:2]
     d = p["norm.weight"].shape[-1]
     normed = F.layer_norm(attended_plus_tokens.view(n, b, -1, d), (d,), eps=1e-5)
@@ -86,44 +87,57 @@ def attention_encoder(x: torch.Tensor, p: Params, num_heads: int) -> torch.Tenso
 
 def attention_probs(x: torch.Tensor, p: Params, num_heads: int) -> torch.Tensor:
     """The attention weights [N, B, H, F_query, F_key] of ``networks.AttentionEncoder``, for inspection."""
-    probs, _ = _attention(x, p, num_heads, want_output=False)
+    probs, _ = _attention(x, attention_consts(p, num_heads), want_output=False)
     return probs.permute(0, 1, 4, 3, 2)
 
 
-def _attention(x: torch.Tensor, p: Params, num_heads: int,
-               want_output: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Self-attention over feature tokens, with its residual: probs [N, B, F_key, F_query, H] and
-    ``tokens + attention(tokens)`` [N, B * F, D].
+def attention_consts(p: Params, num_heads: int) -> dict[str, torch.Tensor]:
+    """What the attention computes from its parameters alone (independent of the batch).
 
     Token ``i`` is ``x_i w_i + b_i``, so its query is ``x_i * slope_i + offset_i`` (likewise its
-    key and value) and every score is bilinear in ``phi = [x, 1]``: one matmul of the outer
-    product ``phi phi^T`` [B, (F+1)^2] with parameter-only coefficients [(F+1)^2, F*F*H] gives
-    all of them. The values fold into the output projection the same way (``u`` below).
+    key and value) and every score is bilinear in ``phi = [x, 1]``: the coefficients ``coef``
+    [N, (F+1)^2, F*F*H] give all scores as one matmul with the outer product ``phi phi^T``. The
+    values fold into the output projection the same way (``u`` [N, 2*F*H, D]).
     """
     tok = p["tokens.weight_bias"]  # [N, 2F, D]: w_i rows, then b_i rows
     n, f2, d = tok.shape
     f, h = f2 // 2, num_heads
     dh = d // h
     # Rows (a, i): a = 0 the slope w_i W^T, a = 1 the offset b_i W^T + b; columns (q|k|v, H, dh).
-    offset_rows = torch.arange(f2, device=x.device).ge(f).to(tok.dtype).view(1, f2, 1)
+    offset_rows = torch.arange(f2, device=tok.device).ge(f).to(tok.dtype).view(1, f2, 1)
     proj = torch.baddbmm(p["attention.in_bias"].unsqueeze(1) * offset_rows, tok, p["attention.in_weight"].mT)
     q, k, v = proj.view(n, 2, f, 3, h, dh).unbind(3)  # each [N, 2, F, H, dh]
-    g = torch.einsum("naihd,ncjhd->nacjih", q, k).reshape(n, -1)  # [N, 2*2*F*F*H]
-    coef = torch.cat([g, g.new_zeros(n, 1)], 1)[:, score_index(f, h).to(x.device)]
+    g = torch.einsum("naihd,ncjhd->nacjih", q, k).reshape(n, -1) * (1.0 / math.sqrt(dh))  # [N, 2*2*F*F*H]
+    coef = torch.cat([g, g.new_zeros(n, 1)], 1)[:, score_index(f, h).to(tok.device)].view(n, (f + 1) ** 2, -1)
+    u = torch.einsum("najhd,nehd->najhe", v, p["attention.out.weight"].view(n, d, h, dh)).reshape(n, -1, d)
+    return {"coef": coef, "u": u, "w_tok": tok[:, :f].unsqueeze(1),
+            "b_tok": (tok[:, f:] + p["attention.out.bias"].unsqueeze(1)).unsqueeze(1)}
+
+
+def _attention(x: torch.Tensor, c: Params, want_output: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Self-attention over feature tokens with its residual, from ``attention_consts``: probs
+    [N, B, F_key, F_query, H] and ``tokens + attention(tokens)`` [N, B * F, D]."""
+    coef = c["coef"]
+    n, (b, f), d = coef.shape[0], x.shape, c["u"].shape[-1]
     phi = F.pad(x, (0, 1), value=1.0)  # [B, F + 1]
-    outer = (phi.unsqueeze(2) * phi.unsqueeze(1)).view(-1, (f + 1) ** 2)  # [B, (F+1)^2]
-    scores = torch.matmul(outer, coef.view(n, (f + 1) ** 2, -1)) * (1.0 / math.sqrt(dh))
-    probs = scores.view(n, -1, f, f, h).softmax(dim=2)  # [N, B, F_key, F_query, H]
+    outer = (phi.unsqueeze(2) * phi.unsqueeze(1)).view(b, (f + 1) ** 2)  # [B, (F+1)^2]
+    probs = torch.matmul(outer, coef).view(n, b, f, f, -1).softmax(dim=2)  # [N, B, F_key, F_query, H]
     if not want_output:
         return probs, None
-    b = x.shape[0]
     # attention_i = sum_{a, j, h} probs[j, i, h] phi_a(x_j) u[a, j, h] + b_out, phi_a(x_j) = (x_j, 1).
-    u = torch.einsum("najhd,nehd->najhe", v, p["attention.out.weight"].view(n, d, h, dh)).reshape(n, -1, d)
     mixed = probs.unsqueeze(2) * torch.stack([x, torch.ones_like(x)], 1)[None, :, :, :, None, None]
-    mixed = mixed.permute(0, 1, 4, 2, 3, 5).reshape(n, b * f, 2 * f * h)  # [N, B*F_query, (a, F_key, H)]
-    w_tok, b_tok = tok[:, :f].unsqueeze(1), (tok[:, f:] + p["attention.out.bias"].unsqueeze(1)).unsqueeze(1)
-    tokens = torch.addcmul(b_tok, x[None, :, :, None], w_tok).view(n, b * f, d)  # + the output bias
-    return probs, torch.baddbmm(tokens, mixed, u)
+    mixed = mixed.permute(0, 1, 4, 2, 3, 5).reshape(n, b * f, -1)  # [N, B*F_query, (a, F_key, H)]
+    tokens = torch.addcmul(c["b_tok"], x[None, :, :, None], c["w_tok"]).view(n, b * f, d)  # + the output bias
+    return probs, torch.baddbmm(tokens, mixed, c["u"])
+
+
+def prepare(p: Params, encoder: str, num_heads: int) -> dict[str, torch.Tensor]:
+    """``p`` with the attention's parameter-only part computed once, for many forwards under fixed weights
+    (acting). Encoder names lose their ``encoder.`` prefix."""
+    enc = {name[len("encoder."):]: t for name, t in p.items() if name.startswith("encoder.")}
+    if encoder == "attention":
+        enc.update(attention_consts(enc, num_heads))
+    return {**{f"encoder.{k}": t for k, t in enc.items()}, "out.weight": p["out.weight"], "out.bias": p["out.bias"]}
 
 
 def mlp_encoder(x: torch.Tensor, p: Params) -> torch.Tensor:

@@ -73,3 +73,5 @@ class EpisodeStats(NamedTuple):
     weights_updates: int
     rejected: int = 0
     """Transitions dropped because an observation or reward was NaN or infinite."""
+    first_step_at: float = 0.0
+    """Wall-clock time (``time.time()``) of this worker's first env step; 0.0 before it."""

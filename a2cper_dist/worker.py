@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import torch
 
 from a2cper_dist import algos
+from a2cper_dist.algos.base import softmax_behaviour
 from a2cper_dist.config import Config
 from a2cper_dist.envs import check_env, make_vector_env
 from a2cper_dist.nstep import NStepBuilder
-from a2cper_dist.policy import ActingPolicy, load_numpy_state
+from a2cper_dist.policy import ActingPolicy
 from a2cper_dist.types import EpisodeStats, TransitionBatch, Weights
 
 
@@ -36,8 +39,9 @@ class EnvWorker:
         algo = algos.get(cfg.run.algo)
         behaviour = algo.behaviour(cfg)
         self.start_env_steps = start_env_steps
+        probs_fn = None if behaviour is softmax_behaviour else (lambda out: behaviour(out, self.run_env_steps()))
         self.policy = ActingPolicy(algo.build_acting(cfg.network, info.encoder.dim, info.num_actions), self.seed,
-                                   probs_fn=lambda out: behaviour(out, self.run_env_steps()))
+                                   probs_fn=probs_fn)
         self.builder = NStepBuilder(e, info.encoder.dim, algo.n_step(cfg, info), cfg.learner.gamma, info.num_actions)
         first_seed = cfg.run.seed * 1_000 + worker_index * e + env_seed_offset
         raw, _ = self.envs.reset(seed=[first_seed + j for j in range(e)])
@@ -54,6 +58,7 @@ class EnvWorker:
         self._lengths: list[int] = []
         self._episodes = 0
         self.rejected = 0
+        self.first_step_at = 0.0
 
     def run_env_steps(self) -> int:
         """The run's env steps so far, estimated from this worker's (workers step at about the same rate)."""
@@ -63,12 +68,14 @@ class EnvWorker:
         """Adopts ``weights`` if newer than the current ones; returns whether it did."""
         if weights.version <= self.weights_version:
             return False
-        load_numpy_state(self.policy.actor, weights.state)
+        self.policy.load(weights.state)
         self.weights_version, self.weights_updates = weights.version, weights.updates
         return True
 
     def step(self) -> int:
         """One step of every env; returns the env steps that were transitions."""
+        if not self.first_step_at:
+            self.first_step_at = time.time()
         actions, mu = self.policy.sample(self.obs)
         raw, reward, terminated, truncated, _ = self.envs.step(actions + self.action_start)
         next_obs = self.encode(raw)
@@ -117,7 +124,7 @@ class EnvWorker:
     def stats(self) -> EpisodeStats:
         """Counters and the episodes finished since the last call."""
         out = EpisodeStats(self.env_steps, self._episodes, self._returns, self._lengths,
-                           self.weights_version, self.weights_updates, self.rejected)
+                           self.weights_version, self.weights_updates, self.rejected, self.first_step_at)
         self._returns, self._lengths = [], []
         return out
 

@@ -5,8 +5,10 @@
     python -m bench.run --skip-system   # micro-benchmarks only
     python bench/run.py --out my.json   # also works; JSON goes to bench/results/ by default
 
-Sections: replay (in-process), learner (standalone update), worker (env steps vs a bare
-vector env), system (the real Ray training through ``Driver``). See bench/README.md.
+Sections: replay (in-process), learner (standalone update), update (one update against one
+SB3 DQN gradient step, eager and compiled, and the compile seconds: ``bench/update.py``),
+worker (env steps vs a bare vector env), system (the real Ray training through ``Driver``).
+See bench/README.md.
 """
 
 from __future__ import annotations
@@ -396,6 +398,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--skip-system", action="store_true", help="skip the Ray system run")
     p.add_argument("--system-steps", type=int, default=None,
                    help="env-step budget of the system run (default 15000; 3000 with --quick)")
+    p.add_argument("--no-cold-compile", action="store_true",
+                   help="skip the cold and warm compile-seconds rows (a cold compile takes tens of seconds)")
     p.add_argument("--out", default=None, help="JSON path (default bench/results/bench-<timestamp>.json)")
     args = p.parse_args(argv)
 
@@ -415,6 +419,12 @@ def main(argv: list[str] | None = None) -> int:
     bench_replay(report, timing)
     echo("learner ...")
     device = bench_learner(report, timing, learner_rates)
+    echo("update vs SB3 DQN ...")
+    from bench import update as update_bench
+
+    update = update_bench.measure(*((0.15, 1, 0.3) if args.quick else (1.5, 5, 3.0)))
+    compile_times = None if args.quick or args.no_cold_compile else update_bench.cold_and_warm()
+    update_bench.add_rows(report, update, compile_times)
     sys_cfg = system_config(steps)
     widths = tuple(sorted({*WORKER_WIDTHS, sys_cfg.worker.envs_per_worker}))
     echo("metrics ...")
@@ -437,6 +447,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = {"timestamp": stamp, "argv": sys.argv[1:], "quick": args.quick,
            "timing": {"window_seconds": timing.seconds, "windows": timing.windows, "warmup_calls": timing.warmup},
            "environment": environment(device), "rows": report.rows,
+           "update": update, "compile_seconds": compile_times,
            "system": system, "system_config": sys_cfg.to_dict() if system is not None else None,
            "bench_seconds": round(time.perf_counter() - t0, 1)}
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,68 @@
+# Copied unchanged from shared/peers/sb3_dqn_zoo.py: the protocol the peer was measured with (bench.race runs it).
+# Reference measurement of a peer (not part of the project): pip install stable-baselines3, then
+# python sb3_dqn_zoo.py CartPole-v1 0
+"""Peer anchor: Stable-Baselines3 DQN with rl-baselines3-zoo's tuned settings
+(hyperparams/dqn.yml at the zoo's 2026-04 head) for CartPole-v1, Acrobot-v1, MountainCar-v0.
+Prints one JSON line: env steps and training seconds until a greedy evaluation over 20
+episodes first reaches the env's reward threshold, checked every 2,500 steps."""
+import json, sys, time
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import DQN
+from stable_baselines3.common.callbacks import BaseCallback
+
+ZOO = {
+    "CartPole-v1": dict(n=50_000, learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1000,
+                        gamma=0.99, target_update_interval=10, train_freq=256, gradient_steps=128,
+                        exploration_fraction=0.16, exploration_final_eps=0.04),
+    "MountainCar-v0": dict(n=120_000, learning_rate=4e-3, batch_size=128, buffer_size=10_000, learning_starts=1000,
+                           gamma=0.98, target_update_interval=600, train_freq=16, gradient_steps=8,
+                           exploration_fraction=0.2, exploration_final_eps=0.07),
+    "Acrobot-v1": dict(n=100_000, learning_rate=6.3e-4, batch_size=128, buffer_size=50_000, learning_starts=0,
+                       gamma=0.99, target_update_interval=250, train_freq=4, gradient_steps=-1,
+                       exploration_fraction=0.12, exploration_final_eps=0.1),
+}
+env_id = sys.argv[1] if len(sys.argv) > 1 else "CartPole-v1"
+seed = int(sys.argv[2]) if len(sys.argv) > 2 else 0
+hp = dict(ZOO[env_id]); budget = hp.pop("n")
+torch.set_num_threads(1)
+threshold = gym.spec(env_id).reward_threshold
+
+
+def evaluate(model, n=20):
+    env = gym.make(env_id)
+    rets = []
+    for i in range(n):
+        o, _ = env.reset(seed=10_000 + i)
+        done, R = False, 0.0
+        while not done:
+            a, _ = model.predict(o, deterministic=True)
+            o, r, term, trunc, _ = env.step(int(a))
+            R += r
+            done = term or trunc
+        rets.append(R)
+    return float(np.mean(rets))
+
+
+class Probe(BaseCallback):
+    def __init__(self):
+        super().__init__()
+        self.t0 = time.time(); self.eval_s = 0.0; self.hit = None; self.last = None
+    def _on_step(self):
+        if self.num_timesteps % 2500 == 0:
+            t = time.time(); self.last = evaluate(self.model); self.eval_s += time.time() - t
+            if self.last >= threshold and self.hit is None:
+                self.hit = (self.num_timesteps, time.time() - self.t0 - self.eval_s)
+                return False
+        return True
+
+
+model = DQN("MlpPolicy", gym.make(env_id), policy_kwargs=dict(net_arch=[256, 256]), seed=seed, device="cpu",
+            verbose=0, **hp)
+p = Probe(); t0 = time.time()
+model.learn(budget, callback=p)
+print(json.dumps({"peer": "sb3-dqn-zoo", "env": env_id, "seed": seed, "solved": p.hit is not None,
+                  "solved_at_env_steps": p.hit[0] if p.hit else None,
+                  "train_seconds_to_solve": round(p.hit[1], 1) if p.hit else None,
+                  "last_eval": p.last, "wall_seconds": round(time.time() - t0, 1)}))

@@ -1,0 +1,173 @@
+"""Time to solve CartPole-v1: ``python -m a2cper_dist.launch --workers 2`` against SB3's zoo-tuned DQN.
+
+    python -m bench.race                          # seeds 0-5 for a2cper_dist, 0-2 for SB3
+    python -m bench.race --seeds 0,1,2 --sb3-seeds 0,1,2 --set learner.replay_ratio=1.0
+    python -m bench.race --no-sb3                 # without stable-baselines3
+
+One run after the other, nothing else of the benchmark running meanwhile. Each a2cper_dist run
+is the real command in a fresh process (embedded Ray, its start-up included); its figures come
+from the run directory's ``summary.json``: ``solved_at_seconds`` counts from the launch of the
+command, evaluations included. SB3 runs ``bench/peers/sb3_dqn_zoo.py`` (the peer's own protocol:
+greedy evaluation over 20 episodes every 2,500 steps, its training seconds exclude those
+evaluations). The table gives both medians and their ratios; JSON goes to ``bench/results/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+BENCH_DIR = Path(__file__).resolve().parent
+PEER = BENCH_DIR / "peers" / "sb3_dqn_zoo.py"
+ENV_ID = "CartPole-v1"
+BUDGET = 50_000
+RUN_TIMEOUT_S = 900
+
+
+def parse_seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seeds must be integers separated by commas, got {text!r}") from None
+    if not seeds:
+        raise argparse.ArgumentTypeError("at least one seed")
+    return seeds
+
+
+def run_ours(seed: int, workers: int, overrides: list[str], tmp: Path) -> dict[str, Any]:
+    run_dir = tmp / f"a2cper-{seed}"
+    cmd = [sys.executable, "-m", "a2cper_dist.launch", "--workers", str(workers), "--seed", str(seed),
+           "--total-env-steps", str(BUDGET), "--run-dir", str(run_dir), "--metrics-port", "0",
+           "--set", "checkpoint.every_seconds=0", *(a for o in overrides for a in ("--set", o))]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    wall = time.perf_counter() - t0
+    try:
+        s = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        return {"seed": seed, "error": (proc.stderr or proc.stdout).strip().splitlines()[-1:], "process_seconds": wall}
+    return {"seed": seed, "solved": s["solved"], "solved_at_env_steps": s["solved_at_env_steps"],
+            "seconds_to_solve": s["solved_at_seconds"], "startup_seconds": s.get("startup_seconds"),
+            "updates": s["updates"], "env_steps": s["env_steps"], "updates_per_second": s["updates_per_second"],
+            "env_steps_per_second": s["env_steps_per_second"], "last_eval": s["eval_return_mean"],
+            "compile": s.get("learner_compile"), "process_seconds": round(wall, 1)}
+
+
+def run_sb3(seed: int) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, str(PEER), ENV_ID, str(seed)], capture_output=True, text=True,
+                          timeout=RUN_TIMEOUT_S)
+    wall = time.perf_counter() - t0
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        return {"seed": seed, "error": (proc.stderr or proc.stdout).strip().splitlines()[-1:], "process_seconds": wall}
+    r = json.loads(lines[-1])
+    return {"seed": seed, "solved": r["solved"], "solved_at_env_steps": r["solved_at_env_steps"],
+            "seconds_to_solve": r["train_seconds_to_solve"], "last_eval": r["last_eval"],
+            "process_seconds": round(wall, 1)}
+
+
+def median_of(rows: list[dict[str, Any]], key: str) -> float | None:
+    """Median over the runs; an unsolved run counts as infinitely slow (so it cannot improve the median)."""
+    values = [r.get(key) if r.get("solved") else float("inf") for r in rows]
+    return statistics.median(values) if values else None
+
+
+def summarize(ours: list[dict[str, Any]], sb3: list[dict[str, Any]], common: list[int]) -> dict[str, Any]:
+    ours_c = [r for r in ours if r["seed"] in common]
+    sb3_c = [r for r in sb3 if r["seed"] in common]
+    out: dict[str, Any] = {"common_seeds": common,
+                           "a2cper_median_seconds": median_of(ours_c, "seconds_to_solve"),
+                           "a2cper_median_env_steps": median_of(ours_c, "solved_at_env_steps"),
+                           "a2cper_all_solved_within_budget": all(r.get("solved") for r in ours),
+                           "a2cper_seeds": [r["seed"] for r in ours]}
+    if sb3_c:
+        out["sb3_median_train_seconds"] = median_of(sb3_c, "seconds_to_solve")
+        out["sb3_median_env_steps"] = median_of(sb3_c, "solved_at_env_steps")
+        for a, b, name in (("a2cper_median_seconds", "sb3_median_train_seconds", "seconds_ratio"),
+                           ("a2cper_median_env_steps", "sb3_median_env_steps", "env_steps_ratio")):
+            out[name] = out[a] / out[b] if out[a] is not None and out[b] not in (None, 0, float("inf")) else None
+    return out
+
+
+def fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return "inf" if v == float("inf") else f"{v:,.1f}"
+    return f"{v:,}" if isinstance(v, int) else str(v)
+
+
+def table(ours: list[dict[str, Any]], sb3: list[dict[str, Any]], summary: dict[str, Any]) -> str:
+    head = ("who", "seed", "solved", "env steps to solve", "seconds to solve", "start-up s", "updates/s", "process s")
+    rows = [("a2cper_dist", r["seed"], r.get("solved"), r.get("solved_at_env_steps"), r.get("seconds_to_solve"),
+             r.get("startup_seconds"), r.get("updates_per_second"), r.get("process_seconds")) for r in ours]
+    rows += [("sb3-dqn-zoo", r["seed"], r.get("solved"), r.get("solved_at_env_steps"), r.get("seconds_to_solve"),
+              None, None, r.get("process_seconds")) for r in sb3]
+    cells = [[fmt(c) for c in row] for row in [head, *rows]]
+    widths = [max(len(c[i]) for c in cells) for i in range(len(head))]
+    lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths))) for row in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    s = summary
+    lines.append("")
+    lines.append(f"seeds {s['common_seeds']}: a2cper_dist median {fmt(s['a2cper_median_seconds'])} s from launch, "
+                 f"{fmt(s['a2cper_median_env_steps'])} env steps")
+    if "sb3_median_train_seconds" in s:
+        ratio = lambda v: "-" if v is None else f"{v:.2f}x"  # noqa: E731
+        lines.append(f"               sb3 median {fmt(s['sb3_median_train_seconds'])} training s, "
+                     f"{fmt(s['sb3_median_env_steps'])} env steps; ratio a2cper/sb3: seconds "
+                     f"{ratio(s['seconds_ratio'])}, env steps {ratio(s['env_steps_ratio'])}")
+    lines.append(f"every a2cper_dist seed {s['a2cper_seeds']} solved within {BUDGET:,} env steps: "
+                 f"{fmt(s['a2cper_all_solved_within_budget'])}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.race", description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=parse_seeds, default=parse_seeds("0,1,2,3,4,5"),
+                   help="a2cper_dist seeds (default 0-5: every one must solve within the budget)")
+    p.add_argument("--sb3-seeds", type=parse_seeds, default=parse_seeds("0,1,2"),
+                   help="SB3 seeds (default 0-2); medians are compared over the seeds both ran")
+    p.add_argument("--no-sb3", action="store_true", help="skip SB3 (needs stable-baselines3)")
+    p.add_argument("--workers", type=int, default=2, help="a2cper_dist env workers (default 2)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="a config override for the a2cper_dist runs (repeatable)")
+    p.add_argument("--out", default=None, help="JSON path (default bench/results/race-<timestamp>.json)")
+    args = p.parse_args(argv)
+    if not args.no_sb3:
+        try:
+            import stable_baselines3  # noqa: F401
+        except ImportError:
+            p.error("stable-baselines3 is not installed (pip install -e '.[sb3]'), or pass --no-sb3")
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out) if args.out else BENCH_DIR / "results" / f"race-{stamp}.json"
+    ours, sb3 = [], []
+    with tempfile.TemporaryDirectory(prefix="a2cper-race-") as tmp:
+        for seed in args.seeds:
+            print(f"  a2cper_dist seed {seed} ...", file=sys.stderr, flush=True)
+            ours.append(run_ours(seed, args.workers, args.overrides, Path(tmp)))
+        for seed in [] if args.no_sb3 else args.sb3_seeds:
+            print(f"  sb3 seed {seed} ...", file=sys.stderr, flush=True)
+            sb3.append(run_sb3(seed))
+    common = sorted(set(args.seeds) & set(args.sb3_seeds)) if sb3 else list(args.seeds)
+    summary = summarize(ours, sb3, common)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"timestamp": stamp, "argv": sys.argv[1:], "env": ENV_ID, "budget": BUDGET, "workers": args.workers,
+           "overrides": args.overrides, "a2cper_dist": ours, "sb3": sb3, "summary": summary}
+    out.write_text(json.dumps(doc, indent=2) + "\n")
+    print(table(ours, sb3, summary))
+    print(f"\nJSON: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
