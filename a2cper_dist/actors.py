@@ -251,7 +251,8 @@ memory grew for the whole 20-minute soak benchmark; the run's own metrics cover 
 def remote_classes(cfg: Config) -> tuple[Any, Any, Any]:
     """The three shells as Ray actor classes with the configured resources."""
     res = cfg.resources
-    replay = ray.remote(num_cpus=res.replay_cpus, max_concurrency=1000, enable_task_events=TASK_EVENTS)(ReplayShell)
+    replay = ray.remote(num_cpus=res.replay_cpus, resources=dict(res.replay_resources) or None, max_concurrency=1000,
+                        enable_task_events=TASK_EVENTS)(ReplayShell)
     custom = dict(res.learner_resources)
     gpus = custom.pop("GPU", 0.0)
     learner = ray.remote(num_cpus=res.learner_cpus, num_gpus=gpus, resources=custom or None,

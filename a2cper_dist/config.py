@@ -174,6 +174,8 @@ class ResourceConfig:
     """Logical CPUs requested by each env worker."""
     learner_resources: Mapping[str, float] = field(default_factory=dict)
     """Custom Ray resources the learner needs (e.g. ``{"GPU": 1}``) to pin it to a node."""
+    replay_resources: Mapping[str, float] = field(default_factory=dict)
+    """Custom Ray resources the replay actor needs, to pin it to a node (e.g. the learner's)."""
 
 
 @dataclass(frozen=True)

@@ -76,3 +76,4 @@ resources:
   replay_cpus: 0.5  # Logical CPUs requested by the replay actor.
   worker_cpus: 0.25  # Logical CPUs requested by each env worker.
   learner_resources: {}  # Custom Ray resources the learner needs (e.g. {"GPU": 1}) to pin it to a node.
+  replay_resources: {}  # Custom Ray resources the replay actor needs, to pin it to a node (e.g. the learner's).

@@ -67,6 +67,11 @@ def test_learner_resources_mapping() -> None:
     assert dict(cfg.resources.learner_resources) == {"GPU": 1.0}
 
 
+def test_replay_resources_mapping() -> None:
+    cfg = C.load(None, ['resources.replay_resources={"a2cper_head":1}'])
+    assert dict(cfg.resources.replay_resources) == {"a2cper_head": 1.0}
+
+
 @pytest.mark.parametrize("text, needle", [
     ("learnr:\n  gamma: 0.9\n", "learnr"),
     ("learner:\n  gama: 0.9\n", "learner.gama"),
