@@ -3,11 +3,14 @@
 #   echo "RAY_AUTH_TOKEN=$(python3 -c 'import secrets; print(secrets.token_hex(32))')" > .env
 #   docker compose up -d --build --scale ray-worker=2
 #
+# Without a registry (no image can be pulled): deploy/offline/prepare.sh, then
+#   docker compose -f docker-compose.yml -f docker-compose.offline.yml up -d --build --scale ray-worker=2
+#
 # See deploy/README.md. Every published port is bound to 127.0.0.1 on the host; the Ray ports
 # (GCS 6379, raylets, object managers, metrics 8080) are reachable only on the compose network.
 
 x-a2cper-image: &a2cper-image
-  image: a2cper-dist:latest
+  image: ${A2CPER_IMAGE:-a2cper-dist:latest}
   build:
     context: .
     dockerfile: deploy/Dockerfile
@@ -32,7 +35,10 @@ services:
       - --head
       - --block
       - --port=6379
+      # The head holds the learner and the replay (2 CPUs, and the a2cper_head resource they ask
+      # for, see the trainer's --set flags), so losing a ray-worker loses env workers only.
       - --num-cpus=${RAY_HEAD_CPUS:-2}
+      - '--resources={"a2cper_head": 2}'
       - --include-dashboard=false
       - --metrics-export-port=8080
       - --disable-usage-stats
@@ -77,7 +83,8 @@ services:
     entrypoint:
       - sh
       - -c
-      - 'ray start --address=ray-head:6379 --num-cpus=0 --disable-usage-stats && exec "$$@"'
+      # A2CPER_EXTRA_ARGS: more launcher flags, split at spaces (e.g. "--no-early-stop --set worker.unhealthy_after_s=10").
+      - 'set -f; ray start --address=ray-head:6379 --num-cpus=0 --disable-usage-stats && exec "$$@" $${A2CPER_EXTRA_ARGS:-}'
       - trainer
     command:
       - python
@@ -98,11 +105,23 @@ services:
       # A re-used name appends to that run's progress.csv: give each run its own name.
       - --run-dir
       - /app/runs/${A2CPER_RUN_NAME:-compose}
+      # The learner and the replay on the head (its a2cper_head resource), one CPU each, which
+      # fills the head's 2: the env workers go to the ray-worker nodes.
+      - --set
+      - 'resources.learner_resources={"a2cper_head": 1}'
+      - --set
+      - 'resources.replay_resources={"a2cper_head": 1}'
+      - --set
+      - resources.replay_cpus=1
     environment:
       <<: *ray-auth
+      A2CPER_EXTRA_ARGS: ${A2CPER_EXTRA_ARGS:-}
     shm_size: 1gb  # the trainer's node has an object store too
     init: true
     restart: "no"  # a finished run stays finished
+    # SIGTERM (docker compose stop) ends the run with a final checkpoint: give it time to write
+    # one before Docker's SIGKILL (its default is 10 s).
+    stop_grace_period: 60s
     depends_on:
       ray-head:
         condition: service_healthy
@@ -123,6 +142,15 @@ services:
 
   prometheus:
     image: ${PROMETHEUS_IMAGE:-prom/prometheus:v3.5.0}
+    # Ray's metrics endpoints ask for the token too (401 without it): the entrypoint writes it to a
+    # file only this user can read, which deploy/prometheus.yml sends as a Bearer token.
+    entrypoint:
+      - /bin/sh
+      - -c
+      - 'umask 077 && printf "%s" "$$RAY_AUTH_TOKEN" > /tmp/ray-auth-token && exec prometheus "$$@"'
+      - prometheus
+    environment:
+      RAY_AUTH_TOKEN: "${RAY_AUTH_TOKEN:?set RAY_AUTH_TOKEN in .env or the environment, see deploy/README.md}"
     command:
       - --config.file=/etc/prometheus/prometheus.yml
       - --storage.tsdb.path=/prometheus

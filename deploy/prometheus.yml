@@ -12,8 +12,13 @@ scrape_configs:
     static_configs:
       - targets: ["trainer:9095"]
 
-  # Ray's own metrics (ray start --metrics-export-port=8080): the head node ...
+  # Ray's own metrics (ray start --metrics-export-port=8080): the head node ... With token auth on,
+  # Ray answers these only with the cluster's token (HTTP 401 otherwise); the compose entrypoint
+  # writes $RAY_AUTH_TOKEN to this file.
   - job_name: ray-head
+    authorization:
+      type: Bearer
+      credentials_file: /tmp/ray-auth-token
     static_configs:
       - targets: ["ray-head:8080"]
 
@@ -21,6 +26,9 @@ scrape_configs:
   # A record per replica, so `docker compose up --scale ray-worker=N` needs no change here.
   # (The tasks.<service> name is Docker Swarm's; plain compose answers the service name.)
   - job_name: ray-worker
+    authorization:
+      type: Bearer
+      credentials_file: /tmp/ray-auth-token
     dns_sd_configs:
       - names: ["ray-worker"]
         type: A

@@ -328,13 +328,19 @@ def test_dockerfile_runs_as_a_non_root_user():
 
 
 def test_dockerfile_base_and_cpu_torch():
-    stage = final_stage(dockerfile_instructions())
-    assert stage[0][1].split()[0] == "python:3.11-slim"
-    runs = " ".join(rest for word, rest in stage if word == "RUN")
+    instructions = dockerfile_instructions()
+    stage = final_stage(instructions)
+    # Every stage starts FROM ${BASE_IMAGE}, whose default is the official image (offline builds
+    # pass another, docker-compose.offline.yml).
+    assert ("ARG", "BASE_IMAGE=python:3.11-slim") in instructions
+    assert stage[0][1].split()[0] == "${BASE_IMAGE}"
+    runs = " ".join(rest for word, rest in instructions if word == "RUN")
     assert re.search(r"pip install torch==\S+ --index-url https://download\.pytorch\.org/whl/cpu", runs), \
         "torch must come from the CPU wheel index"
-    assert runs.index("download.pytorch.org/whl/cpu") < runs.index("pip install ."), \
-        "install the CPU torch before the package, so the package's torch requirement is already met"
+    # torch, then the requirements, then the package (--no-deps): three layers, so that a code change
+    # re-installs neither torch nor Ray, and the package's torch requirement is already met.
+    assert runs.index("download.pytorch.org/whl/cpu") < runs.index("-r /tmp/requirements.txt") \
+        < runs.index("--no-deps --target /opt/a2cper /src"), "install torch, the requirements, then the package"
 
 
 # ---------------------------------------------------------------- Grafana
@@ -403,12 +409,31 @@ def test_prometheus_scrapes_trainer_and_ray():
         "ray-worker replicas must be found by DNS (names: [ray-worker], type: A, port: 8080)"
 
 
-def test_promtool_check_config():
+RAY_TOKEN_FILE = "/tmp/ray-auth-token"  # where the Prometheus service's entrypoint writes $RAY_AUTH_TOKEN
+
+
+def test_prometheus_sends_the_ray_token_to_ray_metrics():
+    # Ray's metrics endpoints answer 401 without the cluster's token when token auth is on.
+    doc = yaml.safe_load(PROMETHEUS.read_text())
+    for job in doc["scrape_configs"]:
+        if job["job_name"].startswith("ray-"):
+            assert job.get("authorization") == {"type": "Bearer", "credentials_file": RAY_TOKEN_FILE}, job["job_name"]
+    prom = services()["prometheus"]
+    assert RAY_TOKEN_FILE in " ".join(as_argv(prom.get("entrypoint"))), "the entrypoint must write the token file"
+    assert re.fullmatch(r"\$\{RAY_AUTH_TOKEN:\?[^}]+\}", environment(prom).get("RAY_AUTH_TOKEN", ""))
+
+
+def test_promtool_check_config(tmp_path):
     promtool = shutil.which("promtool")
     if promtool is None:
         if os.environ.get("A2CPER_REQUIRE_PROMETHEUS") == "1":
             pytest.fail("promtool is not on PATH and A2CPER_REQUIRE_PROMETHEUS=1 (apt-get install prometheus)")
         pytest.skip("promtool is not on PATH (apt-get install prometheus); set A2CPER_REQUIRE_PROMETHEUS=1 to fail")
-    proc = subprocess.run([promtool, "check", "config", str(PROMETHEUS)], capture_output=True, text=True,
+    # promtool checks that the token file exists: point it at one (the container writes the real one).
+    token = tmp_path / "ray-auth-token"
+    token.write_text("t")
+    config = tmp_path / "prometheus.yml"
+    config.write_text(PROMETHEUS.read_text().replace(RAY_TOKEN_FILE, str(token)))
+    proc = subprocess.run([promtool, "check", "config", str(config)], capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 0, f"promtool check config failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}"

@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Everything docker-compose.offline.yml needs, made without a container registry:
+#   1. the base image (debootstrap; deploy/offline/base-image.sh), cached by its contents
+#   2. deploy/wheels/: every wheel of the image (pip download; deploy/offline/wheelhouse.sh)
+#   3. deploy/prometheus/prometheus.deb: Debian's prometheus package (apt-get download)
+# Needs root (debootstrap), debootstrap, docker, apt and a pip index for the host's Python 3.11.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+deploy/offline/base-image.sh "${A2CPER_BASE_IMAGE:-a2cper-base:bookworm}"
+[ -n "$(ls deploy/wheels/torch-*.whl 2>/dev/null)" ] || deploy/offline/wheelhouse.sh
+if [ ! -s deploy/prometheus/prometheus.deb ]; then
+  tmp=$(mktemp -d)
+  (cd "$tmp" && apt-get download -q prometheus 2>/dev/null)
+  mv "$tmp"/prometheus_*.deb deploy/prometheus/prometheus.deb
+  rmdir "$tmp"
+fi
+echo "offline build ready: docker compose -f docker-compose.yml -f docker-compose.offline.yml build"
