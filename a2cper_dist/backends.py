@@ -171,6 +171,7 @@ class RayBackend:
         self._weights: Weights | None = None
         n = len(self.workers)
         self._stats_refs: list[Any] = [None] * n
+        self._stats_sent = [0.0] * n
         self._last_stats = [EpisodeStats(0, 0, [], [], -1, 0) for _ in range(n)]
         self._last_seen = [time.monotonic()] * n
         self._incarnation: list[str | None] = [None] * n
@@ -221,9 +222,16 @@ class RayBackend:
     def _poll_workers(self) -> None:
         """One stats call in flight per worker; a worker that does not answer in time keeps its last stats."""
         ray = self.ray
+        now = time.monotonic()
         for i, w in enumerate(self.workers):
+            if self._stats_refs[i] is not None and now - self._stats_sent[i] > self._unhealthy_s:
+                # A call into a node that vanished without closing its connections (a killed
+                # container, a partition) may never return: ask again; the handle sends the new
+                # call to the actor's current incarnation, so a restart is still noticed.
+                self._stats_refs[i] = None
             if self._stats_refs[i] is None and not self._dead[i]:
                 self._stats_refs[i] = w.stats.remote()
+                self._stats_sent[i] = now
         pending = [r for r in self._stats_refs if r is not None]
         if pending:
             ray.wait(pending, num_returns=len(pending), timeout=WORKER_STATS_WAIT_S)
