@@ -6,7 +6,8 @@
 # Needs root (debootstrap), debootstrap, docker, apt and a pip index for the host's Python 3.11.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-deploy/offline/base-image.sh "${A2CPER_BASE_IMAGE:-a2cper-base:bookworm}"
+BASE="${A2CPER_BASE_IMAGE:-a2cper-base:bookworm}"
+if docker image inspect "$BASE" >/dev/null 2>&1; then echo "base image $BASE is there"; else deploy/offline/base-image.sh "$BASE"; fi
 [ -n "$(ls deploy/wheels/torch-*.whl 2>/dev/null)" ] || deploy/offline/wheelhouse.sh
 if [ ! -s deploy/prometheus/prometheus.deb ]; then
   tmp=$(mktemp -d)
