@@ -31,7 +31,8 @@ class Compiled:
         name: for ``status``.
     """
 
-    def __init__(self, fn: Callable[..., Any], mode: str, device: torch.device, name: str) -> None:
+    def __init__(self, fn: Callable[..., Any], mode: str, device: torch.device, name: str,
+                 cuda_graphs: bool | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"compile mode {mode!r}; expected one of {', '.join(MODES)}")
         self.fn, self.mode, self.name = fn, mode, name
@@ -39,10 +40,18 @@ class Compiled:
         self.seconds: float | None = None
         self.error: str | None = None
         self._thread: threading.Thread | None = None
-        self._options = {"mode": "reduce-overhead" if device.type == "cuda" else "default", "dynamic": False}
+        self.cuda_graphs = device.type == "cuda" if cuda_graphs is None else cuda_graphs
+        self._options = {"mode": "reduce-overhead" if self.cuda_graphs else "default", "dynamic": False}
 
     def __call__(self, *args: Any) -> Any:
-        return (self.twin or self.fn)(*args)
+        if self.twin is None:
+            return self.fn(*args)
+        if not self.cuda_graphs:
+            return self.twin(*args)
+        # A CUDA graph's outputs live in memory its next replay overwrites: the caller keeps copies.
+        torch.compiler.cudagraph_mark_step_begin()
+        return torch.utils._pytree.tree_map(lambda t: t.clone() if isinstance(t, torch.Tensor) else t,
+                                            self.twin(*args))
 
     def warm_up(self, example_args: tuple, backward: bool) -> None:
         """Compiles on ``example_args`` (and the backward of the first output when ``backward``)."""

@@ -219,3 +219,28 @@ def test_compiled_update_equals_the_eager_one() -> None:
             if name not in NO_GRADIENT:
                 torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5)
     assert compiled.updates == eager.updates == 8
+
+
+def test_the_cuda_graph_path_runs_on_the_cpu() -> None:
+    """``reduce-overhead`` (CUDA graphs on a GPU learner) skips graphs for CPU tensors, so the path that
+    marks each step and copies the outputs runs here; a failed compile falls back to eager."""
+    from a2cper_dist.compiled import Compiled
+
+    def fn(x: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        y = (x * 2).sum()
+        return y, {"mean": x.mean()}
+
+    c = Compiled(fn, "blocking", CPU, "test", cuda_graphs=True)
+    c.warm_up((torch.ones(3, requires_grad=True),), backward=True)
+    assert c.status().startswith("compiled in"), c.status()
+    x = torch.arange(3.0, requires_grad=True)
+    y, stats = c(x)
+    y.backward()
+    assert float(y) == 6.0 and float(stats["mean"]) == 1.0 and torch.equal(x.grad, torch.full((3,), 2.0))
+
+    def broken(x: torch.Tensor) -> torch.Tensor:
+        raise RuntimeError("no compiler here")
+
+    b = Compiled(broken, "blocking", CPU, "broken")
+    b.warm_up((torch.ones(1),), backward=False)
+    assert b.status().startswith("failed: RuntimeError") and b.twin is None
