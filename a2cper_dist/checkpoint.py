@@ -156,3 +156,75 @@ def latest_checkpoint(root: Path, max_bytes: int) -> Checkpoint:
             problems.append(str(exc))
     detail = f": {'; '.join(problems)}" if problems else ""
     raise CheckpointError(f"no complete checkpoint in {root}{detail}")
+
+
+# ----------------------------------------------------------------------------- the acting network alone (best)
+
+ACTING_KIND = "a2cper-acting"
+ACTING_SCHEMA = 1
+BEST = "best"
+ACTING_FILE = "acting.pt"
+ACTING_MAX_BYTES = 256 * 1024**2
+
+
+class ActingCheckpoint(NamedTuple):
+    """The acting network's ``state_dict`` and what it was trained on (``meta``: env_id, algo, config, ...)."""
+
+    path: Path
+    state: dict[str, torch.Tensor]
+    meta: dict[str, Any]
+
+
+def save_acting(state: dict[str, Any], meta: dict[str, Any]) -> bytes:
+    """``torch.save`` bytes of the acting network (tensors or numpy arrays) and its ``meta`` (plain values)."""
+    tensors = {k: torch.as_tensor(v).detach().cpu().clone() for k, v in state.items()}
+    buf = io.BytesIO()
+    torch.save({"kind": ACTING_KIND, "schema": ACTING_SCHEMA, "meta": meta, "state_dict": tensors}, buf)
+    return buf.getvalue()
+
+
+def write_best(root: Path, state: dict[str, Any], meta: dict[str, Any]) -> Path:
+    """Writes ``root/best/acting.pt`` atomically, then ``best.json`` (its meta and sha256) for people to read."""
+    path = root / BEST
+    path.mkdir(parents=True, exist_ok=True)
+    data = save_acting(state, meta)
+    write_atomic(path / ACTING_FILE, data)
+    info = {"schema": ACTING_SCHEMA, "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data), **meta}
+    write_atomic(path / "best.json", (json.dumps(info, indent=2, default=str) + "\n").encode())
+    return path
+
+
+def read_acting(path: Path, max_bytes: int = ACTING_MAX_BYTES) -> ActingCheckpoint:
+    """Reads an ``acting.pt`` (or the directory holding it) with ``torch.load(weights_only=True)``.
+
+    Raises:
+        CheckpointError: missing, too large, not an acting-network file, another schema, or a sha256
+            that disagrees with the ``best.json`` beside it.
+    """
+    file = path / ACTING_FILE if path.is_dir() else path
+    if not file.is_file():
+        raise CheckpointError(f"{file}: missing")
+    if file.stat().st_size > max_bytes:
+        raise CheckpointError(f"{file}: {file.stat().st_size} bytes, more than an acting network can be ({max_bytes})")
+    data = file.read_bytes()
+    sidecar = file.parent / "best.json"
+    if sidecar.is_file() and sidecar.stat().st_size < 1024 * 1024:
+        try:
+            expected = json.loads(sidecar.read_text()).get("sha256")
+        except (ValueError, AttributeError):
+            expected = None
+        if expected is not None and expected != hashlib.sha256(data).hexdigest():
+            raise CheckpointError(f"{file}: sha256 does not match {sidecar.name} (truncated or corrupted)")
+    try:
+        doc = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as exc:  # weights_only refuses pickled objects; truncated files fail to parse
+        raise CheckpointError(f"{file}: not a loadable acting network ({type(exc).__name__}: "
+                              f"{str(exc).splitlines()[0][:200] if str(exc) else ''})") from None
+    if not isinstance(doc, dict) or doc.get("kind") != ACTING_KIND:
+        raise CheckpointError(f"{file}: not an acting-network file")
+    if doc.get("schema") != ACTING_SCHEMA:
+        raise CheckpointError(f"{file}: schema version {doc.get('schema')!r}, this code reads {ACTING_SCHEMA}")
+    state, meta = doc.get("state_dict"), doc.get("meta")
+    if not isinstance(state, dict) or not isinstance(meta, dict):
+        raise CheckpointError(f"{file}: no state_dict or meta")
+    return ActingCheckpoint(file, state, meta)

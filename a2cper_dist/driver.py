@@ -17,7 +17,7 @@ import numpy as np
 
 from a2cper_dist import algos
 from a2cper_dist.backends import BackendError, InProcessBackend, RayBackend, Resume, Snapshot
-from a2cper_dist.checkpoint import Checkpoint, write_checkpoint
+from a2cper_dist.checkpoint import Checkpoint, write_best, write_checkpoint
 from a2cper_dist.config import Config
 from a2cper_dist.envs import EnvInfo
 from a2cper_dist.evaluation import Evaluator
@@ -50,7 +50,7 @@ class Driver:
                  metrics_host: str = "127.0.0.1", metrics_port: int = 0, metrics_spare_ports: int = 0,
                  echo: Callable[[str], None] = print,
                  on_poll: Callable[[Any, Snapshot], None] | None = None,
-                 resume: Checkpoint | None = None) -> None:
+                 resume: Checkpoint | None = None, tensorboard_dir: str | Path | None = None) -> None:
         self.cfg, self.info = cfg, info
         self.run_dir = RunDir(run_dir)
         self.address, self.node_ip = address, node_ip
@@ -67,7 +67,8 @@ class Driver:
         self._health: tuple | None = None
         # What a checkpoint needs of the driver, and what a resumed run starts from.
         self.state: dict[str, Any] = {"env_steps": 0, "episodes": 0, "solved_at": None,
-                                      "wall_seconds": 0.0, "resumes": 0, "recent_returns": []}
+                                      "wall_seconds": 0.0, "resumes": 0, "recent_returns": [],
+                                      "best_eval_return": None}
         self.resume = resume
         if resume is not None:
             self.state.update(resume.driver)
@@ -77,6 +78,8 @@ class Driver:
             self.run_dir.load_progress()
         self._base_steps, self._base_episodes = int(self.state["env_steps"]), int(self.state["episodes"])
         self._last_checkpoint = time.monotonic()
+        self.tensorboard_dir = Path(tensorboard_dir) if tensorboard_dir is not None else None
+        self.scalars = None  # the TensorBoard writer, opened by run()
 
     def elapsed(self) -> float:
         return time.time() - self.t0
@@ -91,11 +94,17 @@ class Driver:
         server = MetricsServer(self.metrics, self.metrics_host, self.metrics_port, self.metrics_spare_ports) \
             if self.metrics_port else None
         try:
+            if self.tensorboard_dir is not None:
+                from a2cper_dist.tensorboard import ScalarWriter
+
+                self.scalars = ScalarWriter(self.tensorboard_dir)
             backend = InProcessBackend(cfg, self.info, resume) if cfg.run.in_process else \
                 RayBackend(cfg, self.info, self.address, self.node_ip, resume)
         except BaseException:
             if server:
                 server.close()
+            if self.scalars is not None:
+                self.scalars.close()
             raise
         summary: dict[str, Any] = {}
         status = "failed"
@@ -119,6 +128,8 @@ class Driver:
             backend.stop()
             if server:
                 server.close()
+            if self.scalars is not None:
+                self.scalars.close()
             self.evaluator.close()
             summary = {**self._summary_base(), **summary, "status": status, "resumes": self.state["resumes"]}
             for what, write in (("summary.json", lambda: self.run_dir.write_summary(summary)),
@@ -197,6 +208,9 @@ class Driver:
             except OSError as exc:
                 self.echo(f"could not append to {self.run_dir.path / 'progress.csv'}: {exc.strerror or exc}")
             self.echo(self._progress_line(row, snap))
+            if self.scalars is not None:
+                self.scalars.write(row, snap.learner)
+            self._keep_best(weights, result)
             next_eval = min(env_steps + cfg.eval.every_env_steps, total)
             if threshold is not None and result.mean >= threshold and solved_at is None:
                 solved_at = (env_steps, self.elapsed())
@@ -246,6 +260,24 @@ class Driver:
         if final:
             self.echo(f"[{self.elapsed():7.1f}s] checkpoint {path} ({size:.1f} MB, {time.perf_counter() - t:.2f} s); "
                       f"continue with: python -m a2cper_dist.launch --resume {self.run_dir.path}")
+
+    def _keep_best(self, weights: Any, result: Any) -> None:
+        """RUN_DIR/checkpoints/best: the acting network at the highest greedy evaluation so far (with checkpoints on)."""
+        best = self.state.get("best_eval_return")
+        if self.cfg.checkpoint.every_seconds <= 0 or (best is not None and result.mean <= best):
+            return
+        st, info = self.state, self.info
+        meta = {"env_id": self.cfg.run.env_id, "algo": self.cfg.run.algo, "config": self.cfg.to_dict(),
+                "obs_dim": info.encoder.dim, "num_actions": info.num_actions,
+                "eval_return_mean": result.mean, "eval_return_std": result.std, "eval_episodes": len(result.returns),
+                "env_steps": int(st["env_steps"]), "updates": int(weights.updates),
+                "weights_version": int(weights.version)}
+        try:
+            write_best(self.run_dir.path / "checkpoints", weights.state, meta)
+        except OSError as exc:
+            self.echo(f"[{self.elapsed():7.1f}s] best checkpoint FAILED ({exc.strerror or exc}); the previous one is kept")
+            return
+        st["best_eval_return"] = result.mean
 
     def _report_health(self, snap: Snapshot) -> None:
         """One line whenever a worker restarts, is retired, or stops or resumes answering."""

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import importlib
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -59,9 +59,10 @@ class ObsEncoder:
         return obs.reshape(obs.shape[0], -1).astype(np.float32, copy=False)
 
 
-def make_env_fn(env_id: str) -> Callable[[], gym.Env]:
+def make_env_fn(env_id: str, **kwargs: Any) -> Callable[[], gym.Env]:
+    """A constructor of the env; ``kwargs`` go to ``gym.make`` (e.g. ``render_mode="rgb_array"``)."""
     name = resolve_env_id(env_id)
-    return lambda: gym.make(name)
+    return lambda: gym.make(name, **kwargs)
 
 
 class EnvInfo(NamedTuple):

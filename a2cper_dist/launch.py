@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(--set still applies, e.g. to raise run.total_env_steps)")
     p.add_argument("--no-early-stop", action="store_true", help="run the whole budget even once solved")
     p.add_argument("--in-process", action="store_true", help="run the same wiring without Ray, in this process")
+    p.add_argument("--tensorboard", action="store_true",
+                   help="also log progress.csv's scalars and the learner's losses to RUN_DIR/tensorboard "
+                        "(needs the tensorboard extra)")
     return p
 
 
@@ -183,6 +186,11 @@ def main(argv: list[str] | None = None) -> int:
                               "tokens: use --set network.encoder=mlp")
         if args.address:
             check_address(args.address)
+        if args.tensorboard:
+            from a2cper_dist import tensorboard
+
+            if not tensorboard.available():
+                raise ConfigError(tensorboard.INSTALL_HINT)
         if checkpoint is not None:
             check_checkpoint(checkpoint, cfg, info)
             newest = max(Path(args.resume, "checkpoints").glob("ckpt-*/manifest.json")).parent
@@ -205,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
                          metrics_host=args.metrics_host,
                          metrics_port=DEFAULT_METRICS_PORT if args.metrics_port is None else args.metrics_port,
                          metrics_spare_ports=METRICS_SPARE_PORTS if args.metrics_port is None else 0,
-                         resume=checkpoint).run()
+                         resume=checkpoint, tensorboard_dir=run_dir / "tensorboard" if args.tensorboard else None).run()
     except KeyboardInterrupt:
         print(f"interrupted; continue with: python -m a2cper_dist.launch --resume {run_dir}", file=sys.stderr)
         return 130

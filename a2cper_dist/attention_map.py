@@ -1,0 +1,92 @@
+"""What the attention looks at: per-head feature x feature heatmaps of the actor's attention weights.
+
+Row i of a head's map is where token (feature) i looks: its weights over the keys sum to 1.
+``key_share`` sums the columns, the share of all attention that lands on each feature.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+FEATURE_NAMES: dict[str, list[str]] = {
+    "CartPole-v1": ["cart position", "cart velocity", "pole angle", "pole angular velocity"],
+    "CartPole-v0": ["cart position", "cart velocity", "pole angle", "pole angular velocity"],
+    "Acrobot-v1": ["cos θ1", "sin θ1", "cos θ2", "sin θ2", "θ1 velocity", "θ2 velocity"],
+    "MountainCar-v0": ["position", "velocity"],
+    "LunarLander-v3": ["x", "y", "x velocity", "y velocity", "angle", "angular velocity", "left leg contact",
+                       "right leg contact"],
+}
+"""Observation feature names of the classic-control envs (gymnasium's documentation of each observation)."""
+
+
+def feature_names(env_id: str, num_features: int) -> list[str]:
+    """The env's feature names when known and of the right length, else ``x0, x1, ...``."""
+    names = FEATURE_NAMES.get(env_id.split(":")[-1])
+    if names is not None and len(names) == num_features:
+        return list(names)
+    return [f"x{i}" for i in range(num_features)]
+
+
+def mean_attention(weights: np.ndarray) -> np.ndarray:
+    """[N, H, F, F] weights of N states -> [H, F, F], their mean."""
+    if weights.ndim != 4 or weights.shape[0] == 0:
+        raise ValueError(f"expected attention weights [N, H, F, F] of at least one state, got shape {weights.shape}")
+    return weights.mean(axis=0)
+
+
+def key_share(mean: np.ndarray) -> np.ndarray:
+    """[H, F, F] mean weights -> [F]: the share of all attention (every head, every query) on each key feature."""
+    totals = mean.sum(axis=(0, 1))
+    return totals / totals.sum()
+
+
+def plot(mean: np.ndarray, names: Sequence[str], path: str | Path, title: str) -> Path:
+    """Writes one heatmap per head (query features down, key features across), labelled with ``names``.
+
+    Args:
+        mean: [H, F, F] attention weights (a mean over states, or one state's).
+        names: the F feature names.
+        path: the PNG to write.
+        title: the figure's title (env, checkpoint, how many states).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    heads, f, _ = mean.shape
+    cols = min(heads, 4)
+    rows = math.ceil(heads / cols)
+    size = max(2.6, 0.45 * f + 1.4)
+    fig, axes = plt.subplots(rows, cols, figsize=(size * cols + 1.0, size * rows + 0.8), dpi=100, squeeze=False,
+                             layout="constrained")
+    image = None
+    for h in range(rows * cols):
+        ax = axes[h // cols][h % cols]
+        if h >= heads:
+            ax.axis("off")
+            continue
+        image = ax.imshow(mean[h], vmin=0.0, vmax=1.0, cmap="viridis")
+        ax.set_title(f"head {h}")
+        ax.set_xticks(range(f), names, rotation=60, ha="right", fontsize=8)
+        ax.set_yticks(range(f), names if h % cols == 0 else [""] * f, fontsize=8)
+        if f <= 8:
+            for i in range(f):
+                for j in range(f):
+                    ax.text(j, i, f"{mean[h, i, j]:.2f}", ha="center", va="center", fontsize=7,
+                            color="white" if mean[h, i, j] < 0.6 else "black")
+        ax.set_xlabel("key (attended to)")
+        if h % cols == 0:
+            ax.set_ylabel("query")
+    fig.suptitle(title)
+    if image is not None:
+        fig.colorbar(image, ax=axes.ravel().tolist(), shrink=0.8)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
