@@ -12,6 +12,7 @@ import hashlib
 import io
 import json
 import shutil
+import warnings
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -216,7 +217,9 @@ def read_acting(path: Path, max_bytes: int = ACTING_MAX_BYTES) -> ActingCheckpoi
         if expected is not None and expected != hashlib.sha256(data).hexdigest():
             raise CheckpointError(f"{file}: sha256 does not match {sidecar.name} (truncated or corrupted)")
     try:
-        doc = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns about the pickle protocol of a file it then refuses
+            warnings.simplefilter("ignore")
+            doc = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as exc:  # weights_only refuses pickled objects; truncated files fail to parse
         raise CheckpointError(f"{file}: not a loadable acting network ({type(exc).__name__}: "
                               f"{str(exc).splitlines()[0][:200] if str(exc) else ''})") from None

@@ -1,0 +1,60 @@
+"""export.py: the ONNX file gives the package's greedy actions on 1,000 states, without the package."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("onnxruntime")
+pytest.importorskip("onnxscript")
+
+from a2cper_dist import export, trained  # noqa: E402
+from a2cper_dist.api import load_policy  # noqa: E402
+from tests.trained_runs import make_run  # noqa: E402
+
+
+@pytest.mark.parametrize("env_id, algo", [("CartPole-v1", "a2cper"), ("Acrobot-v1", "dqn")])
+def test_onnx_gives_the_same_actions_on_1000_states(tmp_path, env_id, algo):
+    run, _ = make_run(tmp_path / "run", env_id, algo)
+    path = export.export_onnx(trained.load(run), tmp_path / "actor.onnx")
+    policy = load_policy(run)
+    rng = np.random.default_rng(0)
+    low, high = policy.observation_space.low, policy.observation_space.high
+    obs = rng.uniform(np.maximum(low, -3), np.minimum(high, 3), (1000, *low.shape)).astype(np.float32)
+    want = policy.act(obs)
+    assert len(set(want.tolist())) > 1  # the states ask for different actions
+    assert np.array_equal(export.onnx_actions(path, obs.reshape(1000, -1)) + policy.info.action_start, want)
+    assert np.array_equal(export.onnx_actions(path, obs[:1].reshape(1, -1)), want[:1])  # any batch size
+    # and in a process that never imports this package
+    code = ("import sys, json, numpy as np, onnxruntime as ort\n"
+            "s = ort.InferenceSession(sys.argv[1], providers=['CPUExecutionProvider'])\n"
+            "x = np.load(sys.argv[2])\n"
+            "print(json.dumps(s.run(None, {'obs': x})[0].argmax(-1).tolist()))\n"
+            "assert 'a2cper_dist' not in sys.modules and 'torch' not in sys.modules")
+    np.save(tmp_path / "obs.npy", obs.reshape(1000, -1))
+    out = subprocess.run([sys.executable, "-c", code, str(path), str(tmp_path / "obs.npy")], capture_output=True,
+                         text=True, check=True, cwd=tmp_path)
+    assert json.loads(out.stdout) == want.tolist()
+
+
+def test_the_file_names_its_env_and_output(tmp_path):
+    import onnx
+
+    run, _ = make_run(tmp_path / "run", "Acrobot-v1", "dqn")
+    path = export.export_onnx(trained.load(run, "best"), tmp_path / "q.onnx")
+    model = onnx.load(str(path))
+    props = {p.key: p.value for p in model.metadata_props}
+    assert props["env_id"] == "Acrobot-v1" and props["algo"] == "dqn" and props["num_features"] == "6"
+    assert [o.name for o in model.graph.output] == ["q_values"]
+    assert props["checkpoint"].endswith("acting.pt")
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    assert export.main([str(tmp_path / "nothing"), str(tmp_path / "a.onnx")]) == 2
+    run, _ = make_run(tmp_path / "run")
+    assert export.main([str(run), str(tmp_path / "a.txt")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("error: ") for line in err)
+    assert "must end in .onnx" in err[1]
