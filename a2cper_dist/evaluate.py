@@ -117,11 +117,14 @@ def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
     recorded = args.video_episodes if args.video else 0
     if args.video:
         video.check_target(args.video)
+        probe = make_env_fn(info.env_id)()
+        try:
+            video.check_renders(probe, info.env_id)
+        finally:
+            probe.close()
     envs = [make_env_fn(info.env_id, render_mode="rgb_array")() if i < recorded else make_env_fn(info.env_id)()
             for i in range(args.episodes)]
     try:
-        if recorded:
-            video.check_renders(envs[0], info.env_id)
         recorder = Recorder(envs, recorded, info.env_id) if recorded else None
         visited: list[np.ndarray] = []
         kept = [0]

@@ -1,0 +1,32 @@
+"""A trained actor's attention lands on the features that matter (tests/synthetic_envs.py: XorOfEight-v0).
+
+Only features 2 and 5 of 8 decide the rewarded action, and only together (the sign of their
+product). A uniform attention would give them 2/8 = 25% of all attention weight. After a short
+fixed-seed in-process run (3,000 env steps, about 20 s), they got about 0.26 and 0.28 of it (54%
+together), the two largest shares of the eight, and one head put about 70% of its attention on them.
+"""
+
+import numpy as np
+import pytest
+
+from a2cper_dist import attention_map
+from a2cper_dist.api import load_policy, train
+from tests.synthetic_envs import NUM_FEATURES, RELEVANT
+
+pytestmark = pytest.mark.learning
+
+
+def test_attention_lands_on_the_two_features_that_matter(tmp_path):
+    summary = train("tests.synthetic_envs:XorOfEight-v0", workers=2, run_dir=tmp_path / "run", in_process=True,
+                    seed=0, total_env_steps=3000, early_stop=False, eval={"episodes": 10, "every_env_steps": 1000},
+                    replay={"min_size": 500}, echo=lambda line: None)
+    assert summary["eval_return_mean"] >= 13.0  # it learned something (random acting: 10 of 20)
+    policy = load_policy(summary["run_dir"])
+    obs = np.random.default_rng(1).uniform(-1, 1, (2000, NUM_FEATURES)).astype(np.float32)
+    mean = attention_map.mean_attention(policy.attention(obs))  # [H, F, F]
+    share = attention_map.key_share(mean)
+    relevant = share[list(RELEVANT)].sum()
+    assert set(np.argsort(-share)[:2]) == set(RELEVANT), share
+    assert relevant > 0.5, share  # most of all the attention, against 0.25 for uniform weights
+    per_head = mean[:, :, list(RELEVANT)].sum(axis=(1, 2)) / NUM_FEATURES
+    assert per_head.max() > 0.6, per_head
