@@ -38,12 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="latest: the newest rolling checkpoint; best: the acting network at the run's highest greedy "
                         "evaluation; or the path of a checkpoint (a ckpt-* directory or an acting.pt) of this run's "
                         "env and algorithm (default: latest)")
-    p.add_argument("--episodes", type=int, default=10, help="episodes, run side by side (default: 10)")
-    p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed SEED + i (default: 0)")
+    p.add_argument("--episodes", type=int, default=10, metavar="N", help="episodes, run side by side (default: 10)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="episode i is reset with seed SEED + i (default: 0)")
     p.add_argument("--stochastic", action="store_true",
                    help="sample actions from the policy instead of taking the greedy one (DQN: epsilon-greedy)")
     p.add_argument("--video", metavar="PATH", help="record episodes to PATH (.gif or .mp4; needs the video extra)")
-    p.add_argument("--video-episodes", type=int, default=1, help="episodes recorded, one after another (default: 1)")
+    p.add_argument("--video-episodes", type=int, default=1, metavar="N", help="episodes recorded, one after another (default: 1)")
     p.add_argument("--fps", type=float, default=None, help="video frames per second (default: the env's render_fps, or 30)")
     p.add_argument("--attention", metavar="PNG",
                    help="draw the actor's attention (one feature x feature heatmap per head) averaged over the visited "

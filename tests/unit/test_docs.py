@@ -1,0 +1,52 @@
+"""README.md and docs/: the generated tables agree with the code, and every relative link resolves."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+from a2cper_dist import docs_tables
+from a2cper_dist.metrics import DESCRIPTIONS
+
+REPO = Path(__file__).resolve().parents[2]
+PAGES = docs_tables.files(REPO)
+
+
+def test_the_pages_exist():
+    names = {p.relative_to(REPO).as_posix() for p in PAGES}
+    assert {"README.md", "docs/results.md", "docs/benchmarks.md", "docs/guarantees.md", "docs/operations.md",
+            "docs/algorithms.md", "docs/configuration.md", "docs/using-a-trained-agent.md"} <= names
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(REPO).as_posix())
+def test_generated_tables_agree_with_the_code(page):
+    text = page.read_text()
+    assert docs_tables.render(text, str(page)) == text, \
+        f"{page.relative_to(REPO)} is stale: run python -m a2cper_dist.docs_tables"
+
+
+def test_a_stale_table_is_caught_and_every_metric_is_listed():
+    emptied = "<!-- generated: metrics -->\n<!-- end generated: metrics -->"
+    filled = docs_tables.render(emptied)
+    assert filled != emptied
+    for name, (kind, _) in DESCRIPTIONS.items():
+        assert f"`{name}_total`" in filled if kind == "counter" else f"`{name}`" in filled
+    ops = (REPO / "docs" / "operations.md").read_text()
+    assert filled.split("\n", 1)[1] in ops
+    with pytest.raises(KeyError, match="unknown generated table"):
+        docs_tables.render("<!-- generated: nosuch -->\nx\n<!-- end generated: nosuch -->")
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(REPO).as_posix())
+def test_relative_links_resolve(page):
+    for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+        if "://" in target:
+            continue
+        assert (page.parent / target).exists(), f"{page.relative_to(REPO)} links to missing {target}"
+
+
+def test_the_readme_keeps_the_two_quickstart_commands():
+    text = (REPO / "README.md").read_text()
+    assert 'pip install -e . && python -m a2cper_dist.launch --workers 2' in text
+    assert 'pip install -e ".[test]" && pytest' in text
+    assert len(text.splitlines()) < 250
