@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
-__all__ = ["train", "load_policy", "__version__"]
+__all__ = ["__version__", "load_policy", "train"]
 
 if TYPE_CHECKING:
     from a2cper_dist.api import load_policy, train

@@ -7,8 +7,8 @@ Row i of a head's map is where token (feature) i looks: its weights over the key
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 

@@ -16,8 +16,8 @@ import argparse
 import dataclasses
 import re
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 REPO = Path(__file__).resolve().parent.parent
 FILES = ["README.md", "docs/*.md"]
@@ -46,7 +46,7 @@ def config_table() -> str:
     for section, cls in config.SECTIONS.items():
         docs = config.field_docs(cls)
         for f in dataclasses.fields(cls):
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]
             lines.append(f"| `{section}.{f.name}` | `{config._plain(default)!r}` | {_cell(docs.get(f.name, ''))} |")
     return "\n".join(lines)
 
@@ -62,7 +62,7 @@ def flags_table(parser: argparse.ArgumentParser) -> str:
             if action.nargs != 0:
                 flag += f" {action.metavar or action.dest.upper()}"
         else:
-            flag = action.metavar or action.dest
+            flag = str(action.metavar or action.dest)
         lines.append(f"| `{_cell(flag)}` | {_cell(action.help or '')} |")
     return "\n".join(lines)
 
@@ -93,7 +93,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "export-flags": _export_flags,
 }
 
-BLOCK = re.compile(r"(<!-- generated: (?P<name>[a-z-]+) -->\n)(?P<body>.*?)(<!-- end generated: (?P=name) -->)", re.S)
+BLOCK = re.compile(r"(<!-- generated: (?P<name>[a-z-]+) -->\n)(?P<body>.*?)(<!-- end generated: (?P=name) -->)", re.DOTALL)
 
 
 def render(text: str, source: str = "<text>") -> str:

@@ -79,7 +79,7 @@ class Driver:
         self._base_steps, self._base_episodes = int(self.state["env_steps"]), int(self.state["episodes"])
         self._last_checkpoint = time.monotonic()
         self.tensorboard_dir = Path(tensorboard_dir) if tensorboard_dir is not None else None
-        self.scalars = None  # the TensorBoard writer, opened by run()
+        self.scalars: Any = None  # the TensorBoard writer (tensorboard.ScalarWriter), opened by run()
 
     def elapsed(self) -> float:
         return time.time() - self.t0

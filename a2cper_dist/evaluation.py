@@ -7,7 +7,8 @@ both run it.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Sequence
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -57,12 +58,12 @@ def run_episodes(info: EnvInfo, envs: Sequence[gym.Env], seeds: Sequence[int], a
         if observe is not None:
             observe(idx, x)
         actions = act(x)
-        for i, a in zip(idx, actions):
+        for i, a in zip(idx.tolist(), actions):
             obs[i], r, term, trunc, _ = envs[i].step(int(a) + info.action_start)
             returns[i] += r
             lengths[i] += 1
             if after_step is not None:
-                after_step(int(i))
+                after_step(i)
             if term or trunc:
                 active[i] = False
     return EvalResult(float(returns.mean()), float(returns.std()), returns.tolist(), lengths.tolist())

@@ -21,8 +21,16 @@ import yaml
 
 from a2cper_dist import algos
 from a2cper_dist import config as config_mod
-from a2cper_dist.checkpoint import (ACTING_FILE, BEST, MANIFEST, CheckpointError, _read_checked, latest_checkpoint,
-                                    load_learner, read_acting)
+from a2cper_dist.checkpoint import (
+    ACTING_FILE,
+    BEST,
+    MANIFEST,
+    CheckpointError,
+    _read_checked,
+    latest_checkpoint,
+    load_learner,
+    read_acting,
+)
 from a2cper_dist.config import Config, ConfigError
 from a2cper_dist.envs import EnvInfo, check_env, make_env_fn
 from a2cper_dist.policy import ActingPolicy

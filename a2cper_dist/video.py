@@ -6,8 +6,8 @@ ffmpeg for MP4, pygame for the classic-control renderers); nothing here needs a 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import gymnasium as gym
 import numpy as np

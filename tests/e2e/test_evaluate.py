@@ -49,7 +49,7 @@ def test_evaluate_prints_and_records_the_result(run_dir):
     assert len(doc["returns"]) == 4 and doc["return_mean"] == pytest.approx(np.mean(doc["returns"]))
     assert f"return {doc['return_mean']:.2f} ± {doc['return_std']:.2f}" in proc.stdout
     assert doc["versions"]["torch"].startswith("2.") and doc["env_id"] == "CartPole-v1"
-    again = cli("evaluate", str(run_dir), "--episodes", "4", "--seed", "7")
+    assert cli("evaluate", str(run_dir), "--episodes", "4", "--seed", "7").returncode == 0
     assert json.loads(eval_files(run_dir, "ckpt-000000001500")[-1].read_text())["returns"] == doc["returns"]
 
 
@@ -71,7 +71,7 @@ def test_video_of_a_cartpole_episode(run_dir, tmp_path, suffix):
     out = tmp_path / f"cartpole{suffix}"
     proc = cli("evaluate", str(run_dir), "--episodes", "2", "--video", str(out))
     assert proc.returncode == 0, proc.stderr
-    doc = json.loads(sorted(run_dir.glob("eval-*.json"), key=lambda p: p.stat().st_mtime)[-1].read_text())
+    doc = json.loads(max(run_dir.glob("eval-*.json"), key=lambda p: p.stat().st_mtime).read_text())
     frames = video.read(out)
     steps = doc["lengths"][0]
     assert doc["video"]["frames"] == steps + 1  # the reset frame and one per step
@@ -87,7 +87,7 @@ def test_attention_figure(run_dir, tmp_path):
     proc = cli("evaluate", str(run_dir), "--episodes", "2", "--attention", str(out))
     assert proc.returncode == 0, proc.stderr
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    doc = json.loads(sorted(run_dir.glob("eval-*.json"), key=lambda p: p.stat().st_mtime)[-1].read_text())
+    doc = json.loads(max(run_dir.glob("eval-*.json"), key=lambda p: p.stat().st_mtime).read_text())
     att = doc["attention"]
     assert att["features"][2] == "pole angle" and att["states"] == sum(doc["lengths"])
     assert sum(att["key_share"]) == pytest.approx(1.0, abs=1e-3)

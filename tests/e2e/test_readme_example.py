@@ -17,7 +17,7 @@ def python_blocks(section: str) -> list[str]:
     text = README.read_text()
     start = text.index(f"## {section}")
     end = text.find("\n## ", start + 1)
-    return re.findall(r"```python\n(.*?)```", text[start:end if end > 0 else None], flags=re.S)
+    return re.findall(r"```python\n(.*?)```", text[start:end if end > 0 else None], flags=re.DOTALL)
 
 
 def test_the_python_api_example_runs(tmp_path):

@@ -10,9 +10,9 @@ import pytest
 pytest.importorskip("onnxruntime")
 pytest.importorskip("onnxscript")
 
-from a2cper_dist import export, trained  # noqa: E402
-from a2cper_dist.api import load_policy  # noqa: E402
-from tests.trained_runs import make_run  # noqa: E402
+from a2cper_dist import export, trained
+from a2cper_dist.api import load_policy
+from tests.trained_runs import make_run
 
 
 @pytest.mark.parametrize("env_id, algo", [("CartPole-v1", "a2cper"), ("Acrobot-v1", "dqn")])
