@@ -178,7 +178,9 @@ class ActingCheckpoint(NamedTuple):
 
 def save_acting(state: dict[str, Any], meta: dict[str, Any]) -> bytes:
     """``torch.save`` bytes of the acting network (tensors or numpy arrays) and its ``meta`` (plain values)."""
-    tensors = {k: torch.as_tensor(v).detach().cpu().clone() for k, v in state.items()}
+    # torch.tensor copies: a published weights' numpy arrays are read-only
+    tensors = {k: v.detach().cpu().clone() if isinstance(v, torch.Tensor) else torch.tensor(v)
+               for k, v in state.items()}
     buf = io.BytesIO()
     torch.save({"kind": ACTING_KIND, "schema": ACTING_SCHEMA, "meta": meta, "state_dict": tensors}, buf)
     return buf.getvalue()
