@@ -338,9 +338,36 @@ def bench_system(report: Report, cfg: Config, standalone: float, worker_rates: d
     report.add("system", "policy lag (median of progress rows)", statistics.median(lags) if lags else None, "updates",
                float(cfg.learner.publish_every), "learner.publish_every",
                note=f"{len(lags)} rows; the last one follows the workers' end of budget")
+    bare = bare_ray_startup()
+    report.add("system", "start-up: Driver start to the first env step", summary.get("startup_seconds"), "s",
+               bare, "fresh interpreter: ray.init + 4 empty actors ready (what Ray itself takes)",
+               note="the actors import torch, build envs and networks; the learner compiles in the background")
     keys = ("status", "env_steps", "updates", "train_seconds", "wall_seconds", "env_steps_per_second",
             "updates_per_second", "learner_busy_fraction", "learner_device", "eval_return_mean", "solved")
     return {"summary": {k: summary.get(k) for k in keys}, "progress_rows": rows, "bench_wall_seconds": wall}
+
+
+BARE_RAY = """
+import time, ray
+t0 = time.perf_counter()
+ray.init(address="local", _node_ip_address="127.0.0.2", num_cpus=2, include_dashboard=False, logging_level="warning")
+A = ray.remote(num_cpus=0.25)(type("A", (), {"ready": lambda self: True}))
+actors = [A.remote() for _ in range(4)]
+ray.get([a.ready.remote() for a in actors])
+print(time.perf_counter() - t0)
+ray.shutdown()
+"""
+
+
+def bare_ray_startup() -> float | None:
+    """Seconds for an embedded Ray and 4 trivial actors, in a fresh interpreter (the floor under start-up)."""
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", BARE_RAY], capture_output=True, text=True, timeout=300)
+    try:
+        return float(out.stdout.strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        return None
 
 
 # ----------------------------------------------------------------------------- output
@@ -433,9 +460,13 @@ def main(argv: list[str] | None = None) -> int:
     worker_rates = bench_worker(report, timing, widths)
     system: dict[str, Any] | None = None
     if not args.skip_system:
-        standalone = learner_rates.get(learner_key(sys_cfg))
-        if standalone is None:
-            standalone, _ = learner_rate(sys_cfg, timing)
+        # Under Ray learner.compile=auto compiles in the background, so the system trains compiled
+        # once it is ready: its standalone reference is the same config compiled.
+        compiled_cfg = cfg_with(f"run.env_id={ENV_ID}", "learner.compile=blocking")
+        standalone, _ = learner_rate(compiled_cfg, timing)
+        report.add("learner", f"learner attention, B={compiled_cfg.learner.batch_size}, compiled (cpu)", standalone,
+                   "updates/s", learner_rates.get(learner_key(sys_cfg)), "the same learner eager",
+                   note="the system run's reference (it compiles in the background)")
         echo(f"system: {ENV_ID}, {sys_cfg.worker.num_workers} workers, {steps:,} env steps, Ray ...")
         try:
             system = bench_system(report, sys_cfg, standalone, worker_rates, echo)
