@@ -11,6 +11,7 @@ rounding. No Ray here.
 
 from __future__ import annotations
 
+import shutil
 import threading
 import time
 from typing import Any, Callable
@@ -18,6 +19,8 @@ from typing import Any, Callable
 import torch
 
 MODES = ("eager", "blocking", "background")
+CXX = ("g++", "c++", "clang++")
+"""Inductor compiles CPU kernels with one of these; without one a CPU compile would fail after seconds of tracing."""
 
 
 class Compiled:
@@ -56,6 +59,9 @@ class Compiled:
     def warm_up(self, example_args: tuple, backward: bool) -> None:
         """Compiles on ``example_args`` (and the backward of the first output when ``backward``)."""
         if self.mode == "eager" or self._thread is not None or self.twin is not None:
+            return
+        if not self.cuda_graphs and not any(shutil.which(cxx) for cxx in CXX):
+            self.error = "no C++ compiler for inductor's CPU code (g++, c++ or clang++)"  # stays eager
             return
         if self.mode == "blocking":
             self._compile(example_args, backward)

@@ -43,14 +43,15 @@ def test_evaluate_prints_and_records_the_result(run_dir):
     proc = cli("evaluate", str(run_dir), "--episodes", "4", "--seed", "7")
     assert proc.returncode == 0, proc.stderr
     assert "4 greedy episodes (seeds 7..10): return" in proc.stdout
-    (path,) = eval_files(run_dir, "ckpt-000000001500")
+    latest = sorted((run_dir / "checkpoints").glob("ckpt-*"))[-1].name  # at the budget, or a step past it
+    (path,) = eval_files(run_dir, latest)
     doc = json.loads(path.read_text())
     assert doc["episodes"] == 4 and doc["seeds"] == [7, 8, 9, 10] and doc["deterministic"] is True
     assert len(doc["returns"]) == 4 and doc["return_mean"] == pytest.approx(np.mean(doc["returns"]))
     assert f"return {doc['return_mean']:.2f} ± {doc['return_std']:.2f}" in proc.stdout
     assert doc["versions"]["torch"].startswith("2.") and doc["env_id"] == "CartPole-v1"
     assert cli("evaluate", str(run_dir), "--episodes", "4", "--seed", "7").returncode == 0
-    assert json.loads(eval_files(run_dir, "ckpt-000000001500")[-1].read_text())["returns"] == doc["returns"]
+    assert json.loads(eval_files(run_dir, latest)[-1].read_text())["returns"] == doc["returns"]
 
 
 def test_best_is_the_highest_evaluation_of_the_run(run_dir):

@@ -244,3 +244,13 @@ def test_the_cuda_graph_path_runs_on_the_cpu() -> None:
     b = Compiled(broken, "blocking", CPU, "broken")
     b.warm_up((torch.ones(1),), backward=False)
     assert b.status().startswith("failed: RuntimeError") and b.twin is None
+
+
+def test_without_a_cxx_compiler_the_update_stays_eager(monkeypatch: pytest.MonkeyPatch) -> None:
+    from a2cper_dist import compiled
+
+    monkeypatch.setattr(compiled, "CXX", ("no-such-compiler-a2cper",))
+    c = compiled.Compiled(lambda x: x + 1, "blocking", CPU, "test")
+    c.warm_up((torch.ones(1),), backward=False)
+    assert c.twin is None and c.status().startswith("failed: no C++ compiler")
+    assert float(c(torch.ones(1))[0]) == 2.0
