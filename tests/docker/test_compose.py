@@ -39,7 +39,7 @@ REQUIRED = os.environ.get("A2CPER_REQUIRE_DOCKER") == "1"
 WORKERS = 4                 # env-worker actors, 2 per ray-worker container
 # worker.unhealthy_after_s of the chaos run: it also bounds how long a restarting worker may fail
 # before it is retired, and Ray takes ~30 s to declare a killed container's node dead.
-UNHEALTHY_S = 25
+UNHEALTHY_S = 40  # a restart after a node loss (detection + a new worker process) took 25-60 s on a busy 2-core host
 PARTITION_S = UNHEALTHY_S + 10
 RUNS = "/app/runs"
 
