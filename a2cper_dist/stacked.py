@@ -7,15 +7,15 @@ one per network. Clipping and Adam then work on the rows of that one tensor
 (``clip_rows_``, ``StackedAdam``). The modules keep their parameters, as views of the
 stack's rows, so their ``state_dict`` (checkpoints, weight publication) is unchanged.
 
-The attention products use that the tokenizer is affine in each feature: token
-``t_i = x_i w_i + b_i``, so its query is ``x_i (W_q w_i) + (W_q b_i + b_q)`` and likewise for
-keys and values. The dot products between the parameter-only parts are computed once per
-forward (``[N, 2, 2, F, H, F]``, independent of the batch), and a batch's scores are
-``x_i x_j G00 + x_i G01 + x_j G10 + G11``: a few elementwise ops on ``[N, B, F, H, F]``
-instead of a broadcast product over ``d_model`` and its reduction. The values and the output
-projection fold the same way into one batched matmul. The function is the same as
-``networks.SelfAttention``'s textbook form; ``tests/unit/test_stacked.py`` checks outputs,
-losses, gradients and updated parameters against it.
+The attention uses that the tokenizer is affine in each feature: token ``t_i = x_i w_i + b_i``,
+so its query is ``x_i (w_i W_q^T) + (b_i W_q^T + b_q)`` and likewise its key and value. A score
+is then a bilinear form in ``phi = [x_1 .. x_F, 1]``, and one matmul of the outer product
+``phi phi^T`` [B, (F+1)^2] with parameter-only coefficients [(F+1)^2, F*F*H]
+(``attention_consts``) gives every score of a batch, instead of a broadcast product over
+``d_model`` and its reduction. The values and the output projection fold the same way into one
+batched matmul. The function is ``networks.SelfAttention``'s textbook form;
+``tests/unit/test_stacked.py`` checks outputs, losses, gradients and updated parameters
+against it. ``prepare`` computes the parameter-only part once for acting under fixed weights.
 
 Shapes: N = stacked networks, B = batch, F = features (tokens), D = d_model, H = heads, A = actions.
 """
