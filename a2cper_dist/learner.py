@@ -70,7 +70,8 @@ class Learner:
         """Counters and the latest losses, for the driver."""
         return {"updates": self.updates, "weights_version": self.weights_version, "busy_seconds": self.busy_seconds,
                 "skipped_updates": self.skipped_updates, "algo": self.cfg.run.algo,
-                "device": str(self.device), "compile": self.algo.compile_status(), "update_seconds": self.update_seconds.to_dict(), **self.metrics}
+                "device": str(self.device), "compile": self.algo.compile_status(),
+                "update_seconds": self.update_seconds.to_dict(), **self.metrics}
 
     def publish(self) -> Weights:
         """The acting network as a new weights version (CPU numpy arrays)."""
