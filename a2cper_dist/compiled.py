@@ -11,16 +11,93 @@ rounding. No Ray here.
 
 from __future__ import annotations
 
+import logging
 import shutil
 import threading
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 import torch
 
+log = logging.getLogger(__name__)
+
 MODES = ("eager", "blocking", "background")
 CXX = ("g++", "c++", "clang++")
 """Inductor compiles CPU kernels with one of these; without one a CPU compile would fail after seconds of tracing."""
+MAGIC = {".so": b"\x7fELF", ".gch": b"gpch"}
+"""What a finished kernel library and a finished precompiled header begin with (GCC writes a header under the
+placeholder ``gpcWrite`` and puts ``gpch`` in place last)."""
+BUILD_DIR_SUFFIX = "_CxxBuild"
+"""Inductor builds ``NAME.so`` / ``NAME.gch`` in ``NAME_CxxBuild`` and removes that folder once the build is done."""
+
+
+def inductor_cache_dirs() -> list[Path]:
+    """Inductor's kernel cache (``TORCHINDUCTOR_CACHE_DIR``) and its precompiled-header folder."""
+    try:
+        from torch._inductor import codecache
+        from torch._inductor.runtime.cache_dir_utils import cache_dir
+    except ImportError:
+        return []
+    dirs = [Path(cache_dir())]
+    header_dir = getattr(codecache, "_HEADER_DIR", None)
+    return dirs + ([Path(header_dir)] if header_dir else [])
+
+
+def _unfinished(path: Path) -> bool:
+    try:
+        with path.open("rb") as f:
+            return f.read(len(MAGIC[path.suffix])) != MAGIC[path.suffix]
+    except OSError:
+        return False
+
+
+def repair_inductor_cache(roots: list[Path] | None = None) -> list[str]:
+    """Removes the kernels and headers that a killed compiler left half written; returns their names.
+
+    Inductor builds a file once and then trusts any file of that name. A process killed while g++
+    wrote one (a Ray actor stopped during its background compile) left, seen here, an empty
+    ``.so``: every later compile that needed that kernel failed (``BackendCompilerFailed``), in
+    every process of this user, until the file was deleted. A build whose lock another process
+    holds is in progress and is left alone. ``roots``: the cache folders (by default inductor's own).
+    """
+    from filelock import FileLock, Timeout
+
+    removed: list[str] = []
+    for root in inductor_cache_dirs() if roots is None else roots:
+        if not root.is_dir():
+            continue
+        suspects: dict[str, list[Path]] = {}  # build name -> what to remove
+        for folder in [root, *(d for d in root.iterdir() if len(d.name) == 2 and d.is_dir())]:
+            for entry in folder.iterdir():
+                if entry.name.endswith(BUILD_DIR_SUFFIX) and entry.is_dir():
+                    name = entry.name[:-len(BUILD_DIR_SUFFIX)]
+                    suspects.setdefault(name, []).extend([entry, *(folder / f"{name}{ext}" for ext in MAGIC)])
+                elif entry.suffix in MAGIC and _unfinished(entry):
+                    suspects.setdefault(entry.name[:-len(entry.suffix)], []).append(entry)
+        for name, paths in sorted(suspects.items()):
+            try:
+                with FileLock(str(root / "locks" / f"{name.split('.')[0]}.lock"), timeout=0):
+                    for path in paths:
+                        if path.is_dir():
+                            shutil.rmtree(path, ignore_errors=True)
+                        elif path.exists():
+                            path.unlink()
+                            removed.append(path.name)
+            except (OSError, Timeout):
+                continue
+    if removed:
+        log.warning("removed %d half-built inductor file(s): %s", len(removed), ", ".join(removed))
+    return removed
+
+
+def describe_error(exc: BaseException) -> str:
+    """One line: the exception's type and its message's first line (with the next where that only says ``raised:``)."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    if not lines:
+        return type(exc).__name__
+    text = lines[0] if not lines[0].endswith(":") or len(lines) == 1 else f"{lines[0]} {lines[1]}"
+    return f"{type(exc).__name__}: {text[:400]}"
 
 
 class Compiled:
@@ -78,17 +155,25 @@ class Compiled:
 
     def _compile(self, args: tuple, backward: bool) -> None:
         t0 = time.perf_counter()
-        try:
-            twin = torch.compile(self.fn, **self._options)
-            out = twin(*args)
-            if backward:
-                first = out[0] if isinstance(out, (tuple, list)) else out
-                first.backward()
-            self.seconds = time.perf_counter() - t0
-            self.twin = twin
-        except Exception as exc:  # a compile failure costs speed, never the run
-            self.error = f"{type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}"
-            self.seconds = time.perf_counter() - t0
+        for attempt in range(2):
+            if not self.cuda_graphs:
+                repair_inductor_cache()
+            try:
+                twin = torch.compile(self.fn, **self._options)
+                out = twin(*args)
+                if backward:
+                    first = out[0] if isinstance(out, (tuple, list)) else out
+                    first.backward()
+                self.seconds = time.perf_counter() - t0
+                self.twin, self.error = twin, None
+                return
+            except Exception as exc:  # a compile failure costs speed, never the run
+                self.error = describe_error(exc)
+                self.seconds = time.perf_counter() - t0
+                log.warning("compiling %s failed (attempt %d): %s", self.name, attempt + 1, exc)
+                # Once more only when a header was half written meanwhile (another process killed mid-compile).
+                if self.cuda_graphs or attempt or not repair_inductor_cache():
+                    return
 
     def status(self) -> str:
         """``eager``, ``compiling``, ``compiled in N s`` or ``failed: ...``."""
