@@ -177,6 +177,8 @@ class LearnerShell(_Placement):
 
     def stop(self) -> None:
         self._stop.set()
+        with self._published:  # wakes the parked wait_weights calls: they answer at once
+            self._published.notify_all()
         self._thread.join(timeout=5)
 
 
@@ -184,19 +186,33 @@ class EnvWorkerShell(_Placement):
     """Steps its envs in a thread until its share of the env-step budget is spent."""
 
     def __init__(self, cfg: Config, index: int, replay_name: str, learner_name: str, max_env_steps: int,
-                 env_seed_offset: int = 0, start_env_steps: int = 0) -> None:
+                 segment: int = 0, start_env_steps: int = 0) -> None:
         self.cfg = cfg
-        self.worker = EnvWorker(cfg, index, env_seed_offset, start_env_steps)
+        self.incarnation = uuid.uuid4().hex
+        # A re-created actor seeds its envs from its own incarnation number: it must not replay the first's episodes.
+        again = ray.get_runtime_context().was_current_actor_reconstructed
+        self.worker = EnvWorker(cfg, index, segment, start_env_steps, int(self.incarnation[:8], 16) if again else 0)
         # Looked up by name rather than passed in: Ray keeps handle arguments in the object store,
         # which a restarted actor could lose.
         self.replay, self.learner = ray.get_actor(replay_name), ray.get_actor(learner_name)
         self.max_env_steps = max_env_steps
-        self.incarnation = uuid.uuid4().hex
         self._stop = threading.Event()
         self._error: str | None = None
         self._lock = threading.Lock()
+        self._running = True
         self._thread = threading.Thread(target=self._loop, name=f"worker-{index}", daemon=True)
         self._thread.start()
+
+    def set_budget(self, max_env_steps: int) -> None:
+        """This incarnation's env-step budget (the supervisor's share for it); a loop that had spent
+        a smaller one starts again."""
+        with self._lock:
+            self.max_env_steps = max_env_steps
+            if not self._running and self._error is None and not self._stop.is_set() \
+                    and self.worker.env_steps < max_env_steps:
+                self._running = True
+                self._thread = threading.Thread(target=self._loop, name=f"worker-{self.worker.index}", daemon=True)
+                self._thread.start()
 
     def _adopt(self, refs: list[ray.ObjectRef] | None) -> None:
         if refs:
@@ -210,8 +226,11 @@ class EnvWorkerShell(_Placement):
             self._adopt(ray.get(self.learner.latest_weights.remote(-1)))
             pushes: collections.deque = collections.deque()
             poll = None
-            while not self._stop.is_set() and self.worker.env_steps < self.max_env_steps:
+            while not self._stop.is_set():
                 with self._lock:
+                    if self.worker.env_steps >= self.max_env_steps:
+                        self._running = False  # under the lock: set_budget then knows to start a new loop
+                        break
                     self.worker.step()
                     chunks = self.worker.take_chunks()
                 for chunk in chunks:
@@ -225,9 +244,9 @@ class EnvWorkerShell(_Placement):
                 elif ray.wait([poll], timeout=0)[0]:
                     self._adopt(ray.get(poll))
                     poll = None
-        except Exception as exc:
+        except Exception as exc:  # the supervisor restarts this actor, and the driver prints this one line
             self._error = f"{type(exc).__name__}: {exc}"
-            raise
+            self._running = False
 
     def stats(self) -> tuple[EpisodeStats, str | None, bool, str]:
         """(episode stats, error or None, whether the loop is still running, incarnation id).
@@ -235,7 +254,7 @@ class EnvWorkerShell(_Placement):
         The incarnation id is new each time Ray (re)creates the actor, so the driver can count restarts.
         """
         with self._lock:
-            return self.worker.stats(), self._error, self._thread.is_alive(), self.incarnation
+            return self.worker.stats(), self._error, self._running, self.incarnation
 
     def stop(self) -> None:
         self._stop.set()

@@ -18,6 +18,7 @@ from a2cper_dist.envs import EnvInfo
 from a2cper_dist.learner import Learner
 from a2cper_dist.replay import store
 from a2cper_dist.replay.store import make_store
+from a2cper_dist.supervision import Supervisor, split
 from a2cper_dist.types import EpisodeStats, Weights
 from a2cper_dist.worker import EnvWorker
 
@@ -28,6 +29,7 @@ WORKER_STATS_WAIT_S = 1.0
 
 class Snapshot(NamedTuple):
     workers: list[EpisodeStats]
+    """Each worker's counters over all its incarnations, and the episodes it finished since the previous poll."""
     learner: dict[str, Any]
     replay: dict[str, Any]
     worker_errors: list[str]
@@ -36,6 +38,8 @@ class Snapshot(NamedTuple):
     restarts: list[int]
     unhealthy: list[int]
     """Indices of workers that have not answered for ``worker.unhealthy_after_s``."""
+    events: list[str] = []
+    """What happened to the workers since the previous poll (restarts, failed loops, retirements), one line each."""
 
 
 class BackendError(RuntimeError):
@@ -51,13 +55,14 @@ class Resume(NamedTuple):
     resumes: int
 
 
-def worker_budget(cfg: Config, done: int = 0) -> int:
-    return math.ceil(max(cfg.run.total_env_steps - done, 0) / cfg.worker.num_workers)
+def worker_budgets(cfg: Config, done: int = 0) -> list[int]:
+    """Each worker's share of the env steps left to take."""
+    return split(cfg.run.total_env_steps - done, cfg.worker.num_workers)
 
 
-def env_seed_offset(resume: Resume | None) -> int:
-    """Each resumed segment steps its envs from other seeds than the segments before it."""
-    return 0 if resume is None else 100_000 * resume.resumes
+def segment(resume: Resume | None) -> int:
+    """Which segment of the run this is (0, then one more each resume): its envs get other seeds."""
+    return 0 if resume is None else resume.resumes
 
 
 class InProcessBackend:
@@ -67,14 +72,14 @@ class InProcessBackend:
         self.cfg = cfg
         dim = info.encoder.dim
         start = resume.env_steps if resume else 0
-        self.workers = [EnvWorker(cfg, i, env_seed_offset(resume), start) for i in range(cfg.worker.num_workers)]
+        self.workers = [EnvWorker(cfg, i, segment(resume), start) for i in range(cfg.worker.num_workers)]
         self.learner = Learner(cfg, dim, info.num_actions)
         if resume is None:
             self.replay = make_store(cfg, dim, info.num_actions)
         else:
             self.replay = store.from_bytes(resume.replay, cfg, dim, info.num_actions, source="checkpoint replay.msgpack")
             load_learner(self.learner, resume.learner, source="checkpoint learner.pt")
-        self.budget = worker_budget(cfg, resume.env_steps if resume else 0)
+        self.budgets = worker_budgets(cfg, resume.env_steps if resume else 0)
         self.started = time.perf_counter()
         self._weights = self.learner.publish()
         for w in self.workers:
@@ -88,8 +93,8 @@ class InProcessBackend:
         k = self.cfg.learner.batches_per_call
         while time.perf_counter() < end:
             progressed = False
-            for w in self.workers:
-                if w.env_steps < self.budget and self.replay.limiter.can_insert():
+            for w, budget in zip(self.workers, self.budgets):
+                if w.env_steps < budget and self.replay.limiter.can_insert():
                     w.step()
                     for chunk in w.take_chunks():
                         self.replay.add(chunk)
@@ -163,22 +168,15 @@ class RayBackend:
         self.learner = Learner_.options(name=learner_name).remote(cfg, dim, info.num_actions, self.replay,
                                                                   resume.learner if resume else None)
         start = resume.env_steps if resume else 0
-        budget, offset = worker_budget(cfg, start), env_seed_offset(resume)
-        self.workers = [Worker.options(scheduling_strategy="SPREAD").remote(cfg, i, replay_name, learner_name, budget,
-                                                                            offset, start)
-                        for i in range(cfg.worker.num_workers)]
+        n = cfg.worker.num_workers
+        self.supervisor = Supervisor(n, cfg.run.total_env_steps - start, cfg.worker.unhealthy_after_s)
+        self.workers = [Worker.options(scheduling_strategy="SPREAD").remote(
+            cfg, i, replay_name, learner_name, self.supervisor.workers[i].share, segment(resume), start)
+            for i in range(n)]
         self._wait_ready([self.replay, self.learner, *self.workers])
         self._weights: Weights | None = None
-        n = len(self.workers)
         self._stats_refs: list[Any] = [None] * n
-        self._stats_sent = [0.0] * n
-        self._last_stats = [EpisodeStats(0, 0, [], [], -1, 0) for _ in range(n)]
-        self._last_seen = [time.monotonic()] * n
-        self._incarnation: list[str | None] = [None] * n
-        self._steps_offset, self._episodes_offset, self._rejected_offset = [0] * n, [0] * n, [0] * n
-        self._restarts = [0] * n
-        self._dead, self._errors = [False] * n, [None] * n
-        self._failing_since: list[float | None] = [None] * n
+        self._stats_sent: list[float | None] = [None] * n
         self._unhealthy_s = cfg.worker.unhealthy_after_s
 
     def _wait_ready(self, actors: list[Any]) -> None:
@@ -209,57 +207,48 @@ class RayBackend:
         if learner.get("error"):
             raise BackendError(f"learner failed: {learner['error']}")
         self._poll_workers()
-        now = time.monotonic()
-        stats = [s._replace(env_steps=s.env_steps + steps, episodes=s.episodes + episodes)
-                 for s, steps, episodes in zip(self._last_stats, self._steps_offset, self._episodes_offset)]
-        for i, s in enumerate(self._last_stats):
-            self._last_stats[i] = s._replace(returns=[], lengths=[])  # report each episode once
-        unhealthy = [i for i, t in enumerate(self._last_seen) if not self._dead[i] and now - t > self._unhealthy_s]
-        errors = [f"worker {i}: {e}" for i, e in enumerate(self._errors) if e]
-        alive = len(self.workers) - sum(self._dead)
-        return Snapshot(stats, learner, replay, errors, alive, list(self._restarts), unhealthy)
+        sup = self.supervisor
+        return Snapshot(sup.stats(), learner, replay, sup.errors(), sup.alive(), sup.restarts(), sup.unhealthy(),
+                        sup.take_events())
 
     def _poll_workers(self) -> None:
-        """One stats call in flight per worker; a worker that does not answer in time keeps its last stats."""
-        ray = self.ray
+        """One stats call in flight per worker, then what the supervisor asks: restarts and budgets."""
+        ray, sup = self.ray, self.supervisor
         now = time.monotonic()
         for i, w in enumerate(self.workers):
-            if self._stats_refs[i] is not None and now - self._stats_sent[i] > self._unhealthy_s:
+            sent = self._stats_sent[i]
+            if self._stats_refs[i] is not None and sent is not None and now - sent > self._unhealthy_s:
                 # A call into a node that vanished without closing its connections (a killed
                 # container, a partition) may never return: ask again; the handle sends the new
                 # call to the actor's current incarnation, so a restart is still noticed.
                 self._stats_refs[i] = None
-            if self._stats_refs[i] is None and not self._dead[i]:
+            if self._stats_refs[i] is None and not sup.workers[i].retired:
                 self._stats_refs[i] = w.stats.remote()
-                self._stats_sent[i] = now
+                if sent is None:  # a call asked again keeps the time of the first: silence is measured from it
+                    self._stats_sent[i] = now
         pending = [r for r in self._stats_refs if r is not None]
         if pending:
             ray.wait(pending, num_returns=len(pending), timeout=WORKER_STATS_WAIT_S)
         for i, ref in enumerate(self._stats_refs):
             if ref is None or not ray.wait([ref], timeout=0)[0]:
                 continue
-            self._stats_refs[i] = None
+            self._stats_refs[i], self._stats_sent[i] = None, None
             try:
-                s, err, _, incarnation = ray.get(ref)
+                s, err, loop_alive, incarnation = ray.get(ref)
             except ray.exceptions.RayActorError as exc:
-                # Restarting (Ray re-creates it; the next call waits for it) or gone for good: only
-                # a worker that keeps failing for unhealthy_after_s is retired.
-                now = time.monotonic()
-                self._failing_since[i] = self._failing_since[i] or now
-                if now - self._failing_since[i] > self._unhealthy_s:
-                    self._dead[i] = True
-                    self._errors[i] = f"retired after {self._restarts[i]} restart(s): {type(exc).__name__}"
+                # Dead for good (its restarts spent), or unavailable while Ray re-creates it.
+                sup.failed(i, type(exc).__name__, dead=isinstance(exc, ray.exceptions.ActorDiedError))
                 continue
-            self._failing_since[i] = None
-            self._last_seen[i] = time.monotonic()
-            if self._incarnation[i] is not None and incarnation != self._incarnation[i]:
-                self._restarts[i] += 1  # Ray re-created the actor: its counters began again
-                self._steps_offset[i] += self._last_stats[i].env_steps
-                self._episodes_offset[i] += self._last_stats[i].episodes
-                self._rejected_offset[i] += self._last_stats[i].rejected
-            self._incarnation[i] = incarnation
-            self._last_stats[i] = s._replace(rejected=s.rejected + self._rejected_offset[i])
-            self._errors[i] = err
+            sup.answered(i, s, err, loop_alive, incarnation)
+        for i in sup.to_restart(self._stats_sent):
+            # A dead loop or a hung process: Ray re-creates the actor (within worker.max_restarts),
+            # or, with its restarts spent, it dies and the supervisor retires it.
+            ray.kill(self.workers[i], no_restart=False)
+            sup.restart_sent(i)
+            self._stats_refs[i], self._stats_sent[i] = None, None
+        for i, budget in sup.budgets():
+            self.workers[i].set_budget.remote(budget)
+            sup.budget_sent(i, budget)
 
     def latest_weights(self) -> Weights:
         ray = self.ray

@@ -156,7 +156,7 @@ class EvalConfig:
     every_env_steps: int = 2_500
     """Env steps between evaluations."""
     seed_offset: int = 10_000
-    """Eval episode i uses seed ``seed_offset + 100 * seed + i``; far from the workers' seeds."""
+    """Part of the evaluation stream's key: the episodes' seeds are ``seeding.eval_seeds(run.seed, seed_offset, episodes)``."""
 
 
 @dataclass(frozen=True)

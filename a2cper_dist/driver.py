@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from a2cper_dist import algos
+from a2cper_dist import algos, seeding
 from a2cper_dist.backends import BackendError, InProcessBackend, RayBackend, Resume, Snapshot
 from a2cper_dist.checkpoint import Checkpoint, write_best, write_checkpoint
 from a2cper_dist.config import Config
@@ -60,7 +60,8 @@ class Driver:
         self.recent_returns: deque[float] = deque(maxlen=RECENT_EPISODES)
         actor = algos.get(cfg.run.algo).build_acting(cfg.network, info.encoder.dim, info.num_actions)
         self.eval_policy = ActingPolicy(actor, cfg.run.seed)  # evaluation acts greedily: only the argmax matters
-        self.evaluator = Evaluator(info, cfg.eval.episodes, cfg.eval.seed_offset + 100 * cfg.run.seed)
+        self.evaluator = Evaluator(info, cfg.eval.episodes,
+                                   seeds=seeding.eval_seeds(cfg.run.seed, cfg.eval.seed_offset, cfg.eval.episodes))
         self.metrics = RunMetrics()
         self.metrics_host, self.metrics_port, self.metrics_spare_ports = metrics_host, metrics_port, metrics_spare_ports
         self._rate_window: deque[tuple[float, int, int]] = deque()
@@ -77,6 +78,9 @@ class Driver:
             self.recent_returns.extend(self.state["recent_returns"])
             self.run_dir.load_progress()
         self._base_steps, self._base_episodes = int(self.state["env_steps"]), int(self.state["episodes"])
+        self._updates: int | None = None  # the learner's count at the latest poll
+        self._workers: dict[str, int] = {}  # restarts and workers alive at the latest poll
+        self.worker_events: list[str] = []
         self._last_checkpoint = time.monotonic()
         self.tensorboard_dir = Path(tensorboard_dir) if tensorboard_dir is not None else None
         self.scalars: Any = None  # the TensorBoard writer (tensorboard.ScalarWriter), opened by run()
@@ -146,10 +150,15 @@ class Driver:
         return {
             "env_id": cfg.run.env_id, "algo": cfg.run.algo, "seed": cfg.run.seed, "workers": cfg.worker.num_workers,
             "envs_per_worker": cfg.worker.envs_per_worker, "solved": False, "solved_at_env_steps": None,
-            "solved_at_seconds": None, "env_steps": last.get("env_steps", 0), "updates": last.get("updates", 0),
+            "solved_at_seconds": None,
+            # The counters at the latest poll, not at the latest evaluation: a run stopped between two
+            # evaluations reports how far it got (its final checkpoint has the same counts).
+            "env_steps": int(self.state["env_steps"]),
+            "updates": self._updates if self._updates is not None else last.get("updates", 0),
             "wall_seconds": round(self.elapsed(), 2), "eval_return_mean": last.get("eval_return_mean"),
             "eval_return_std": last.get("eval_return_std"), "eval_episodes": cfg.eval.episodes,
-            "reward_threshold": self.info.reward_threshold,
+            "reward_threshold": self.info.reward_threshold, **self._workers,
+            "worker_events": list(self.worker_events),
         }
 
     def _train(self, backend: InProcessBackend | RayBackend) -> dict[str, Any]:
@@ -173,6 +182,7 @@ class Driver:
             started = [s.first_step_at for s in snap.workers if s.first_step_at]
             if started and first_step_at is None:
                 first_step_at = min(started)
+            self._updates = int(snap.learner["updates"])
             self._collect(snap)
             self._update_metrics(snap, env_steps)
             if self.on_poll is not None:
@@ -181,10 +191,10 @@ class Driver:
             if env_steps >= ALL_BAD_AFTER_STEPS and rejected >= 0.99 * env_steps:
                 raise BackendError(f"{rejected:,} of {env_steps:,} transitions were rejected: the env returns NaN or "
                                    "infinite observations or rewards")
+            self._report_health(snap)
             if snap.workers_alive < cfg.worker.min_workers and env_steps < total:
                 raise BackendError(f"{snap.workers_alive} env worker(s) alive, fewer than worker.min_workers="
                                    f"{cfg.worker.min_workers}: " + "; ".join(snap.worker_errors or ["no error given"]))
-            self._report_health(snap)
             every = cfg.checkpoint.every_seconds
             if every > 0 and time.monotonic() - self._last_checkpoint >= every:
                 self._checkpoint(backend)
@@ -286,7 +296,12 @@ class Driver:
         st["best_eval_return"] = result.mean
 
     def _report_health(self, snap: Snapshot) -> None:
-        """One line whenever a worker restarts, is retired, or stops or resumes answering."""
+        """One line for each worker event (a failed loop with its error, a restart, a retirement), and one
+        whenever the workers' state changes (restarts, alive, not answering)."""
+        for event in snap.events:
+            self.echo(f"[{self.elapsed():7.1f}s] {event}")
+        self.worker_events.extend(f"{self.elapsed():.1f}s {event}" for event in snap.events)
+        self._workers = {"worker_restarts": sum(snap.restarts), "workers_alive": snap.workers_alive}
         state = (tuple(snap.restarts), snap.workers_alive, tuple(snap.unhealthy))
         if state != self._health:
             if self._health is not None:

@@ -70,13 +70,16 @@ def run_episodes(info: EnvInfo, envs: Sequence[gym.Env], seeds: Sequence[int], a
 
 
 class Evaluator:
-    """Runs ``episodes`` greedy episodes side by side, episode i seeded ``first_seed + i``."""
+    """Runs ``episodes`` greedy episodes side by side, episode i reset with ``seeds[i]`` (by default
+    ``first_seed + i``; a run passes ``seeding.eval_seeds``)."""
 
-    def __init__(self, info: EnvInfo, episodes: int, first_seed: int) -> None:
+    def __init__(self, info: EnvInfo, episodes: int, first_seed: int = 0, seeds: Sequence[int] | None = None) -> None:
         self.info = info
         make = make_env_fn(info.env_id)
         self.envs = [make() for _ in range(episodes)]
-        self.seeds = [first_seed + i for i in range(episodes)]
+        self.seeds = list(seeds) if seeds is not None else [first_seed + i for i in range(episodes)]
+        if len(self.seeds) != episodes:
+            raise ValueError(f"{episodes} episodes need as many seeds, got {len(self.seeds)}")
 
     def run(self, policy: ActingPolicy) -> EvalResult:
         return run_episodes(self.info, self.envs, self.seeds, policy.greedy)

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import torch
 
-from a2cper_dist import algos, heap
+from a2cper_dist import algos, heap, seeding
 from a2cper_dist.algos.base import Algorithm, priorities_or_none
 from a2cper_dist.config import Config
 from a2cper_dist.histogram import UPDATE_SECONDS_BUCKETS, Histogram
@@ -31,7 +31,7 @@ class Learner:
         self.cfg = cfg
         torch.set_num_threads(cfg.learner.torch_threads)
         heap.fix_mmap_threshold(cfg.learner.malloc_mmap_threshold)
-        torch.manual_seed(cfg.run.seed)
+        torch.manual_seed(seeding.learner_seed(cfg.run.seed))
         self.device = pick_device(cfg.learner.device)
         self.algo: Algorithm = algos.get(cfg.run.algo)(cfg, obs_dim, num_actions, self.device)
         mode = cfg.learner.compile

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from a2cper_dist import config as config_mod
+from a2cper_dist import seeding
 from a2cper_dist.envs import check_env, make_env_fn
 from a2cper_dist.evaluation import Evaluator
 from a2cper_dist.rundir import RunDir, atomic_write, versions
@@ -70,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     hp["exploration_fraction"] = min(1.0, hp["exploration_fraction"] * ZOO_BUDGETS[args.env] / budget)
     run_dir = RunDir(args.run_dir)
     eval_cfg = config_mod.EvalConfig()
-    evaluator = Evaluator(info, args.eval_episodes, eval_cfg.seed_offset + 100 * args.seed)
+    evaluator = Evaluator(info, args.eval_episodes,  # the episodes a run of ours with this seed is scored on
+                          seeds=seeding.eval_seeds(args.seed, eval_cfg.seed_offset, args.eval_episodes))
     doc = {"run": {"env_id": args.env, "algo": "sb3-dqn-zoo", "seed": args.seed, "total_env_steps": budget},
            "sb3_dqn": dict(hp), "eval": {"episodes": args.eval_episodes,
                                                                "every_env_steps": args.eval_every},

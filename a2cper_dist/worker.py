@@ -7,7 +7,7 @@ import time
 import numpy as np
 import torch
 
-from a2cper_dist import algos
+from a2cper_dist import algos, seeding
 from a2cper_dist.algos.base import softmax_behaviour
 from a2cper_dist.config import Config
 from a2cper_dist.envs import check_env, make_vector_env
@@ -23,9 +23,12 @@ class EnvWorker:
     finished transitions in chunks of exactly ``chunk_size``.
     """
 
-    def __init__(self, cfg: Config, worker_index: int, env_seed_offset: int = 0, start_env_steps: int = 0) -> None:
-        """``env_seed_offset`` moves the env seeds (a resumed run must not replay the same episodes);
-        ``start_env_steps`` is how far the run already got (schedules such as DQN's epsilon go on from there)."""
+    def __init__(self, cfg: Config, worker_index: int, segment: int = 0, start_env_steps: int = 0,
+                 incarnation: int = 0) -> None:
+        """``segment`` (times the run was resumed) and ``incarnation`` (0, or a restarted actor's own
+        number) pick other seeds (``seeding``), so no resumed run or restarted worker replays earlier
+        episodes; ``start_env_steps`` is how far the run already got (schedules such as DQN's epsilon go
+        on from there)."""
         torch.set_num_threads(1)
         self.cfg = cfg
         self.index = worker_index
@@ -33,9 +36,9 @@ class EnvWorker:
         self.encode = info.encoder
         self.action_start = info.action_start
         e = cfg.worker.envs_per_worker
-        self.seed = cfg.run.seed + worker_index + env_seed_offset
+        self.seed, torch_seed, env_seeds = seeding.worker_seeds(cfg.run.seed, worker_index, segment, incarnation, e)
         self.envs = make_vector_env(cfg.run.env_id, e)
-        torch.manual_seed(self.seed)
+        torch.manual_seed(torch_seed)
         algo = algos.get(cfg.run.algo)
         behaviour = algo.behaviour(cfg)
         self.start_env_steps = start_env_steps
@@ -43,8 +46,7 @@ class EnvWorker:
         self.policy = ActingPolicy(algo.build_acting(cfg.network, info.encoder.dim, info.num_actions), self.seed,
                                    probs_fn=probs_fn)
         self.builder = NStepBuilder(e, info.encoder.dim, algo.n_step(cfg, info), cfg.learner.gamma, info.num_actions)
-        first_seed = cfg.run.seed * 1_000 + worker_index * e + env_seed_offset
-        raw, _ = self.envs.reset(seed=[first_seed + j for j in range(e)])
+        raw, _ = self.envs.reset(seed=env_seeds)
         self.obs = self.encode(raw)
         self.just_ended = np.zeros(e, bool)
         self.episode_return = np.zeros(e)

@@ -1,7 +1,10 @@
-"""Hostile envs for the tests: CartPole whose data turns NaN or infinite, and an unencodable space.
+"""Hostile envs for the tests: CartPole whose data turns NaN or infinite, one that raises, and an unencodable space.
 
 Importing this module registers them (``--env tests.hostile_envs:NaNCartPole-v0``).
 """
+
+import os
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -43,3 +46,39 @@ class DictObservation(gym.Env):
 
 
 gym.register("DictObservation-v0", entry_point=DictObservation)
+
+
+class Crashing(gym.Wrapper):
+    """Raises ``RuntimeError("sensor unplugged")`` at its ``after``-th step, as set by A2CPER_TEST_CRASH.
+
+    ``always:N``: every env, every incarnation. ``once:DIR:N``: only the first env (of any process)
+    that creates ``DIR/crashed``. Read from the environment because Ray's worker processes inherit
+    the launching process's environment, and nothing else of the test's.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        mode, *rest = os.environ.get("A2CPER_TEST_CRASH", "never:0").split(":")
+        self.mode, self.after = mode, int(rest[-1])
+        self.marker = Path(rest[0]) / "crashed" if mode == "once" else None
+        self.t = 0
+
+    def step(self, action):
+        self.t += 1
+        if self.t == self.after and self._armed():
+            raise RuntimeError("sensor unplugged")
+        return self.env.step(action)
+
+    def _armed(self) -> bool:
+        if self.mode == "always":
+            return True
+        if self.marker is None:
+            return False
+        try:
+            os.close(os.open(self.marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            return False
+        return True
+
+
+gym.register("CrashingCartPole-v0", entry_point=lambda: Crashing(gym.make("CartPole-v1")))

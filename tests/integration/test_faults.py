@@ -67,28 +67,58 @@ def test_worker_that_keeps_dying_is_retired_and_the_run_stops_below_min_workers(
     assert summary["status"] == "failed"
 
 
-def test_hung_worker_is_reported_and_not_waited_for(ray_cluster, tmp_path):
+def test_a_retired_worker_leaves_its_budget_to_the_others_and_the_run_ends(ray_cluster, tmp_path):
+    """Early stop off: only the budget ends this run, and worker 0 dies for good half way through its share."""
     ray = ray_cluster
     cfg = config.load(None, ["run.total_env_steps=6000", "run.early_stop=false", "eval.every_env_steps=100000",
-                             "replay.min_size=500", "worker.num_workers=2", "worker.unhealthy_after_s=2"])
+                             "eval.episodes=2", "replay.min_size=500", "worker.num_workers=2",
+                             "worker.max_restarts=1", "worker.min_workers=1", "worker.unhealthy_after_s=3"])
+    kills: list[int] = []
+    lines: list[str] = []
+
+    def kill_worker_zero(backend, snap):
+        if len(kills) < 2 and snap.restarts[0] == len(kills) and snap.workers[0].env_steps > 300 * (len(kills) + 1):
+            try:
+                pid = ray.get(backend.workers[0].pid.remote(), timeout=10)
+            except ray.exceptions.RayActorError:
+                return
+            if pid not in kills:
+                os.kill(pid, signal.SIGKILL)
+                kills.append(pid)
+
+    summary = Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lines.append, on_poll=kill_worker_zero).run()
+    assert len(kills) == 2
+    assert summary["status"] in {"solved", "budget spent"}  # early stop is off: solved or not, the budget ends it
+    assert summary["workers_alive"] == 1 and summary["worker_restarts"] == 1
+    assert summary["env_steps"] >= 6000
+    (retired,) = [line for line in lines if "worker 0 retired" in line]
+    assert "ActorDiedError" in retired and "unspent env steps go to the 1 live worker(s)" in retired
+
+
+def test_a_hung_worker_is_restarted_and_the_run_ends(ray_cluster, tmp_path):
+    """SIGSTOP: the worker stops answering; after unhealthy_after_s it is reported, killed and re-created,
+    and the run ends on its budget with early stop off (before, it waited for the stopped worker's share)."""
+    ray = ray_cluster
+    cfg = config.load(None, ["run.total_env_steps=6000", "run.early_stop=false", "eval.every_env_steps=100000",
+                             "eval.episodes=2", "replay.min_size=500", "worker.num_workers=2",
+                             "worker.unhealthy_after_s=2"])
     seen: dict = {}
+    lines: list[str] = []
 
     def stop_worker_zero(backend, snap):
         env_steps = sum(s.env_steps for s in snap.workers)
         if "pid" not in seen and env_steps > 1000:
             seen["pid"] = ray.get(backend.workers[0].pid.remote(), timeout=30)
             os.kill(seen["pid"], signal.SIGSTOP)
-            seen["steps_at_stop"], seen["updates_at_stop"] = env_steps, snap.learner["updates"]
+            seen["updates_at_stop"] = snap.learner["updates"]
         if snap.unhealthy and "unhealthy" not in seen:
             seen["unhealthy"] = list(snap.unhealthy)
             seen["worker0_steps"] = snap.workers[0].env_steps
-        if "unhealthy" in seen and "resumed" not in seen and snap.workers[1].env_steps > 2600:
-            seen["worker0_steps_later"] = snap.workers[0].env_steps
-            os.kill(seen["pid"], signal.SIGCONT)  # let it go again, so the run can end and stop it
-            seen["resumed"] = True
+        if snap.restarts[0] and "new_pid" not in seen:
+            seen["new_pid"] = ray.get(backend.workers[0].pid.remote(), timeout=30)
 
     try:
-        summary = Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lambda line: None,
+        summary = Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lines.append,
                          on_poll=stop_worker_zero).run()
     finally:
         if "pid" in seen:
@@ -97,6 +127,8 @@ def test_hung_worker_is_reported_and_not_waited_for(ray_cluster, tmp_path):
             except ProcessLookupError:
                 pass
     assert seen.get("unhealthy") == [0], seen
-    assert seen["worker0_steps_later"] == seen["worker0_steps"], "a stopped worker takes no steps"
-    # The other worker and the learner went on while worker 0 was stopped.
+    assert seen["new_pid"] != seen["pid"]
+    assert summary["status"] in {"solved", "budget spent"} and summary["worker_restarts"] == 1
+    assert summary["workers_alive"] == 2
     assert summary["env_steps"] >= 6000 and summary["updates"] > seen["updates_at_stop"]
+    assert any("worker 0 not answering for" in line and "restarting it" in line for line in lines), lines

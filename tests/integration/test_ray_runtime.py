@@ -41,6 +41,22 @@ def test_replay_actor_waits_for_min_size_then_samples(ray_cluster):
     ray.kill(replay)
 
 
+def test_stopping_the_learner_wakes_the_parked_weight_polls_at_once(ray_cluster):
+    ray = ray_cluster
+    cfg = config.load(None, ["replay.min_size=128", "learner.batch_size=32", "learner.compile=eager"])
+    Replay, Learner, _ = remote_classes(cfg)
+    replay = Replay.remote(cfg, 4, 2)
+    learner = Learner.remote(cfg, 4, 2, replay)
+    ray.get(learner.ready.remote(), timeout=60)
+    parked = [learner.wait_weights.remote(10**9, 60.0) for _ in range(3)]  # no such version: they wait
+    assert not ray.wait(parked, num_returns=3, timeout=1.0)[0]
+    ray.get(learner.stop.remote(), timeout=30)
+    done, _ = ray.wait(parked, num_returns=3, timeout=10.0)  # not the 60 s they would otherwise wait
+    assert len(done) == 3 and ray.get(done) == [None, None, None]
+    ray.kill(learner)
+    ray.kill(replay)
+
+
 def test_short_training_run_on_the_cluster(ray_cluster, tmp_path):
     cfg = config.load(None, [
         "run.total_env_steps=3000", "run.early_stop=false", "eval.every_env_steps=1500", "eval.episodes=3",

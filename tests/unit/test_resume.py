@@ -37,4 +37,4 @@ def test_resume_restores_counters_replay_networks_and_optimizer_exactly(tmp_path
     np.testing.assert_array_equal(ra.tree.nodes, rb.tree.nodes)  # every priority and every sum
     assert ra.max_priority == rb.max_priority and ra.beta == rb.beta
     # The resumed run's workers start from other env seeds and a budget of what is left.
-    assert second.budget == 0 and second.workers[0].seed != first.workers[0].seed
+    assert second.budgets == [0, 0] and second.workers[0].seed != first.workers[0].seed
