@@ -151,11 +151,11 @@ class Algorithm:
         loss.backward()
         clip = self.cfg.learner.max_grad_norm
         if clip > 0:
-            norms = torch.stack([torch.nn.utils.clip_grad_norm_(p, clip, foreach=True) for p in self.param_groups])
-            finite = bool(torch.isfinite(norms).all())  # a non-finite loss gives non-finite norms too
-        else:
-            finite = bool(torch.isfinite(loss))
-        if not finite:
+            norms = [torch.nn.utils.clip_grad_norm_(p, clip, foreach=True) for p in self.param_groups]
+        else:  # no clipping, but a finite loss can still have an infinite gradient (sqrt at 0)
+            norms = [torch.nn.utils.get_total_norm([q.grad for q in p if q.grad is not None], foreach=True)
+                     for p in self.param_groups]
+        if not bool(torch.isfinite(torch.stack([*norms, loss.detach()])).all()):
             self.optimizer.zero_grad(set_to_none=True)
             return False
         self.optimizer.step()

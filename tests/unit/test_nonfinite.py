@@ -1,6 +1,7 @@
 """NaN and infinite data: rejected and counted, never learned from."""
 
 import numpy as np
+import pytest
 import torch
 
 import tests.hostile_envs  # noqa: F401  (registers the envs)
@@ -45,3 +46,17 @@ def test_learner_skips_a_non_finite_update_and_replay_drops_its_priorities():
     total = replay.tree.total
     assert replay.update_priorities(np.arange(16), np.arange(16), prios[0]) == 0
     assert replay.tree.total == total and replay.stale_updates == 16
+
+
+@pytest.mark.parametrize("max_grad_norm", [0.0, 10.0])
+@pytest.mark.parametrize("algo", ["dqn", "ac", "reinforce"])
+def test_a_finite_loss_with_an_infinite_gradient_is_skipped(algo, max_grad_norm):
+    cfg = config.load(None, [f"run.algo={algo}", "learner.device=cpu", f"learner.max_grad_norm={max_grad_norm}"])
+    lr = Learner(cfg, obs_dim=4, num_actions=2)
+    params = [p for group in lr.algo.param_groups for p in group]
+    before = [p.detach().clone() for p in params]
+    loss = torch.sqrt((params[0] - params[0].detach()).sum())  # sqrt at 0: the loss is 0, its gradient +inf
+    assert torch.isfinite(loss)
+    assert lr.algo.apply(loss) is False
+    assert all(torch.equal(p, b) for p, b in zip(params, before)), "an infinite gradient must not change any weight"
+    assert all(p.grad is None for p in params)
