@@ -347,6 +347,13 @@ def load(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] 
     return cfg
 
 
+def _on_policy(algo: str) -> bool:
+    """Whether ``algo`` learns from each chunk once, in arrival order, without the replay."""
+    from a2cper_dist import algos  # imports torch: only when needed
+
+    return algos.get(algo).on_policy
+
+
 def _check(ok: bool, message: str) -> None:
     if not ok:
         raise ConfigError(message)
@@ -388,6 +395,10 @@ def validate(cfg: Config) -> None:
     _check(lr.batch_size <= rp.capacity, f"learner.batch_size ({lr.batch_size}) must be <= replay.capacity ({rp.capacity})")
     _check(lr.batch_size <= rp.min_size <= rp.capacity,
            f"replay.min_size ({rp.min_size}) must be in [learner.batch_size, replay.capacity] = [{lr.batch_size}, {rp.capacity}]")
+    if not _on_policy(r.algo):
+        _check(rp.min_size <= r.total_env_steps,
+               f"replay.min_size ({rp.min_size}) must be <= run.total_env_steps ({r.total_env_steps}): the learner "
+               "waits for min_size transitions, at most one per env step, so this run would end with no update")
     _check(rp.rate_tolerance >= lr.batches_per_call,
            f"replay.rate_tolerance ({rp.rate_tolerance}) must be >= learner.batches_per_call ({lr.batches_per_call}), or both sides could wait")
     _check(w.num_workers >= 1, f"worker.num_workers (--workers) must be >= 1, got {w.num_workers}")

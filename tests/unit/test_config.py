@@ -6,9 +6,12 @@ from dataclasses import fields
 from pathlib import Path
 
 import pytest
+import yaml
 
 from a2cper_dist import config as C
 from a2cper_dist.config import ConfigError
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 def write(tmp_path: Path, text: str, name: str = "cfg.yaml") -> Path:
@@ -191,6 +194,32 @@ def test_min_size_range() -> None:
         C.load(None, ["replay.min_size=100"])  # < batch_size 128
     with pytest.raises(ConfigError, match=r"replay\.min_size"):
         C.load(None, ["replay.capacity=500"])  # min_size 1000 > capacity
+
+
+@pytest.mark.parametrize("algo", ["a2cper", "dqn", "acer"])
+def test_min_size_beyond_the_budget_is_an_error_for_a_replay_algorithm(algo: str) -> None:
+    with pytest.raises(ConfigError, match=r"^replay\.min_size \(1000\) must be <= run\.total_env_steps \(999\)"):
+        C.load(None, [f"run.algo={algo}", "replay.min_size=1000", "run.total_env_steps=999"])
+    C.load(None, [f"run.algo={algo}", "replay.min_size=1000", "run.total_env_steps=1000"])
+
+
+@pytest.mark.parametrize("algo", ["reinforce", "ac"])
+def test_min_size_beyond_the_budget_is_allowed_on_policy(algo: str) -> None:
+    C.load(None, [f"run.algo={algo}", "replay.min_size=1000", "run.total_env_steps=999"])  # they have no replay
+
+
+def test_every_shipped_config_and_experiment_run_is_valid() -> None:
+    from a2cper_dist import experiment, launch
+
+    for path in sorted((REPO / "configs").glob("*.yaml")):
+        C.load(path)
+    suites = [experiment.suite_from_dict(dict(doc), name) for name, doc in experiment.PRESETS.items()]
+    for path in sorted((REPO / "configs" / "experiments").glob("*.yaml")):
+        suites.append(experiment.suite_from_dict(yaml.safe_load(path.read_text()), str(path)))
+    for suite in suites:
+        for job in experiment.plan(suite, use_ray=False):
+            if job.command[2] == "a2cper_dist.launch":
+                launch.resolve_config(launch.build_parser().parse_args(job.command[3:]))
 
 
 @pytest.mark.parametrize("override", [
