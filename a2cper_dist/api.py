@@ -84,7 +84,7 @@ def train(env_id: str = "CartPole-v1", workers: int = 2, *, run_dir: str | Path 
         ConfigError: an unknown or out-of-range setting.
         EnvError: an env it cannot train on.
     """
-    from a2cper_dist import launch
+    from a2cper_dist import launch, netaddr
     from a2cper_dist.driver import Driver
     from a2cper_dist.envs import check_env
 
@@ -105,8 +105,10 @@ def train(env_id: str = "CartPole-v1", workers: int = 2, *, run_dir: str | Path 
     if address:
         launch.check_address(address)
     path = Path(run_dir) if run_dir is not None else launch.default_run_dir(cfg.run.env_id)
-    summary = Driver(cfg, info, path, address=address, launched_at=time.time(), metrics_port=metrics_port,
-                     echo=echo, tensorboard_dir=path / "tensorboard" if tensorboard else None).run()
+    node_ip = netaddr.node_ip(None, embedded=address is None and not cfg.run.in_process, echo=echo)
+    summary = Driver(cfg, info, path, address=address, node_ip=node_ip, launched_at=time.time(),
+                     metrics_port=metrics_port, echo=echo,
+                     tensorboard_dir=path / "tensorboard" if tensorboard else None).run()
     return {**summary, "run_dir": str(path)}
 
 

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from a2cper_dist import config as config_mod
+from a2cper_dist import netaddr
 from a2cper_dist.config import Config, ConfigError
 
 LAUNCHED_AT = time.time()
@@ -48,8 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--address", default=None,
                    help="join an existing Ray cluster at this address (e.g. 127.0.0.2:6379 or 'auto'); "
                         "default: start an embedded local Ray")
-    p.add_argument("--node-ip", default="127.0.0.2",
-                   help="node IP of the embedded Ray; a loopback address keeps it off the network (default: 127.0.0.2)")
+    p.add_argument("--node-ip", default=None,
+                   help="node IP of the embedded Ray; a loopback address keeps it off the network (default: 127.0.0.2, "
+                        "or 127.0.0.1, with a line saying so, where 127.0.0.2 is not on the loopback, as on a "
+                        "stock macOS)")
     p.add_argument("--run-dir", default=None, help="where the run writes its files (default: runs/<env>-<timestamp>)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override any config field (repeatable), e.g. --set learner.gamma=0.98")
@@ -208,8 +211,9 @@ def main(argv: list[str] | None = None) -> int:
 
     if path is not None:
         print(f"config: {path}")
+    node_ip = netaddr.node_ip(args.node_ip, embedded=args.address is None and not cfg.run.in_process)
     try:
-        summary = Driver(cfg, info, run_dir, address=args.address, node_ip=args.node_ip, launched_at=LAUNCHED_AT,
+        summary = Driver(cfg, info, run_dir, address=args.address, node_ip=node_ip, launched_at=LAUNCHED_AT,
                          metrics_host=args.metrics_host,
                          metrics_port=DEFAULT_METRICS_PORT if args.metrics_port is None else args.metrics_port,
                          metrics_spare_ports=METRICS_SPARE_PORTS if args.metrics_port is None else 0,
