@@ -3,7 +3,8 @@
 Saved with ``torch.save`` and read back only with ``torch.load(weights_only=True)`` (tensors,
 numbers, strings, lists and dicts; never arbitrary objects), and never retried without it.
 The checkpoint directory (``write_checkpoint`` / ``latest_checkpoint``) holds it beside the
-replay snapshot and the driver's counters, with a manifest written last.
+replay snapshot and the driver's counters, with a manifest written last, in a directory that is
+renamed into place once complete.
 """
 
 from __future__ import annotations
@@ -11,7 +12,10 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
 import shutil
+import tempfile
+import uuid
 import warnings
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -20,7 +24,7 @@ import torch
 
 from a2cper_dist.histogram import Histogram
 from a2cper_dist.learner import Learner
-from a2cper_dist.serialization import write_atomic
+from a2cper_dist.serialization import _fsync_dir, write_atomic
 
 SCHEMA_VERSION = 2
 KIND = "a2cper-learner"
@@ -91,29 +95,92 @@ class Checkpoint(NamedTuple):
     driver: dict[str, Any]
 
 
-def write_checkpoint(root: Path, tag: int, learner: bytes, replay: bytes, driver: dict[str, Any], keep: int) -> Path:
-    """Writes ``root/ckpt-<tag>``: each part atomically, then the manifest (schema, sha256 of each part) last.
+TMP_PREFIX = ".tmp-"
+"""A checkpoint being written: ``.tmp-ckpt-<tag>-<random>``, swapped in once complete."""
+ASIDE_PREFIX = ".old-"
+"""The checkpoint a swap replaces, set aside for the moment of the swap: ``.old-ckpt-<tag>-<random>``."""
 
-    A directory without a complete, matching manifest is never chosen by ``latest_checkpoint``.
-    Only after the manifest is down are older checkpoints beyond ``keep`` deleted.
+
+def write_checkpoint(root: Path, tag: int, learner: bytes, replay: bytes, driver: dict[str, Any], keep: int) -> Path:
+    """Writes ``root/ckpt-<tag>``: into a new temporary directory, then renamed into place; never rewritten in place.
+
+    Each part is written atomically, then the manifest (schema, sha256 of each part) last, all in
+    ``.tmp-ckpt-<tag>-*``; only a complete one is renamed to ``ckpt-<tag>``. A checkpoint already
+    under that tag (a final one at a periodic one's env steps, a stop right after ``--resume``) is
+    renamed aside first and deleted only once the new one is in, so a writer killed at any moment
+    leaves a complete checkpoint of the tag for ``latest_checkpoint``. What a killed writer left
+    (temporary or aside directories) is cleaned up here, before writing. Only after the new one is in
+    are older checkpoints beyond ``keep`` deleted.
     """
+    root.mkdir(parents=True, exist_ok=True)
+    _clean_up(root)
     path = root / f"ckpt-{tag:012d}"
-    path.mkdir(parents=True, exist_ok=True)
     blobs = {"learner.pt": learner, "replay.msgpack": replay, "driver.json": json.dumps(driver).encode()}
     manifest = {"schema": SCHEMA_VERSION, "parts": {n: {"sha256": hashlib.sha256(d).hexdigest(), "bytes": len(d)}
                                                     for n, d in blobs.items()}}
-    try:
+    tmp = Path(tempfile.mkdtemp(dir=root, prefix=f"{TMP_PREFIX}{path.name}-"))
+    try:  # an incomplete checkpoint leaves nothing behind (a full disk gets space back)
         for name, data in blobs.items():
-            write_atomic(path / name, data)
-        write_atomic(path / MANIFEST, json.dumps(manifest, indent=2).encode())
+            write_atomic(tmp / name, data)
+        write_atomic(tmp / MANIFEST, json.dumps(manifest, indent=2).encode())
+        _swap_in(tmp, path)
     except BaseException:
-        if not (path / MANIFEST).exists():  # an incomplete checkpoint leaves nothing behind (a full disk gets space back)
-            shutil.rmtree(path, ignore_errors=True)
+        shutil.rmtree(tmp, ignore_errors=True)
         raise
     complete = [p for p in sorted(root.glob("ckpt-*")) if (p / MANIFEST).exists()]
     for old in complete[:-keep]:
         shutil.rmtree(old, ignore_errors=True)
     return path
+
+
+def _swap_in(new: Path, path: Path) -> None:
+    """Renames the complete directory ``new`` to ``path``; one already there is set aside, then deleted."""
+    if not path.exists():
+        os.rename(new, path)
+        _fsync_dir(path.parent)
+        return
+    aside = path.parent / f"{ASIDE_PREFIX}{path.name}-{uuid.uuid4().hex[:8]}"
+    os.rename(path, aside)  # from here until the next rename, latest_checkpoint reads the tag from ``aside``
+    try:
+        os.rename(new, path)
+    except BaseException:
+        os.rename(aside, path)
+        raise
+    _fsync_dir(path.parent)
+    shutil.rmtree(aside, ignore_errors=True)
+
+
+def _tag_name(aside: Path) -> str:
+    """``ckpt-<tag>`` of an aside directory ``.old-ckpt-<tag>-<random>``."""
+    return aside.name[len(ASIDE_PREFIX):].rsplit("-", 1)[0]
+
+
+def _clean_up(root: Path) -> None:
+    """Deletes what a killed writer left; an aside checkpoint whose tag has no complete one goes back in place."""
+    for tmp in root.glob(f"{TMP_PREFIX}ckpt-*"):
+        shutil.rmtree(tmp, ignore_errors=True)
+    for aside in sorted(root.glob(f"{ASIDE_PREFIX}ckpt-*")):
+        path = root / _tag_name(aside)
+        if (aside / MANIFEST).is_file() and not (path / MANIFEST).is_file():
+            shutil.rmtree(path, ignore_errors=True)
+            os.rename(aside, path)
+        else:
+            shutil.rmtree(aside, ignore_errors=True)
+    _fsync_dir(root)
+
+
+def complete_checkpoints(root: Path) -> list[Path]:
+    """Checkpoint directories with a manifest, newest first (not yet checked against it).
+
+    ``ckpt-<tag>`` directories; an aside one (``.old-ckpt-<tag>-*``) stands in for its tag only while
+    that tag has no complete directory: during a swap, or after a writer was killed in one.
+    Temporary directories are never listed.
+    """
+    found = {p.name: p for p in root.glob("ckpt-*") if (p / MANIFEST).is_file()}
+    for aside in sorted(root.glob(f"{ASIDE_PREFIX}ckpt-*")):
+        if (aside / MANIFEST).is_file():
+            found.setdefault(_tag_name(aside), aside)
+    return [found[name] for name in sorted(found, reverse=True)]
 
 
 def _read_checked(path: Path, max_bytes: int) -> tuple[bytes, bytes, dict[str, Any]]:
@@ -148,9 +215,8 @@ def _read_checked(path: Path, max_bytes: int) -> tuple[bytes, bytes, dict[str, A
 
 def latest_checkpoint(root: Path, max_bytes: int) -> Checkpoint:
     """The newest complete checkpoint under ``root``; a damaged newest one falls back to the one before."""
-    candidates = sorted((p for p in root.glob("ckpt-*") if (p / MANIFEST).is_file()), reverse=True)
     problems = []
-    for path in candidates:
+    for path in complete_checkpoints(root):
         try:
             return Checkpoint(path, *_read_checked(path, max_bytes))
         except (CheckpointError, OSError) as exc:

@@ -173,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from a2cper_dist.envs import EnvError, check_env
 
-    from a2cper_dist.checkpoint import CheckpointError, latest_checkpoint
+    from a2cper_dist.checkpoint import CheckpointError, complete_checkpoints, latest_checkpoint
     from a2cper_dist.serialization import SerializationError
 
     checkpoint = None
@@ -196,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(tensorboard.INSTALL_HINT)
         if checkpoint is not None:
             check_checkpoint(checkpoint, cfg, info)
-            newest = max(Path(args.resume, "checkpoints").glob("ckpt-*/manifest.json")).parent
+            newest = complete_checkpoints(Path(args.resume, "checkpoints"))[0]
             if newest != checkpoint.path:
                 print(f"warning: {newest} is damaged; resuming from the older {checkpoint.path.name}", file=sys.stderr)
     except (ConfigError, EnvError, CheckpointError, SerializationError) as exc:
@@ -223,7 +223,8 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BackendError as exc:
         hint = (f"; continue from its last checkpoint with: python -m a2cper_dist.launch --resume {run_dir}"
-                if any((run_dir / "checkpoints").glob("ckpt-*/manifest.json")) else f"; run dir: {run_dir}")
+                if complete_checkpoints(run_dir / "checkpoints")
+                else f"; run dir: {run_dir}")
         print(f"error: {exc}{hint}", file=sys.stderr)
         return 1
     except ConnectionError as exc:

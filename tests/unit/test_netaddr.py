@@ -1,5 +1,7 @@
 """The embedded Ray's default node IP, and its fallback where 127.0.0.2 is not on the loopback."""
 
+from typing import ClassVar
+
 import pytest
 
 from a2cper_dist import launch, netaddr
@@ -49,10 +51,11 @@ def test_launch_leaves_the_default_to_the_check_and_help_explains_it():
 class FakeDriver:
     """Records what ``launch.main`` hands the driver, and runs nothing."""
 
-    seen: dict = {}
+    seen: ClassVar[dict] = {}
 
     def __init__(self, cfg, info, run_dir, **kwargs):
-        FakeDriver.seen = kwargs
+        FakeDriver.seen.clear()
+        FakeDriver.seen.update(kwargs)
 
     def run(self):
         return {"solved": False, "env_steps": 0, "wall_seconds": 0.0, "eval_return_mean": None}
