@@ -1,5 +1,6 @@
 """README.md and docs/: the generated tables agree with the code, and every relative link resolves."""
 
+import ast
 import re
 from pathlib import Path
 
@@ -50,3 +51,22 @@ def test_the_readme_keeps_the_two_quickstart_commands():
     assert 'pip install -e . && python -m a2cper_dist.launch --workers 2' in text
     assert 'pip install -e ".[test]" && pytest' in text
     assert len(text.splitlines()) < 250
+
+
+def _names_the_driver_sets() -> set[str]:
+    """The keywords of every ``self.metrics.set(...)`` call in ``driver.py``."""
+    tree = ast.parse((REPO / "a2cper_dist" / "driver.py").read_text())
+    return {kw.arg for node in ast.walk(tree) if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+            and node.func.attr == "set" and ast.unparse(node.func.value) == "self.metrics"
+            for kw in node.keywords if kw.arg is not None}
+
+
+def test_every_metric_the_driver_sets_is_described_and_every_described_one_is_set():
+    names = _names_the_driver_sets()
+    assert "a2cper_env_steps" in names and "a2cper_learner_skipped_updates" in names  # the parse found the calls
+    exported = {n for n in names if n.startswith("a2cper_")}
+    assert exported - set(DESCRIPTIONS) == set(), "set by the driver but not in metrics.DESCRIPTIONS"
+    # Histograms are fed otherwise: episode returns by observe_returns, update durations by update_seconds.
+    assert "update_seconds" in names
+    plain = {n for n, (kind, _) in DESCRIPTIONS.items() if kind != "histogram"}
+    assert plain - exported == set(), "described in metrics.DESCRIPTIONS but never set by the driver"
