@@ -42,7 +42,9 @@ class PrioritizedReplay:
     """Preallocated numpy ring of n-step transitions with a sum-tree over priorities.
 
     Priorities are stored already raised to ``alpha``; new transitions enter
-    at the largest priority seen so far.
+    at ``max_priority``, the largest priority held now (not the largest ever
+    seen: one early outlier would otherwise set the priority of every later
+    transition for the rest of the run).
     """
 
     def __init__(self, cfg: ReplayConfig, obs_dim: int, num_actions: int, batch_size: int, replay_ratio: float,
@@ -64,7 +66,6 @@ class PrioritizedReplay:
         self.tree = SumTree(cap)
         self.limiter = RateLimiter(replay_ratio, cfg.min_size, cfg.rate_tolerance)
         self.rng = np.random.default_rng(seed)
-        self.max_priority = 1.0
         self.inserted = 0
         self.sampled = 0
         self.stale_updates = 0
@@ -72,6 +73,11 @@ class PrioritizedReplay:
     @property
     def size(self) -> int:
         return min(self.inserted, self.cfg.capacity)
+
+    @property
+    def max_priority(self) -> float:
+        """The largest priority of the stored transitions; 1.0 while there are none (or all are 0)."""
+        return self.tree.max or 1.0
 
     @property
     def beta(self) -> float:
@@ -88,7 +94,9 @@ class PrioritizedReplay:
         for dst, src in zip(self.storage, batch):
             dst[slots] = src
         self.generation[slots] = self.inserted + np.arange(n)
-        self.tree.update(slots, np.full(n, self.max_priority))
+        # The max over the slots this batch leaves alone: the transitions it overwrites must not count.
+        survivors = self.tree.max_of(int(slots[-1]) + 1, self.cfg.capacity - n)
+        self.tree.update(slots, np.full(n, survivors or 1.0))
         self.inserted += n
 
     def sample(self, num_batches: int = 1) -> SampledBatch:
@@ -120,7 +128,6 @@ class PrioritizedReplay:
         self.stale_updates += int(np.count_nonzero(~keep))
         if np.any(keep):
             self.tree.update(indices[keep], priorities[keep])
-            self.max_priority = max(self.max_priority, float(priorities[keep].max()))
         return int(np.count_nonzero(keep))
 
     def stats(self) -> dict[str, float]:

@@ -3,8 +3,13 @@
 A snapshot holds the stored slots (only ``[0, size)``: the ring fills slots in order, so
 nothing past ``size`` was ever written), their generations and sum-tree leaves (the internal
 nodes are rebuilt on restore, and come out bit-identical because every internal node is the
-float sum of its two children), the counters, the rate limiter's counters and the state of
+float sum, or the max, of its two children), the counters, the rate limiter's counters and the state of
 the replay's numpy Generator, so a restored replay samples exactly what the original would.
+
+``max_priority`` is written for readers of older versions only: the priority new transitions enter
+at is the max over the stored leaves, rebuilt from them. Snapshots written before that (whose
+``max_priority`` was the largest priority ever seen) still load; their stored value is checked,
+then dropped.
 """
 
 from __future__ import annotations
@@ -115,9 +120,10 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
     if size != min(counters["inserted"], cfg.capacity):
         raise SerializationError(f"{source}: replay snapshot size {size} disagrees with inserted "
                                  f"{counters['inserted']} and capacity {cfg.capacity}")
-    max_priority = float(_field(state, "max_priority", (int, float), source))
-    if not (math.isfinite(max_priority) and max_priority > 0):
-        raise SerializationError(f"{source}: replay snapshot max_priority is {max_priority}")
+    if "max_priority" in state:
+        max_priority = float(_field(state, "max_priority", (int, float), source))
+        if not (math.isfinite(max_priority) and max_priority > 0):
+            raise SerializationError(f"{source}: replay snapshot max_priority is {max_priority}")
     limiter_state = _field(state, "limiter", (dict,), source)
     limiter = {k: _count(limiter_state, k, f"{source} limiter") for k in _LIMITER_COUNTERS}
 
@@ -149,9 +155,8 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
     priorities = _array(state.get("priorities"), "priorities", replay.tree.nodes, size, source)
     if not (np.all(np.isfinite(priorities)) and np.all(priorities >= 0)):
         raise SerializationError(f"{source}: replay snapshot priorities must be finite and >= 0")
-    replay.tree.update(slots, priorities)  # rebuilds the internal nodes
+    replay.tree.update(slots, priorities)  # rebuilds the internal nodes (sums and maxes)
 
-    replay.max_priority = max_priority
     for k, v in counters.items():
         setattr(replay, k, v)
     for k, v in limiter.items():

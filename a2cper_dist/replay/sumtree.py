@@ -2,7 +2,9 @@
 
 Node 1 is the root; node i has children 2i and 2i+1; leaves start at ``size``
 (the capacity rounded up to a power of two). No Python loop runs per item:
-updates and searches loop over the tree's levels only.
+updates and searches loop over the tree's levels only. A max-tree over the same
+leaves is kept alongside (``maxes``, updated in the same loop), so the largest
+leaf is O(1) to read and stays exact when a large leaf is lowered or overwritten.
 """
 
 from __future__ import annotations
@@ -18,10 +20,42 @@ class SumTree:
         self.size = 1 << max(0, (capacity - 1).bit_length())
         self.depth = self.size.bit_length() - 1
         self.nodes = np.zeros(2 * self.size, dtype=np.float64)
+        self.maxes = np.zeros(2 * self.size, dtype=np.float64)
 
     @property
     def total(self) -> float:
         return float(self.nodes[1])
+
+    @property
+    def max(self) -> float:
+        """The largest leaf (0.0 when every leaf is 0)."""
+        return float(self.maxes[1])
+
+    def max_of(self, start: int, count: int) -> float:
+        """The largest of the ``count`` leaves from ``start`` on, wrapping past the last leaf to the first.
+
+        O(log n) scalar steps (a range query on the max-tree); 0.0 when ``count`` is 0.
+        """
+        if not 0 <= count <= self.capacity:
+            raise ValueError(f"count must be in [0, {self.capacity}], got {count}")
+        start %= self.capacity
+        end = start + count
+        if end > self.capacity:
+            return max(self._max_range(start, self.capacity), self._max_range(0, end - self.capacity))
+        return self._max_range(start, end)
+
+    def _max_range(self, lo: int, hi: int) -> float:
+        best, lo, hi = 0.0, lo + self.size, hi + self.size
+        while lo < hi:
+            if lo & 1:
+                best = max(best, self.maxes[lo])
+                lo += 1
+            if hi & 1:
+                hi -= 1
+                best = max(best, self.maxes[hi])
+            lo >>= 1
+            hi >>= 1
+        return float(best)
 
     def get(self, indices: np.ndarray) -> np.ndarray:
         return self.nodes[np.asarray(indices) + self.size]
@@ -41,10 +75,16 @@ class SumTree:
         keep = indices.size - 1 - last_from_end
         nodes = self.size + indices[keep]
         self.nodes[nodes] = values[keep]
-        # Parents may repeat within a level; each repeat writes the same sum, so no unique() is needed.
+        self.maxes[nodes] = values[keep]
+        # Row p of these views is (node 2p, node 2p+1): one gather reads both children of every parent.
+        sum_pairs, max_pairs = self.nodes.reshape(-1, 2), self.maxes.reshape(-1, 2)
+        # Parents may repeat within a level; each repeat writes the same sum and max, so no unique() is needed.
         for _ in range(self.depth):
             nodes >>= 1
-            self.nodes[nodes] = self.nodes[2 * nodes] + self.nodes[2 * nodes + 1]
+            children = sum_pairs[nodes]
+            self.nodes[nodes] = children[:, 0] + children[:, 1]
+            children = max_pairs[nodes]
+            self.maxes[nodes] = np.maximum(children[:, 0], children[:, 1])
 
     def find(self, targets: np.ndarray) -> np.ndarray:
         """Leaf index i for each target u with ``prefix(i) <= u < prefix(i + 1)``.

@@ -264,3 +264,64 @@ def test_limiter_simulated_run_keeps_ratio_within_tolerance() -> None:
             lead = lim.updates - ratio * (lim.inserts - min_size)
             assert -tol - 4 * ratio <= lead <= tol
     assert lim.updates > 0
+
+
+# --- max priority: the largest one held now ---------------------------------------------------
+
+
+def test_new_items_enter_at_the_max_of_the_live_priorities_once_an_outlier_is_lowered() -> None:
+    rp = make_replay(capacity=8)
+    rp.add(make_batch(0, 4))
+    rp.update_priorities(np.arange(4), np.arange(4), np.array([500.0, 2.0, 3.0, 0.5]))  # one early outlier
+    assert rp.max_priority == 500.0
+    rp.update_priorities(np.array([0]), np.array([0]), np.array([0.1]))  # relearned: its TD error is small now
+    assert rp.max_priority == 3.0
+    rp.add(make_batch(4, 2))
+    np.testing.assert_allclose(rp.tree.get(np.arange(6)), [0.1, 2.0, 3.0, 0.5, 3.0, 3.0])
+    assert rp.stats()["priority_max"] == 3.0
+
+
+def test_an_overwritten_outlier_no_longer_sets_the_priority_of_new_items() -> None:
+    rp = make_replay(capacity=4)
+    rp.add(make_batch(0, 4))
+    rp.update_priorities(np.arange(4), np.arange(4), np.array([500.0, 2.0, 3.0, 0.5]))
+    rp.add(make_batch(4, 1))  # overwrites slot 0, the outlier: it enters at the max of the others
+    np.testing.assert_allclose(rp.tree.get(np.arange(4)), [3.0, 2.0, 3.0, 0.5])
+    assert rp.max_priority == 3.0
+    rp.add(make_batch(5, 4))  # the whole ring overwritten at once: nothing live is left to take the max of
+    np.testing.assert_allclose(rp.tree.get(np.arange(4)), 1.0)
+
+
+def test_max_priority_matches_a_brute_force_model_over_random_operations() -> None:
+    """Seeded random adds, samples and priority updates (stale, zero, NaN and duplicate ones included)."""
+    rng = np.random.default_rng(0)
+    capacity = 13
+    rp = make_replay(capacity=capacity, batch_size=3, tolerance=1e9)
+    model = np.zeros(capacity)  # the priority of each slot, kept by hand
+    inserted = 0
+    for step in range(600):
+        if step % 3 == 0 or inserted == 0:
+            n = int(rng.integers(1, 2 * capacity))
+            kept = n if n <= capacity else capacity
+            slots = (inserted + (n - kept) + np.arange(kept)) % capacity
+            survivors = np.setdiff1d(np.arange(min(inserted, capacity)), slots)
+            live_max = model[survivors].max() if survivors.size and model[survivors].max() > 0 else 1.0
+            rp.add(make_batch(inserted, n))
+            model[slots] = live_max
+            inserted += n
+        else:
+            s = rp.sample(2)
+            if rng.random() < 0.3:
+                rp.add(make_batch(inserted, 2))  # makes some of the sampled slots stale
+                slots = np.arange(inserted, inserted + 2) % capacity
+                survivors = np.setdiff1d(np.arange(min(inserted, capacity)), slots)
+                model[slots] = model[survivors].max() if survivors.size and model[survivors].max() > 0 else 1.0
+                inserted += 2
+            prios = rng.exponential(1.0, s.indices.shape) * rng.choice([1.0, 1.0, 1.0, 100.0, 0.01])
+            prios.flat[rng.integers(0, prios.size)] = rng.choice([np.nan, 0.0, 1.0])
+            rp.update_priorities(s.indices, s.generations, prios)
+            for i, g, p in zip(s.indices.ravel(), s.generations.ravel(), prios.ravel()):
+                if rp.generation[i] == g and np.isfinite(p) and p > 0:
+                    model[i] = p
+        np.testing.assert_array_equal(rp.tree.get(np.arange(capacity)), model)
+        assert rp.max_priority == (model.max() if model.max() > 0 else 1.0)

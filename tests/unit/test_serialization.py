@@ -164,6 +164,7 @@ def test_replay_round_trip_is_exact(tmp_path: Path, fill: int, chunk: int, prior
         assert np.array_equal(a, b), name
     assert restored.generation.dtype == np.int64 and np.array_equal(restored.generation, original.generation)
     assert np.array_equal(restored.tree.nodes, original.tree.nodes)  # leaves and rebuilt internal nodes, bit for bit
+    assert np.array_equal(restored.tree.maxes, original.tree.maxes)
     assert restored.tree.total == original.tree.total
     assert restored.max_priority == original.max_priority
     for name in ("inserted", "sampled", "stale_updates", "batch_size", "total_env_steps", "size", "beta"):
@@ -178,6 +179,20 @@ def test_replay_round_trip_is_exact(tmp_path: Path, fill: int, chunk: int, prior
     assert a.weights.dtype == b.weights.dtype and np.array_equal(a.weights, b.weights)
     for x, y in zip(a.data, b.data):
         assert np.array_equal(x, y)
+
+
+def test_a_snapshot_of_the_old_format_loads_and_takes_its_max_priority_from_the_leaves() -> None:
+    """Before the max-tree, ``max_priority`` was the largest priority ever seen; it is dropped on restore."""
+    replay = used_replay(43)
+    state = snap.snapshot(replay)
+    live = float(state["priorities"].max())
+    state["max_priority"] = 500.0  # what an early outlier left in an old snapshot
+    restored = snap.restore(state, replay_cfg())
+    assert restored.max_priority == live < 500.0
+    restored.add(random_batch(np.random.default_rng(2), 1))
+    assert restored.tree.get(np.array([(restored.inserted - 1) % CAPACITY]))[0] == live
+    del state["max_priority"]
+    assert snap.restore(state, replay_cfg()).max_priority == live
 
 
 def test_snapshot_stores_only_the_filled_slots() -> None:

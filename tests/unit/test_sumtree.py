@@ -173,3 +173,49 @@ def test_rejects_negative_and_non_finite_values(bad: float) -> None:
 def test_rejects_capacity_below_one() -> None:
     with pytest.raises(ValueError):
         SumTree(0)
+
+
+# --- the max-tree alongside -----------------------------------------------------------------
+
+
+def test_max_follows_lowered_and_zeroed_leaves() -> None:
+    tree = SumTree(5)
+    assert tree.max == 0.0
+    tree.update(np.array([0, 1, 2, 3, 4]), np.array([1.0, 100.0, 3.0, 2.0, 0.5]))
+    assert tree.max == 100.0
+    tree.update(np.array([1]), np.array([0.25]))  # the outlier lowered: the max is the next largest leaf
+    assert tree.max == 3.0
+    tree.update(np.array([2, 2]), np.array([9.0, 0.0]))  # last write wins here too
+    assert tree.max == 2.0
+    tree.update(np.arange(5), np.zeros(5))
+    assert tree.max == 0.0
+
+
+@pytest.mark.parametrize("capacity", [1, 6, 37, 64])
+def test_max_matches_a_brute_force_max_over_random_batched_updates(capacity: int) -> None:
+    rng = np.random.default_rng(capacity)
+    tree = SumTree(capacity)
+    expected = np.zeros(capacity)
+    for _ in range(300):
+        idx = rng.integers(0, capacity, size=rng.integers(1, 2 * capacity + 1))
+        val = rng.random(idx.size) * rng.choice([0.0, 1.0, 1e3])  # some batches are all zeros or outliers
+        tree.update(idx, val)
+        for i, v in zip(idx, val):
+            expected[i] = v
+        assert tree.max == expected.max()
+    for i in range(1, tree.size):  # every internal node is the max of its two children
+        assert tree.maxes[i] == max(tree.maxes[2 * i], tree.maxes[2 * i + 1]), i
+
+
+@pytest.mark.parametrize("capacity", [1, 5, 16, 37])
+def test_max_of_a_wrapping_range_matches_a_brute_force_max(capacity: int) -> None:
+    rng = np.random.default_rng(capacity)
+    tree = SumTree(capacity)
+    leaves = rng.random(capacity) * 10
+    tree.update(np.arange(capacity), leaves)
+    for start in range(-capacity, 2 * capacity):
+        for count in range(capacity + 1):
+            expected = max((leaves[(start + i) % capacity] for i in range(count)), default=0.0)
+            assert tree.max_of(start, count) == expected, (start, count)
+    with pytest.raises(ValueError):
+        tree.max_of(0, capacity + 1)
