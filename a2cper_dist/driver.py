@@ -86,9 +86,12 @@ class Driver:
 
     def run(self) -> dict[str, Any]:
         cfg = self.cfg
-        if self.resume is None:
-            self.run_dir.write_config(cfg, {"reward_threshold": self.info.reward_threshold,
-                                            "address": self.address or "embedded"})
+        # A resumed run rewrites it: it records what this segment runs with (``--set`` included), and the
+        # next ``--resume`` starts from it.
+        resumed = {} if self.resume is None else {"resumed_from": self.resume.path.name,
+                                                  "resumes": int(self.state["resumes"])}
+        self.run_dir.write_config(cfg, {"reward_threshold": self.info.reward_threshold,
+                                        "address": self.address or "embedded", **resumed})
         resume = None if self.resume is None else Resume(self.resume.learner, self.resume.replay,
                                                          self._base_steps, int(self.state["resumes"]))
         server = MetricsServer(self.metrics, self.metrics_host, self.metrics_port, self.metrics_spare_ports) \

@@ -84,8 +84,17 @@ def default_config_file(env_id: str) -> Path | None:
     return None
 
 
-def resume_config(args: argparse.Namespace) -> tuple[Config, Path]:
-    """The config a run saved in RUN_DIR/config.yaml, with ``--set`` on top; other flags are refused."""
+def resume_config(args: argparse.Namespace) -> tuple[Config, Path, list[str]]:
+    """The config a run saved in RUN_DIR/config.yaml, with ``--set`` on top; other flags are refused.
+
+    Returns the config, the file, and one ``section.field old -> new`` per field ``--set`` changed.
+    A changed ``learner.batch_size``, ``learner.replay_ratio`` or ``run.total_env_steps`` applies
+    from the checkpoint on: the replay samples batches of the new size, its rate limiter holds the
+    learner to the new ratio with the lead it had carried over, and the importance-weight beta
+    anneals from where it stands to 1 at the new budget (see ``replay.snapshot.restore``). Fields
+    the checkpoint cannot take (``replay.capacity``, ``replay.alpha``, the networks' shapes) are
+    refused when the checkpoint is checked.
+    """
     run_dir = Path(args.resume)
     path = run_dir / "config.yaml"
     if not path.is_file():
@@ -96,11 +105,18 @@ def resume_config(args: argparse.Namespace) -> tuple[Config, Path]:
         raise ConfigError(f"--resume uses the run's saved config; instead of {', '.join(given)} use --set")
     saved = config_mod.load_yaml(path)
     sections = {k: v for k, v in saved.items() if k in config_mod.SECTIONS}
-    cfg = config_mod.merge(Config(), sections, str(path))
+    saved_cfg = cfg = config_mod.merge(Config(), sections, str(path))
     for text in args.overrides:
         cfg = config_mod.merge(cfg, config_mod.parse_override(text), "--set")
     config_mod.validate(cfg)
-    return cfg, path
+    return cfg, path, changed_fields(saved_cfg, cfg)
+
+
+def changed_fields(before: Config, after: Config) -> list[str]:
+    """``section.field old -> new`` for each field that differs, in the config tree's order."""
+    old, new = before.to_dict(), after.to_dict()
+    return [f"{section}.{name} {old[section][name]!r} -> {value!r}"
+            for section, values in new.items() for name, value in values.items() if old[section][name] != value]
 
 
 def resolve_config(args: argparse.Namespace) -> tuple[Config, Path | None]:
@@ -173,9 +189,9 @@ def main(argv: list[str] | None = None) -> int:
     from a2cper_dist.checkpoint import CheckpointError, latest_checkpoint
     from a2cper_dist.serialization import SerializationError
 
-    checkpoint = None
+    checkpoint, changes = None, []
     try:
-        cfg, path = resume_config(args) if args.resume else resolve_config(args)
+        cfg, path, changes = resume_config(args) if args.resume else (*resolve_config(args), [])
         if args.resume:
             checkpoint = latest_checkpoint(Path(args.resume) / "checkpoints", cfg.checkpoint.max_bytes)
         info = check_env(cfg.run.env_id)
@@ -208,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
 
     if path is not None:
         print(f"config: {path}")
+    if changes:
+        print(f"resume with --set: {', '.join(changes)} (from {checkpoint.path.name} on)")
     try:
         summary = Driver(cfg, info, run_dir, address=args.address, node_ip=args.node_ip, launched_at=LAUNCHED_AT,
                          metrics_host=args.metrics_host,

@@ -15,7 +15,8 @@ class RateLimiter:
 
     Inserts wait when the learner lags too far behind, samples wait when it
     runs too far ahead. With ``tolerance >= batches per request`` at least
-    one side can always proceed.
+    one side can always proceed. ``offset`` is added to the target when the
+    ratio changes (``set_ratio``, on resume); it is 0 until then.
     """
 
     def __init__(self, ratio: float, min_size: int, tolerance: float) -> None:
@@ -26,10 +27,21 @@ class RateLimiter:
         self.updates = 0
         self.insert_waits = 0
         self.sample_waits = 0
+        self.offset = 0.0
 
     def _lead(self) -> float:
         """How many updates the learner is ahead of where the ratio puts it."""
-        return self.updates - self.ratio * max(0, self.inserts - self.min_size)
+        return self.updates - self.offset - self.ratio * max(0, self.inserts - self.min_size)
+
+    def set_ratio(self, ratio: float) -> None:
+        """Holds the learner to ``ratio`` from now on; the lead it has now carries over.
+
+        Applying the new ratio to every insert so far instead would make a resumed run burst
+        (a higher ratio: the inserts wait until the learner has caught up on the past) or stall
+        (a lower one: the learner waits until inserts have caught up).
+        """
+        self.offset += (self.ratio - ratio) * max(0, self.inserts - self.min_size)
+        self.ratio = ratio
 
     def can_insert(self) -> bool:
         return self.inserts < self.min_size or self._lead() >= -self.tolerance
@@ -44,7 +56,9 @@ class PrioritizedReplay:
     Priorities are stored already raised to ``alpha``; new transitions enter
     at ``max_priority``, the largest priority held now (not the largest ever
     seen: one early outlier would otherwise set the priority of every later
-    transition for the rest of the run).
+    transition for the rest of the run). Beta's schedule starts at ``inserted ==
+    beta_anneal_start`` with ``beta_anneal_done`` of the ``beta0`` -> 1 annealing
+    done: (0, 0.0) unless ``set_total_env_steps`` moved it.
     """
 
     def __init__(self, cfg: ReplayConfig, obs_dim: int, num_actions: int, batch_size: int, replay_ratio: float,
@@ -62,6 +76,7 @@ class PrioritizedReplay:
             terminated=np.zeros(cap, np.float32),
             behaviour_probs=np.zeros((cap, num_actions), np.float32),
         )
+        self.beta_anneal_start, self.beta_anneal_done = 0, 0.0
         self.generation = np.full(cap, -1, np.int64)
         self.tree = SumTree(cap)
         self.limiter = RateLimiter(replay_ratio, cfg.min_size, cfg.rate_tolerance)
@@ -81,7 +96,23 @@ class PrioritizedReplay:
 
     @property
     def beta(self) -> float:
-        return linear_schedule(self.cfg.beta0, 1.0, self.total_env_steps, self.inserted)
+        """The importance-weight exponent: ``beta0`` at the start, annealed linearly to 1 at ``total_env_steps``."""
+        return self.cfg.beta0 + self._annealed() * (1.0 - self.cfg.beta0)
+
+    def _annealed(self) -> float:
+        """The fraction of the ``beta0`` -> 1 annealing done, in [0, 1]."""
+        return linear_schedule(self.beta_anneal_done, 1.0, self.total_env_steps - self.beta_anneal_start,
+                               self.inserted - self.beta_anneal_start)
+
+    def set_total_env_steps(self, total_env_steps: int) -> None:
+        """A new budget (on resume): beta anneals from where it stands now to 1 at the new budget.
+
+        Rescaling the whole schedule instead would make beta jump when the run resumes.
+        """
+        if total_env_steps == self.total_env_steps:
+            return
+        self.beta_anneal_start, self.beta_anneal_done = self.inserted, self._annealed()
+        self.total_env_steps = total_env_steps
 
     def add(self, batch: TransitionBatch) -> None:
         n = len(batch)

@@ -31,7 +31,8 @@ KIND = "replay"
 STRICT_FIELDS = ("capacity", "alpha")
 """ReplayConfig fields that must match on restore: the ring's size, and the exponent the stored
 priorities were already raised to. The other fields (beta0, eps, min_size, rate_tolerance,
-prioritized) are taken from the new config."""
+prioritized) are taken from the new config, and so are ``batch_size``, ``replay_ratio`` and
+``total_env_steps`` when ``restore`` is given them (see there)."""
 
 MAX_ACTIONS = 4096
 """Bounds the storage a snapshot can make the reader allocate, with the obs check below."""
@@ -58,6 +59,9 @@ def snapshot(replay: PrioritizedReplay) -> dict:
         "max_priority": float(replay.max_priority),
         **{name: int(getattr(replay, name)) for name in _COUNTERS},
         "limiter": {name: int(getattr(replay.limiter, name)) for name in _LIMITER_COUNTERS},
+        "limiter_offset": float(replay.limiter.offset),
+        "beta_anneal_start": int(replay.beta_anneal_start),
+        "beta_anneal_done": float(replay.beta_anneal_done),
         # PCG64's state holds 128-bit ints; serialization.pack writes them as its bigint ext.
         "rng": replay.rng.bit_generator.state,
     }
@@ -89,8 +93,16 @@ def _array(v: Any, name: str, like: np.ndarray, rows: int, source: str) -> np.nd
 
 
 def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_actions: int | None = None,
+            batch_size: int | None = None, replay_ratio: float | None = None, total_env_steps: int | None = None,
             source: str = "<snapshot>") -> PrioritizedReplay:
     """A new PrioritizedReplay with ``cfg`` holding the snapshot ``state``.
+
+    ``batch_size``, ``replay_ratio`` and ``total_env_steps`` (a resumed run's config; None keeps
+    the snapshot's) apply from the restore on: samples have the new batch size; the rate limiter
+    holds the learner to the new ratio from here, with the lead or lag it had carried over (not
+    retroactively over every insert so far); beta anneals from its value now to 1 at the new
+    budget (it does not jump). Snapshots without the limiter offset or beta schedule (older
+    versions) restore as though neither had moved.
 
     Raises ``SerializationError`` when the snapshot does not fit ``cfg`` (``STRICT_FIELDS``),
     ``obs_dim`` (when given), or is inconsistent in itself (array shapes/dtypes, counters,
@@ -110,11 +122,11 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
         raise SerializationError(f"{source}: replay snapshot has {stored_actions} actions, expected {num_actions}")
     if not 1 <= stored_actions <= MAX_ACTIONS:
         raise SerializationError(f"{source}: replay snapshot num_actions {stored_actions} is not in [1, {MAX_ACTIONS}]")
-    batch_size = _count(state, "batch_size", source)
-    total_env_steps = _count(state, "total_env_steps", source)
-    replay_ratio = float(_field(state, "replay_ratio", (int, float), source))
-    if not math.isfinite(replay_ratio) or replay_ratio < 0:
-        raise SerializationError(f"{source}: replay snapshot replay_ratio is {replay_ratio}")
+    stored_batch_size = _count(state, "batch_size", source)
+    stored_total_env_steps = _count(state, "total_env_steps", source)
+    stored_ratio = float(_field(state, "replay_ratio", (int, float), source))
+    if not math.isfinite(stored_ratio) or stored_ratio < 0:
+        raise SerializationError(f"{source}: replay snapshot replay_ratio is {stored_ratio}")
     counters = {k: _count(state, k, source) for k in _COUNTERS}
     size = _count(state, "size", source)
     if size != min(counters["inserted"], cfg.capacity):
@@ -126,6 +138,14 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
             raise SerializationError(f"{source}: replay snapshot max_priority is {max_priority}")
     limiter_state = _field(state, "limiter", (dict,), source)
     limiter = {k: _count(limiter_state, k, f"{source} limiter") for k in _LIMITER_COUNTERS}
+    limiter_offset = float(_field(state, "limiter_offset", (int, float), source)) if "limiter_offset" in state else 0.0
+    if not math.isfinite(limiter_offset):
+        raise SerializationError(f"{source}: replay snapshot limiter_offset is {limiter_offset}")
+    anneal_start = _count(state, "beta_anneal_start", source) if "beta_anneal_start" in state else 0
+    anneal_done = float(_field(state, "beta_anneal_done", (int, float), source)) if "beta_anneal_done" in state else 0.0
+    if anneal_start > counters["inserted"] or not 0.0 <= anneal_done <= 1.0:
+        raise SerializationError(f"{source}: replay snapshot beta schedule (start {anneal_start}, done {anneal_done}) "
+                                 f"is not within inserted {counters['inserted']} and [0, 1]")
 
     storage = _field(state, "storage", (dict,), source)
     if set(storage) != set(TransitionBatch._fields):
@@ -139,7 +159,8 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
         raise SerializationError(f"{source}: replay snapshot 'storage.obs' is {got}, "
                                  f"expected ({size}, {stored_obs_dim})")
 
-    replay = PrioritizedReplay(cfg, stored_obs_dim, stored_actions, batch_size, replay_ratio, total_env_steps)
+    replay = PrioritizedReplay(cfg, stored_obs_dim, stored_actions, stored_batch_size, stored_ratio,
+                               stored_total_env_steps)
 
     for name, dst in zip(TransitionBatch._fields, replay.storage):
         dst[:size] = _array(storage[name], f"storage.{name}", dst, size, source)
@@ -161,6 +182,14 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
         setattr(replay, k, v)
     for k, v in limiter.items():
         setattr(replay.limiter, k, v)
+    replay.limiter.offset = limiter_offset
+    replay.beta_anneal_start, replay.beta_anneal_done = anneal_start, anneal_done
+    if batch_size is not None:
+        replay.batch_size = batch_size
+    if replay_ratio is not None:
+        replay.limiter.set_ratio(replay_ratio)
+    if total_env_steps is not None:
+        replay.set_total_env_steps(total_env_steps)
 
     rng = _field(state, "rng", (dict,), source)
     kind = type(replay.rng.bit_generator).__name__
@@ -178,9 +207,11 @@ def to_bytes(replay: PrioritizedReplay) -> bytes:
 
 
 def from_bytes(data: bytes, cfg: ReplayConfig, max_bytes: int, *, obs_dim: int | None = None,
-               num_actions: int | None = None, source: str = "<bytes>") -> PrioritizedReplay:
+               num_actions: int | None = None, batch_size: int | None = None, replay_ratio: float | None = None,
+               total_env_steps: int | None = None, source: str = "<bytes>") -> PrioritizedReplay:
     return restore(unpack(data, KIND, max_bytes=max_bytes, source=source), cfg, obs_dim=obs_dim,
-                   num_actions=num_actions, source=source)
+                   num_actions=num_actions, batch_size=batch_size, replay_ratio=replay_ratio,
+                   total_env_steps=total_env_steps, source=source)
 
 
 def save(replay: PrioritizedReplay, path: str | os.PathLike, max_bytes: int) -> int:

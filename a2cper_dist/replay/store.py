@@ -28,8 +28,15 @@ def to_bytes(store: Store) -> bytes:
 
 
 def from_bytes(data: bytes, cfg: Config, obs_dim: int, num_actions: int, source: str) -> Store:
-    """The store a checkpoint holds, checked against this run's config and env (limits before parsing)."""
+    """The store a checkpoint holds, checked against this run's config and env (limits before parsing).
+
+    ``learner.batch_size``, ``learner.replay_ratio`` and ``run.total_env_steps`` are this config's,
+    not the checkpoint's: a resume with ``--set`` changes them from the checkpoint on (how, for the
+    replay: ``replay.snapshot.restore``; the on-policy queue is built from this config).
+    """
     if algos.get(cfg.run.algo).on_policy:
         return onpolicy.from_bytes(data, make_store(cfg, obs_dim, num_actions), cfg.checkpoint.max_bytes, source)
     return replay_snapshot.from_bytes(data, cfg.replay, cfg.checkpoint.max_bytes, obs_dim=obs_dim,
-                                      num_actions=num_actions, source=source)
+                                      num_actions=num_actions, batch_size=cfg.learner.batch_size,
+                                      replay_ratio=cfg.learner.replay_ratio,
+                                      total_env_steps=cfg.run.total_env_steps, source=source)

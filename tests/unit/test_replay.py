@@ -302,7 +302,7 @@ def test_max_priority_matches_a_brute_force_model_over_random_operations() -> No
     for step in range(600):
         if step % 3 == 0 or inserted == 0:
             n = int(rng.integers(1, 2 * capacity))
-            kept = n if n <= capacity else capacity
+            kept = min(n, capacity)
             slots = (inserted + (n - kept) + np.arange(kept)) % capacity
             survivors = np.setdiff1d(np.arange(min(inserted, capacity)), slots)
             live_max = model[survivors].max() if survivors.size and model[survivors].max() > 0 else 1.0
@@ -325,3 +325,24 @@ def test_max_priority_matches_a_brute_force_model_over_random_operations() -> No
                     model[i] = p
         np.testing.assert_array_equal(rp.tree.get(np.arange(capacity)), model)
         assert rp.max_priority == (model.max() if model.max() > 0 else 1.0)
+
+
+def test_limiter_set_ratio_keeps_the_lead_and_applies_the_new_ratio_to_later_inserts() -> None:
+    lim = RateLimiter(ratio=0.5, min_size=10, tolerance=4.0)
+    lim.inserts, lim.updates = 30, 12  # target 0.5 * 20 = 10: lead 2
+    lim.set_ratio(2.0)  # applied to all 20 inserts, the target would jump to 40 (lead -28)
+    assert lim._lead() == 2.0 and lim.offset == (0.5 - 2.0) * 20
+    lim.inserts += 5  # 2.0 per insert from here: target 10 + 10
+    assert lim._lead() == 12 - 20
+
+
+def test_set_total_env_steps_moves_the_rest_of_the_beta_schedule_without_a_jump() -> None:
+    rp = make_replay(capacity=100, beta0=0.4, total_env_steps=100)
+    rp.add(make_batch(0, 50))
+    assert rp.beta == pytest.approx(0.7)
+    rp.set_total_env_steps(250)  # the other half of the annealing over the 200 steps left
+    assert rp.beta == pytest.approx(0.7) and (rp.beta_anneal_start, rp.beta_anneal_done) == (50, 0.5)
+    rp.add(make_batch(50, 100))
+    assert rp.beta == pytest.approx(0.85)
+    rp.set_total_env_steps(100)  # a budget already spent: beta is 1 from here
+    assert rp.beta == 1.0

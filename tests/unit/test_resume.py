@@ -1,13 +1,18 @@
 """Stop a run, resume it: the restored learner and replay equal, exactly, what the first run held."""
 
 import numpy as np
+import pytest
 import torch
+import yaml
 
-from a2cper_dist import config
+from a2cper_dist import config, launch
 from a2cper_dist.backends import InProcessBackend, Resume
 from a2cper_dist.checkpoint import latest_checkpoint
 from a2cper_dist.driver import Driver
 from a2cper_dist.envs import check_env
+from a2cper_dist.replay import PrioritizedReplay, store
+from bench.run import NUM_ACTIONS, OBS_DIM, random_transitions
+from tests.e2e.test_hostile_resume import build_run
 
 
 def test_resume_restores_counters_replay_networks_and_optimizer_exactly(tmp_path):
@@ -38,3 +43,92 @@ def test_resume_restores_counters_replay_networks_and_optimizer_exactly(tmp_path
     assert ra.max_priority == rb.max_priority and ra.beta == rb.beta
     # The resumed run's workers start from other env seeds and a budget of what is left.
     assert second.budget == 0 and second.workers[0].seed != first.workers[0].seed
+
+
+# --- resume with --set learner.batch_size / learner.replay_ratio / run.total_env_steps -------------
+
+BASE = ["replay.min_size=200", "replay.capacity=1000", "learner.batch_size=32", "learner.replay_ratio=0.5",
+        "run.total_env_steps=1000", "replay.rate_tolerance=8"]
+
+
+def used_store(inserts: int = 500) -> tuple[PrioritizedReplay, bytes]:
+    """A store built from BASE that took ``inserts`` transitions and the samples its limiter allowed."""
+    cfg = config.load(None, BASE)
+    replay = store.make_store(cfg, OBS_DIM, NUM_ACTIONS)
+    rng = np.random.default_rng(0)
+    while replay.inserted < inserts:
+        replay.add(random_transitions(rng, 10))
+        while replay.limiter.can_sample(1):
+            replay.sample(1)
+    return replay, store.to_bytes(replay)
+
+
+def restored(data: bytes, *overrides: str) -> PrioritizedReplay:
+    return store.from_bytes(data, config.load(None, [*BASE, *overrides]), OBS_DIM, NUM_ACTIONS, source="test")
+
+
+def test_a_new_batch_size_on_resume_is_the_size_of_the_restored_replays_samples():
+    _, data = used_store()
+    assert restored(data).sample(2).indices.shape == (2, 32)
+    assert restored(data, "learner.batch_size=64").sample(2).indices.shape == (2, 64)
+
+
+def test_a_new_replay_ratio_on_resume_holds_the_limiter_to_it_from_there_with_the_lead_carried_over():
+    original, data = used_store()
+    replay = restored(data, "learner.replay_ratio=2.0")
+    assert replay.limiter.ratio == 2.0
+    assert replay.limiter._lead() == pytest.approx(original.limiter._lead())  # neither a burst nor a stall
+    assert replay.limiter.can_insert() == original.limiter.can_insert()
+    updates, rng = replay.limiter.updates, np.random.default_rng(1)
+    while replay.inserted < 800:
+        replay.add(random_transitions(rng, 10))
+        while replay.limiter.can_sample(1):
+            replay.sample(1)
+    assert replay.limiter.updates - updates == pytest.approx(2.0 * (800 - 500), abs=20)  # 600, within tolerance
+    again = restored(store.to_bytes(replay), "learner.replay_ratio=2.0")  # a second resume keeps the offset
+    assert again.limiter.offset == replay.limiter.offset != 0.0 and again.limiter._lead() == replay.limiter._lead()
+
+
+def test_a_new_budget_on_resume_anneals_beta_from_where_it_stands_to_one_at_the_new_budget():
+    original, data = used_store(500)
+    assert original.beta == pytest.approx(0.4 + 0.5 * 0.6)  # half of the 1,000-step budget
+    replay = restored(data, "run.total_env_steps=2000")
+    assert replay.total_env_steps == 2000 and replay.beta == pytest.approx(original.beta)  # no jump
+    rng = np.random.default_rng(1)
+    replay.add(random_transitions(rng, 750))  # half way from 500 to 2,000
+    assert replay.beta == pytest.approx(0.7 + 0.5 * 0.3)
+    again = restored(store.to_bytes(replay), "run.total_env_steps=2000")  # the moved schedule is kept
+    assert again.beta == replay.beta
+    again.add(random_transitions(rng, 750))
+    assert again.beta == pytest.approx(1.0)
+    assert restored(data).beta == original.beta  # an unchanged budget keeps the schedule exactly
+
+
+def test_a_resumed_run_records_and_reports_the_new_settings(tmp_path, capsys):
+    """Through launch's --resume, in-process: the replay uses the new values, config.yaml records them."""
+    run_dir = tmp_path / "run"
+    build_run(run_dir, (640,))  # OVERRIDES: 3,000 steps, batch 128, ratio 0.5, min_size 500, no training
+    changes = ["run.total_env_steps=1000", "learner.batch_size=64", "learner.replay_ratio=0.25"]
+    held = {}
+    real_run = Driver.run
+
+    def run(self):
+        self.on_poll = lambda backend, snap: held.update(replay=backend.replay)
+        return real_run(self)
+
+    argv = ["--resume", str(run_dir), "--metrics-port", "0", "--set", "run.in_process=true",
+            "--set", "eval.episodes=1", *[x for c in changes for x in ("--set", c)]]
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(Driver, "run", run)
+        assert launch.main(argv) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("resume with --set: "))
+    for change in ("run.total_env_steps 3000 -> 1000", "run.in_process False -> True", "learner.batch_size 128 -> 64",
+                   "learner.replay_ratio 0.5 -> 0.25"):
+        assert change in line, line
+    assert line.endswith("(from ckpt-000000000640 on)"), line
+    replay = held["replay"]
+    assert (replay.batch_size, replay.limiter.ratio, replay.total_env_steps) == (64, 0.25, 1000)
+    saved = yaml.safe_load((run_dir / "config.yaml").read_text())
+    assert saved["run"]["total_env_steps"] == 1000 and saved["run"]["in_process"] is True
+    assert saved["learner"]["batch_size"] == 64 and saved["learner"]["replay_ratio"] == 0.25
+    assert saved["resumes"] == 1 and saved["resumed_from"].startswith("ckpt-")

@@ -195,6 +195,14 @@ def test_a_snapshot_of_the_old_format_loads_and_takes_its_max_priority_from_the_
     assert snap.restore(state, replay_cfg()).max_priority == live
 
 
+def test_a_snapshot_without_the_limiter_offset_and_beta_schedule_restores_as_though_neither_moved() -> None:
+    state = snap.snapshot(used_replay(43))
+    for key in ("limiter_offset", "beta_anneal_start", "beta_anneal_done"):
+        del state[key]
+    restored = snap.restore(state, replay_cfg())
+    assert restored.limiter.offset == 0.0 and (restored.beta_anneal_start, restored.beta_anneal_done) == (0, 0.0)
+
+
 def test_snapshot_stores_only_the_filled_slots() -> None:
     state = snap.snapshot(used_replay(5))
     assert state["size"] == 8 < CAPACITY
@@ -213,7 +221,10 @@ def test_refuses_truncated_file(saved: Path) -> None:
 
 def test_refuses_corrupted_file(saved: Path) -> None:
     data = bytearray(saved.read_bytes())
-    mid = len(data) // 2
+    # Inside the stored observations (a flipped length header would read as truncated instead).
+    obs = snap.snapshot(used_replay(43))["storage"]["obs"].tobytes()
+    mid = data.find(obs) + len(obs) // 2
+    assert mid > len(obs) // 2
     data[mid : mid + 4] = bytes(b ^ 0xFF for b in data[mid : mid + 4])
     saved.write_bytes(bytes(data))
     assert_refused(saved, "corrupted")
@@ -345,6 +356,9 @@ def _tamper(state: dict, path: str, value: object) -> dict:
     ("inserted", -1, "inserted"),
     ("sampled", True, "sampled"),
     ("max_priority", float("inf"), "max_priority"),
+    ("limiter_offset", float("nan"), "limiter_offset"),
+    ("beta_anneal_done", 1.5, "beta schedule"),
+    ("beta_anneal_start", 10**6, "beta schedule"),
     ("limiter.updates", "7", "updates"),
     ("rng.bit_generator", "MT19937", "rng"),
     ("rng.state", {"state": 1}, "rng"),
