@@ -30,7 +30,7 @@ DESCRIPTIONS: dict[str, tuple[str, str]] = {
     "a2cper_replay_inserts": ("counter", "Transitions inserted into the replay."),
     "a2cper_replay_samples": ("counter", "Transitions sampled from the replay (batch size times batches)."),
     "a2cper_replay_priority_mass": ("gauge", "Sum of all priorities in the sum-tree."),
-    "a2cper_replay_priority_max": ("gauge", "Largest priority seen (new transitions enter at it)."),
+    "a2cper_replay_priority_max": ("gauge", "Largest priority the replay holds now (new transitions enter at it)."),
     "a2cper_importance_weight_mean": ("gauge", "Mean importance weight of the learner's latest batches."),
     "a2cper_rate_limiter_waits": ("counter", "Requests that had to wait for the samples-per-insert rate limiter."),
     "a2cper_learner_updates": ("counter", "Gradient updates done by the learner."),

@@ -132,3 +132,11 @@ def test_a_resumed_run_records_and_reports_the_new_settings(tmp_path, capsys):
     assert saved["run"]["total_env_steps"] == 1000 and saved["run"]["in_process"] is True
     assert saved["learner"]["batch_size"] == 64 and saved["learner"]["replay_ratio"] == 0.25
     assert saved["resumes"] == 1 and saved["resumed_from"].startswith("ckpt-")
+
+
+def test_a_resume_with_a_setting_the_checkpoint_cannot_take_is_a_one_line_error(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    build_run(run_dir, (640,))
+    assert launch.main(["--resume", str(run_dir), "--metrics-port", "0", "--set", "replay.alpha=0.5"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "alpha: stored 0.6, config 0.5" in lines[0], lines
