@@ -3,8 +3,9 @@
 A snapshot holds the stored slots (only ``[0, size)``: the ring fills slots in order, so
 nothing past ``size`` was ever written), their generations and sum-tree leaves (the internal
 nodes are rebuilt on restore, and come out bit-identical because every internal node is the
-float sum, or the max, of its two children), the counters, the rate limiter's counters and the state of
-the replay's numpy Generator, so a restored replay samples exactly what the original would.
+float sum, or the max, of its two children), the counters, the rate limiter's counters and
+offset, where beta's schedule starts, and the state of the replay's numpy Generator, so a
+restored replay samples exactly what the original would.
 
 ``max_priority`` is written for readers of older versions only: the priority new transitions enter
 at is the max over the stored leaves, rebuilt from them. Snapshots written before that (whose
