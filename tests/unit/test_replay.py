@@ -264,3 +264,85 @@ def test_limiter_simulated_run_keeps_ratio_within_tolerance() -> None:
             lead = lim.updates - ratio * (lim.inserts - min_size)
             assert -tol - 4 * ratio <= lead <= tol
     assert lim.updates > 0
+
+
+# --- max priority: the largest one held now ---------------------------------------------------
+
+
+def test_new_items_enter_at_the_max_of_the_live_priorities_once_an_outlier_is_lowered() -> None:
+    rp = make_replay(capacity=8)
+    rp.add(make_batch(0, 4))
+    rp.update_priorities(np.arange(4), np.arange(4), np.array([500.0, 2.0, 3.0, 0.5]))  # one early outlier
+    assert rp.max_priority == 500.0
+    rp.update_priorities(np.array([0]), np.array([0]), np.array([0.1]))  # relearned: its TD error is small now
+    assert rp.max_priority == 3.0
+    rp.add(make_batch(4, 2))
+    np.testing.assert_allclose(rp.tree.get(np.arange(6)), [0.1, 2.0, 3.0, 0.5, 3.0, 3.0])
+    assert rp.stats()["priority_max"] == 3.0
+
+
+def test_an_overwritten_outlier_no_longer_sets_the_priority_of_new_items() -> None:
+    rp = make_replay(capacity=4)
+    rp.add(make_batch(0, 4))
+    rp.update_priorities(np.arange(4), np.arange(4), np.array([500.0, 2.0, 3.0, 0.5]))
+    rp.add(make_batch(4, 1))  # overwrites slot 0, the outlier: it enters at the max of the others
+    np.testing.assert_allclose(rp.tree.get(np.arange(4)), [3.0, 2.0, 3.0, 0.5])
+    assert rp.max_priority == 3.0
+    rp.add(make_batch(5, 4))  # the whole ring overwritten at once: nothing live is left to take the max of
+    np.testing.assert_allclose(rp.tree.get(np.arange(4)), 1.0)
+
+
+def test_max_priority_matches_a_brute_force_model_over_random_operations() -> None:
+    """Seeded random adds, samples and priority updates (stale, zero, NaN and duplicate ones included)."""
+    rng = np.random.default_rng(0)
+    capacity = 13
+    rp = make_replay(capacity=capacity, batch_size=3, tolerance=1e9)
+    model = np.zeros(capacity)  # the priority of each slot, kept by hand
+    inserted = 0
+    for step in range(600):
+        if step % 3 == 0 or inserted == 0:
+            n = int(rng.integers(1, 2 * capacity))
+            kept = min(n, capacity)
+            slots = (inserted + (n - kept) + np.arange(kept)) % capacity
+            survivors = np.setdiff1d(np.arange(min(inserted, capacity)), slots)
+            live_max = model[survivors].max() if survivors.size and model[survivors].max() > 0 else 1.0
+            rp.add(make_batch(inserted, n))
+            model[slots] = live_max
+            inserted += n
+        else:
+            s = rp.sample(2)
+            if rng.random() < 0.3:
+                rp.add(make_batch(inserted, 2))  # makes some of the sampled slots stale
+                slots = np.arange(inserted, inserted + 2) % capacity
+                survivors = np.setdiff1d(np.arange(min(inserted, capacity)), slots)
+                model[slots] = model[survivors].max() if survivors.size and model[survivors].max() > 0 else 1.0
+                inserted += 2
+            prios = rng.exponential(1.0, s.indices.shape) * rng.choice([1.0, 1.0, 1.0, 100.0, 0.01])
+            prios.flat[rng.integers(0, prios.size)] = rng.choice([np.nan, 0.0, 1.0])
+            rp.update_priorities(s.indices, s.generations, prios)
+            for i, g, p in zip(s.indices.ravel(), s.generations.ravel(), prios.ravel()):
+                if rp.generation[i] == g and np.isfinite(p) and p > 0:
+                    model[i] = p
+        np.testing.assert_array_equal(rp.tree.get(np.arange(capacity)), model)
+        assert rp.max_priority == (model.max() if model.max() > 0 else 1.0)
+
+
+def test_limiter_set_ratio_keeps_the_lead_and_applies_the_new_ratio_to_later_inserts() -> None:
+    lim = RateLimiter(ratio=0.5, min_size=10, tolerance=4.0)
+    lim.inserts, lim.updates = 30, 12  # target 0.5 * 20 = 10: lead 2
+    lim.set_ratio(2.0)  # applied to all 20 inserts, the target would jump to 40 (lead -28)
+    assert lim._lead() == 2.0 and lim.offset == (0.5 - 2.0) * 20
+    lim.inserts += 5  # 2.0 per insert from here: target 10 + 10
+    assert lim._lead() == 12 - 20
+
+
+def test_set_total_env_steps_moves_the_rest_of_the_beta_schedule_without_a_jump() -> None:
+    rp = make_replay(capacity=100, beta0=0.4, total_env_steps=100)
+    rp.add(make_batch(0, 50))
+    assert rp.beta == pytest.approx(0.7)
+    rp.set_total_env_steps(250)  # the other half of the annealing over the 200 steps left
+    assert rp.beta == pytest.approx(0.7) and (rp.beta_anneal_start, rp.beta_anneal_done) == (50, 0.5)
+    rp.add(make_batch(50, 100))
+    assert rp.beta == pytest.approx(0.85)
+    rp.set_total_env_steps(100)  # a budget already spent: beta is 1 from here
+    assert rp.beta == 1.0

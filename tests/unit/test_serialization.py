@@ -164,6 +164,7 @@ def test_replay_round_trip_is_exact(tmp_path: Path, fill: int, chunk: int, prior
         assert np.array_equal(a, b), name
     assert restored.generation.dtype == np.int64 and np.array_equal(restored.generation, original.generation)
     assert np.array_equal(restored.tree.nodes, original.tree.nodes)  # leaves and rebuilt internal nodes, bit for bit
+    assert np.array_equal(restored.tree.maxes, original.tree.maxes)
     assert restored.tree.total == original.tree.total
     assert restored.max_priority == original.max_priority
     for name in ("inserted", "sampled", "stale_updates", "batch_size", "total_env_steps", "size", "beta"):
@@ -178,6 +179,28 @@ def test_replay_round_trip_is_exact(tmp_path: Path, fill: int, chunk: int, prior
     assert a.weights.dtype == b.weights.dtype and np.array_equal(a.weights, b.weights)
     for x, y in zip(a.data, b.data):
         assert np.array_equal(x, y)
+
+
+def test_a_snapshot_of_the_old_format_loads_and_takes_its_max_priority_from_the_leaves() -> None:
+    """Before the max-tree, ``max_priority`` was the largest priority ever seen; it is dropped on restore."""
+    replay = used_replay(43)
+    state = snap.snapshot(replay)
+    live = float(state["priorities"].max())
+    state["max_priority"] = 500.0  # what an early outlier left in an old snapshot
+    restored = snap.restore(state, replay_cfg())
+    assert restored.max_priority == live < 500.0
+    restored.add(random_batch(np.random.default_rng(2), 1))
+    assert restored.tree.get(np.array([(restored.inserted - 1) % CAPACITY]))[0] == live
+    del state["max_priority"]
+    assert snap.restore(state, replay_cfg()).max_priority == live
+
+
+def test_a_snapshot_without_the_limiter_offset_and_beta_schedule_restores_as_though_neither_moved() -> None:
+    state = snap.snapshot(used_replay(43))
+    for key in ("limiter_offset", "beta_anneal_start", "beta_anneal_done"):
+        del state[key]
+    restored = snap.restore(state, replay_cfg())
+    assert restored.limiter.offset == 0.0 and (restored.beta_anneal_start, restored.beta_anneal_done) == (0, 0.0)
 
 
 def test_snapshot_stores_only_the_filled_slots() -> None:
@@ -198,7 +221,10 @@ def test_refuses_truncated_file(saved: Path) -> None:
 
 def test_refuses_corrupted_file(saved: Path) -> None:
     data = bytearray(saved.read_bytes())
-    mid = len(data) // 2
+    # Inside the stored observations (a flipped length header would read as truncated instead).
+    obs = snap.snapshot(used_replay(43))["storage"]["obs"].tobytes()
+    mid = data.find(obs) + len(obs) // 2
+    assert mid > len(obs) // 2
     data[mid : mid + 4] = bytes(b ^ 0xFF for b in data[mid : mid + 4])
     saved.write_bytes(bytes(data))
     assert_refused(saved, "corrupted")
@@ -330,6 +356,9 @@ def _tamper(state: dict, path: str, value: object) -> dict:
     ("inserted", -1, "inserted"),
     ("sampled", True, "sampled"),
     ("max_priority", float("inf"), "max_priority"),
+    ("limiter_offset", float("nan"), "limiter_offset"),
+    ("beta_anneal_done", 1.5, "beta schedule"),
+    ("beta_anneal_start", 10**6, "beta schedule"),
     ("limiter.updates", "7", "updates"),
     ("rng.bit_generator", "MT19937", "rng"),
     ("rng.state", {"state": 1}, "rng"),
