@@ -8,7 +8,6 @@ and the actor's methods stay free for stats and weight requests.
 from __future__ import annotations
 
 import asyncio
-import collections
 import os
 import threading
 import time
@@ -21,6 +20,7 @@ import ray
 from a2cper_dist.checkpoint import load_learner, save_learner
 from a2cper_dist.config import Config
 from a2cper_dist.learner import Learner
+from a2cper_dist.loops import LearnerLoop, WeightsBoard, WorkerLoop
 from a2cper_dist.replay import store
 from a2cper_dist.replay.store import make_store
 from a2cper_dist.types import EpisodeStats, SampledBatch, TransitionBatch, Weights
@@ -95,8 +95,24 @@ class ReplayShell:
         return True
 
 
+class RayTransport:
+    """``loops.Transport`` over Ray: a call is ``actor.method.remote``, its handle an ObjectRef."""
+
+    def call(self, target: Any, method: str, *args: Any) -> ray.ObjectRef:
+        return getattr(target, method).remote(*args)
+
+    def done(self, handle: ray.ObjectRef, timeout: float = 0.0) -> bool:
+        return bool(ray.wait([handle], timeout=timeout)[0])
+
+    def get(self, handle: ray.ObjectRef) -> Any:
+        return ray.get(handle)
+
+    def fetch(self, ref: ray.ObjectRef) -> Any:
+        return ray.get(ref)
+
+
 class LearnerShell(_Placement):
-    """Trains in a thread: one sample request stays in flight while the current batch trains.
+    """Runs ``loops.LearnerLoop`` in a thread: one sample request stays in flight while the current batch trains.
 
     A threaded actor: ``wait_weights`` long-polls (each worker keeps one call
     parked here until a newer version exists), so workers adopt new weights as
@@ -108,48 +124,28 @@ class LearnerShell(_Placement):
         self.learner = Learner(cfg, obs_dim, num_actions, auto_compile="background")
         if state is not None:
             load_learner(self.learner, state, source="checkpoint learner.pt")
-        self.replay = replay
         self._lock = threading.Lock()  # an update and a checkpoint never interleave
-        self._latest: tuple[int, int, ray.ObjectRef] | None = None
-        self._published = threading.Condition()
-        self._publish()
+        self._published = threading.Condition()  # around the board: publishes wake the parked long-polls
+        self.board = WeightsBoard(put=ray.put)
+        self._publish(self.learner.publish())
+        self.loop = LearnerLoop(self.learner, replay, RayTransport(), cfg.learner.batches_per_call,
+                                cfg.learner.prefetch, self._publish, self._lock)
         self._stop = threading.Event()
         self._error: str | None = None
         self.started = time.perf_counter()
         self._thread = threading.Thread(target=self._loop, name="learner", daemon=True)
         self._thread.start()
 
-    def _publish(self) -> None:
-        w = self.learner.publish()
-        ref = ray.put(w)
+    def _publish(self, weights: Weights) -> None:
         with self._published:
-            self._latest = (w.version, w.updates, ref)
+            self.board.publish(weights)
             self._published.notify_all()
 
     def _loop(self) -> None:
         try:
-            k, prefetch = self.cfg.learner.batches_per_call, self.cfg.learner.prefetch
-            next_sample = self.replay.sample.remote(k)
-            priority_pushes: collections.deque = collections.deque()
             while not self._stop.is_set():
-                ready, _ = ray.wait([next_sample], timeout=WAIT_SLICE_S)
-                if not ready:
-                    continue
-                sampled = ray.get(next_sample)
-                if prefetch:
-                    next_sample = self.replay.sample.remote(k)
-                with self._lock:
-                    before = self.learner.updates
-                    prios = self.learner.update(sampled)
-                if prios is not None:
-                    priority_pushes.append(self.replay.update_priorities.remote(sampled.indices, sampled.generations,
-                                                                                prios))
-                if not prefetch:  # submitted after the priorities, so it samples with them
-                    next_sample = self.replay.sample.remote(k)
-                if len(priority_pushes) > 2:
-                    ray.wait([priority_pushes.popleft()])
-                if self.learner.should_publish(before):
-                    self._publish()
+                if not self.loop.step():
+                    self.loop.wait(WAIT_SLICE_S)
         except Exception as exc:  # reported through stats(); the driver decides
             self._error = f"{type(exc).__name__}: {exc}"
             raise
@@ -162,15 +158,13 @@ class LearnerShell(_Placement):
     def latest_weights(self, have_version: int) -> list[ray.ObjectRef] | None:
         """The newest weights as ``[ref]`` when newer than ``have_version``, else None."""
         with self._published:
-            assert self._latest is not None
-            version, _, ref = self._latest
-        return [ref] if version > have_version else None
+            return self.board.latest_weights(have_version)
 
     def wait_weights(self, have_version: int, timeout_s: float = 5.0) -> list[ray.ObjectRef] | None:
         """Like ``latest_weights``, but waits up to ``timeout_s`` for a version newer than ``have_version``."""
         with self._published:
-            self._published.wait_for(lambda: self._latest[0] > have_version or self._stop.is_set(), timeout_s)
-        return self.latest_weights(have_version)
+            self._published.wait_for(lambda: self.board.newer_than(have_version), timeout_s)
+            return self.board.latest_weights(have_version)
 
     def stats(self) -> dict[str, Any]:
         return {**self.learner.stats(), "wall_seconds": time.perf_counter() - self.started, "error": self._error}
@@ -178,12 +172,13 @@ class LearnerShell(_Placement):
     def stop(self) -> None:
         self._stop.set()
         with self._published:  # wakes the parked wait_weights calls: they answer at once
+            self.board.closed = True
             self._published.notify_all()
         self._thread.join(timeout=5)
 
 
 class EnvWorkerShell(_Placement):
-    """Steps its envs in a thread until its share of the env-step budget is spent."""
+    """Runs ``loops.WorkerLoop`` in a thread until its share of the env-step budget is spent."""
 
     def __init__(self, cfg: Config, index: int, replay_name: str, learner_name: str, max_env_steps: int,
                  segment: int = 0, start_env_steps: int = 0) -> None:
@@ -195,10 +190,11 @@ class EnvWorkerShell(_Placement):
         # Looked up by name rather than passed in: Ray keeps handle arguments in the object store,
         # which a restarted actor could lose.
         self.replay, self.learner = ray.get_actor(replay_name), ray.get_actor(learner_name)
-        self.max_env_steps = max_env_steps
         self._stop = threading.Event()
         self._error: str | None = None
         self._lock = threading.Lock()
+        self.loop = WorkerLoop(self.worker, self.replay, self.learner, RayTransport(),
+                               cfg.worker.max_pushes_in_flight, max_env_steps, self._lock)
         self._running = True
         self._thread = threading.Thread(target=self._loop, name=f"worker-{index}", daemon=True)
         self._thread.start()
@@ -207,43 +203,22 @@ class EnvWorkerShell(_Placement):
         """This incarnation's env-step budget (the supervisor's share for it); a loop that had spent
         a smaller one starts again."""
         with self._lock:
-            self.max_env_steps = max_env_steps
-            if not self._running and self._error is None and not self._stop.is_set() \
-                    and self.worker.env_steps < max_env_steps:
+            self.loop.budget = max_env_steps
+            if not self._running and self._error is None and not self._stop.is_set() and not self.loop.spent():
                 self._running = True
                 self._thread = threading.Thread(target=self._loop, name=f"worker-{self.worker.index}", daemon=True)
                 self._thread.start()
 
-    def _adopt(self, refs: list[ray.ObjectRef] | None) -> None:
-        if refs:
-            weights: Weights = ray.get(refs[0])
-            with self._lock:
-                self.worker.set_weights(weights)
-
     def _loop(self) -> None:
         try:
-            wc = self.cfg.worker
-            self._adopt(ray.get(self.learner.latest_weights.remote(-1)))
-            pushes: collections.deque = collections.deque()
-            poll = None
+            self.loop.start()
             while not self._stop.is_set():
                 with self._lock:
-                    if self.worker.env_steps >= self.max_env_steps:
+                    if self.loop.spent():
                         self._running = False  # under the lock: set_budget then knows to start a new loop
-                        break
-                    self.worker.step()
-                    chunks = self.worker.take_chunks()
-                for chunk in chunks:
-                    while len(pushes) >= wc.max_pushes_in_flight and not self._stop.is_set():
-                        ready, _ = ray.wait([pushes[0]], timeout=WAIT_SLICE_S)
-                        if ready:
-                            pushes.popleft()
-                    pushes.append(self.replay.add.remote(chunk))
-                if poll is None:
-                    poll = self.learner.wait_weights.remote(self.worker.weights_version)
-                elif ray.wait([poll], timeout=0)[0]:
-                    self._adopt(ray.get(poll))
-                    poll = None
+                        return
+                if not self.loop.step():
+                    self.loop.wait(WAIT_SLICE_S)
         except Exception as exc:  # the supervisor restarts this actor, and the driver prints this one line
             self._error = f"{type(exc).__name__}: {exc}"
             self._running = False

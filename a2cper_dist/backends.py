@@ -16,6 +16,7 @@ from a2cper_dist.checkpoint import load_learner, save_learner
 from a2cper_dist.config import Config
 from a2cper_dist.envs import EnvInfo
 from a2cper_dist.learner import Learner
+from a2cper_dist.loops import LearnerLoop, LocalTransport, WeightsBoard, WorkerLoop, local_replay
 from a2cper_dist.replay import store
 from a2cper_dist.replay.store import make_store
 from a2cper_dist.supervision import Supervisor, split
@@ -38,7 +39,7 @@ class Snapshot(NamedTuple):
     restarts: list[int]
     unhealthy: list[int]
     """Indices of workers that have not answered for ``worker.unhealthy_after_s``."""
-    events: list[str] = []
+    events: list[str]
     """What happened to the workers since the previous poll (restarts, failed loops, retirements), one line each."""
 
 
@@ -66,7 +67,8 @@ def segment(resume: Resume | None) -> int:
 
 
 class InProcessBackend:
-    """Workers, replay and learner as plain objects, interleaved by the rate limiter."""
+    """Workers, replay and learner as plain objects in this process, running the actors' own loops
+    (``loops.WorkerLoop``, ``loops.LearnerLoop``) through direct calls (``loops.LocalTransport``)."""
 
     def __init__(self, cfg: Config, info: EnvInfo, resume: Resume | None = None) -> None:
         self.cfg = cfg
@@ -81,34 +83,28 @@ class InProcessBackend:
             load_learner(self.learner, resume.learner, source="checkpoint learner.pt")
         self.budgets = worker_budgets(cfg, resume.env_steps if resume else 0)
         self.started = time.perf_counter()
-        self._weights = self.learner.publish()
-        for w in self.workers:
-            w.set_weights(self._weights)
+        transport, lr = LocalTransport(), cfg.learner
+        replay = local_replay(self.replay, lr.batches_per_call)
+        self.board = WeightsBoard()
+        self.board.publish(self.learner.publish())
+        board = self.board.local_actor()
+        self.worker_loops = [WorkerLoop(w, replay, board, transport, cfg.worker.max_pushes_in_flight, budget)
+                             for w, budget in zip(self.workers, self.budgets)]
+        self.learner_loop = LearnerLoop(self.learner, replay, transport, lr.batches_per_call, lr.prefetch,
+                                        self.board.publish)
+        for loop in self.worker_loops:
+            loop.start()
 
     def advance(self, until_env_steps: int | None = None) -> None:
         """Step and train for up to a poll interval; return early once the workers' steps reach
         ``until_env_steps`` (the next evaluation), so evaluations fall at the same point of the
         same run whatever the machine's speed: a fixed seed then gives the same curve."""
         end = time.perf_counter() + POLL_INTERVAL_S
-        k = self.cfg.learner.batches_per_call
         while time.perf_counter() < end:
             progressed = False
-            for w, budget in zip(self.workers, self.budgets):
-                if w.env_steps < budget and self.replay.limiter.can_insert():
-                    w.step()
-                    for chunk in w.take_chunks():
-                        self.replay.add(chunk)
-                    progressed = True
-            while self.replay.limiter.can_sample(k):
-                before = self.learner.updates
-                sampled = self.replay.sample(k)
-                prios = self.learner.update(sampled)
-                if prios is not None:
-                    self.replay.update_priorities(sampled.indices, sampled.generations, prios)
-                if self.learner.should_publish(before):
-                    self._weights = self.learner.publish()
-                    for w in self.workers:
-                        w.set_weights(self._weights)
+            for loop in self.worker_loops:
+                progressed = loop.step() or progressed
+            while self.learner_loop.step():
                 progressed = True
             if not progressed:
                 return
@@ -118,10 +114,10 @@ class InProcessBackend:
     def poll(self) -> Snapshot:
         learner = {**self.learner.stats(), "wall_seconds": time.perf_counter() - self.started}
         n = len(self.workers)
-        return Snapshot([w.stats() for w in self.workers], learner, self.replay.stats(), [], n, [0] * n, [])
+        return Snapshot([w.stats() for w in self.workers], learner, self.replay.stats(), [], n, [0] * n, [], [])
 
     def latest_weights(self) -> Weights:
-        return self._weights
+        return self.board.ref
 
     def checkpoint(self) -> tuple[bytes, bytes]:
         """(learner bytes, replay bytes), taken between two updates."""

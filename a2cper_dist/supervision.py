@@ -13,11 +13,10 @@ total and the driver's wait for the total always ends.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 from a2cper_dist.types import EpisodeStats
-
 
 RETIRE_FACTOR, RETIRE_MIN_S = 4, 60.0
 """A worker neither answering nor dead for ``max(4 * unhealthy_after_s, 60 s)`` is retired: long enough for

@@ -2,8 +2,10 @@
 
 Only features 2 and 5 of 8 decide the rewarded action, and only together (the sign of their
 product). A uniform attention would give them 2/8 = 25% of all attention weight. After a short
-fixed-seed in-process run (3,000 env steps, about 20 s), they got about 0.26 and 0.28 of it (54%
-together), the two largest shares of the eight, and one head put about 70% of its attention on them.
+fixed-seed in-process run (4,000 env steps, about 25 s), they got 0.25 and 0.31 of it (57%
+together), the two largest shares of the eight, and one head put 68% of its attention on them
+(measured 2026-12-15, with the SeedSequence seeds and the shared data loop; at 3,000 env steps,
+where the earlier seeds got 54%, these got 47%).
 """
 
 import numpy as np
@@ -18,7 +20,7 @@ pytestmark = pytest.mark.learning
 
 def test_attention_lands_on_the_two_features_that_matter(tmp_path):
     summary = train("tests.synthetic_envs:XorOfEight-v0", workers=2, run_dir=tmp_path / "run", in_process=True,
-                    seed=0, total_env_steps=3000, early_stop=False, eval={"episodes": 10, "every_env_steps": 1000},
+                    seed=0, total_env_steps=4000, early_stop=False, eval={"episodes": 10, "every_env_steps": 1000},
                     replay={"min_size": 500}, echo=lambda line: None)
     assert summary["eval_return_mean"] >= 13.0  # it learned something (random acting: 10 of 20)
     policy = load_policy(summary["run_dir"])

@@ -1,0 +1,253 @@
+"""The two data loops, written once, with the transport injected: Ray actors, or direct calls in one process.
+
+``WorkerLoop``: step the envs, push each chunk to the replay (at most ``max_pushes_in_flight``
+unanswered), keep one weights long-poll open and adopt what it brings. ``LearnerLoop``: keep one
+sample request in flight (``prefetch``) while the current batch trains, push the priorities back
+(at most two unanswered), publish the weights every ``publish_every`` updates.
+
+A ``step`` never blocks: it returns False when it could not go on (a push or a sample not
+answered yet, the budget spent), and the caller waits (``wait``) or does something else. The Ray
+shells call ``step`` in their thread; the in-process backend calls the workers' and the
+learner's in turn, through ``LocalTransport``, which runs each call on the object itself as
+soon as the object could have answered it: a replay add once the rate limiter lets it in, a
+sample once it lets it out, a weights long-poll once a newer version is published. No Ray here.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from a2cper_dist.learner import Learner
+from a2cper_dist.types import SampledBatch, Weights
+from a2cper_dist.worker import EnvWorker
+
+
+class Transport(Protocol):
+    """How a loop calls the replay and the learner: an asynchronous call, its state, its value."""
+
+    def call(self, target: Any, method: str, *args: Any) -> Any:
+        """Sends ``target.method(*args)``; returns a handle at once."""
+
+    def done(self, handle: Any, timeout: float = 0.0) -> bool:
+        """Whether the call has answered, waiting up to ``timeout`` seconds for it."""
+
+    def get(self, handle: Any) -> Any:
+        """The answer of a call that is done (its exception raised)."""
+
+    def fetch(self, ref: Any) -> Any:
+        """The value behind a reference a call answered with (Ray's object refs; itself in-process)."""
+
+
+# -- in one process -----------------------------------------------------------------------------------
+
+
+@dataclass
+class LocalCall:
+    target: LocalActor
+    method: str
+    args: tuple
+    finished: bool = False
+    value: Any = None
+    error: BaseException | None = None
+
+
+class LocalActor:
+    """An object called through ``LocalTransport``: ``waits[method](*args)`` says when a call may run
+    (the condition its actor would wait on); a method without one runs at once."""
+
+    def __init__(self, obj: Any, waits: dict[str, Callable[..., bool]] | None = None) -> None:
+        self.obj, self.waits = obj, waits or {}
+
+
+@dataclass
+class LocalTransport:
+    """Direct calls, each run as soon as its target could answer it, in the order they were sent."""
+
+    pending: list[LocalCall] = field(default_factory=list)
+
+    def call(self, target: LocalActor, method: str, *args: Any) -> LocalCall:
+        handle = LocalCall(target, method, args)
+        self.pending.append(handle)
+        self.drain()
+        return handle
+
+    def done(self, handle: LocalCall, timeout: float = 0.0) -> bool:
+        if not handle.finished:
+            self.drain()  # nothing else would answer it in this process: never waits
+        return handle.finished
+
+    def get(self, handle: LocalCall) -> Any:
+        if not self.done(handle):
+            raise RuntimeError(f"{handle.method} has not answered")
+        if handle.error is not None:
+            raise handle.error
+        return handle.value
+
+    def fetch(self, ref: Any) -> Any:
+        return ref
+
+    def drain(self) -> None:
+        """Runs every pending call that may run, and again while one answered (it may let others run)."""
+        progressed = True
+        while progressed and self.pending:
+            progressed = False
+            for handle in list(self.pending):
+                wait = handle.target.waits.get(handle.method)
+                if wait is not None and not wait(*handle.args):
+                    continue
+                self.pending.remove(handle)
+                try:
+                    handle.value = getattr(handle.target.obj, handle.method)(*handle.args)
+                except Exception as exc:  # handed to whoever gets the call's value, as Ray does
+                    handle.error = exc
+                handle.finished, progressed = True, True
+
+
+class WeightsBoard:
+    """The newest published weights, and the long-polls that wait for a version newer than theirs.
+
+    ``put`` turns weights into what a call answers with (a Ray object ref in the learner actor; the
+    weights themselves in-process). Its own lock is the caller's concern (``LearnerShell`` holds a
+    condition around it); in-process everything runs in one thread.
+    """
+
+    def __init__(self, put: Callable[[Weights], Any] = lambda w: w) -> None:
+        self.put = put
+        self.version, self.updates, self.ref = -1, 0, None
+        self.closed = False
+
+    def publish(self, weights: Weights) -> None:
+        self.version, self.updates, self.ref = weights.version, weights.updates, self.put(weights)
+
+    def newer_than(self, have_version: int) -> bool:
+        return self.version > have_version or self.closed
+
+    def latest_weights(self, have_version: int) -> list[Any] | None:
+        """``[ref]`` of the newest weights when newer than ``have_version``, else None."""
+        return [self.ref] if self.version > have_version else None
+
+    def wait_weights(self, have_version: int, timeout_s: float = 5.0) -> list[Any] | None:
+        """In-process: answered (by ``LocalTransport``) once ``newer_than(have_version)``."""
+        return self.latest_weights(have_version)
+
+    def local_actor(self) -> LocalActor:
+        return LocalActor(self, {"wait_weights": lambda have, *_: self.newer_than(have)})
+
+
+def local_replay(replay: Any, batches_per_call: int) -> LocalActor:
+    """The replay store in-process: an add waits for the rate limiter to let it in, a sample to let it out."""
+    return LocalActor(replay, {"add": lambda batch: replay.limiter.can_insert(),
+                               "sample": lambda k: replay.limiter.can_sample(k)})
+
+
+# -- the loops ---------------------------------------------------------------------------------------
+
+
+class WorkerLoop:
+    """One env worker's loop: steps, pushes, weights.
+
+    ``budget``: env steps this incarnation may take (the shell changes it). ``lock``: held while the
+    worker steps or adopts weights (a shell's stats calls read the worker from another thread).
+    """
+
+    def __init__(self, worker: EnvWorker, replay: Any, learner: Any, transport: Transport,
+                 max_pushes_in_flight: int, budget: int, lock: Any = None) -> None:
+        self.worker, self.replay, self.learner, self.t = worker, replay, learner, transport
+        self.max_pushes, self.budget = max_pushes_in_flight, budget
+        self.lock = lock if lock is not None else contextlib.nullcontext()
+        self.pushes: collections.deque = collections.deque()
+        self.poll: Any = None
+
+    def start(self) -> None:
+        """Adopts the newest weights before the first step."""
+        self._adopt(self.t.get(self._wait(self.t.call(self.learner, "latest_weights", -1))))
+
+    def step(self) -> bool:
+        """One step of every env and its chunks sent; False if the budget is spent or the replay has not
+        answered ``max_pushes_in_flight`` pushes."""
+        if self.poll is None:
+            self.poll = self.t.call(self.learner, "wait_weights", self.worker.weights_version)
+        elif self.t.done(self.poll):
+            self._adopt(self.t.get(self.poll))
+            self.poll = None
+        while self.pushes and self.t.done(self.pushes[0]):
+            self.t.get(self.pushes.popleft())
+        if len(self.pushes) >= self.max_pushes or self.worker.env_steps >= self.budget:
+            return False
+        with self.lock:
+            self.worker.step()
+            chunks = self.worker.take_chunks()
+        for chunk in chunks:
+            self.pushes.append(self.t.call(self.replay, "add", chunk))
+        return True
+
+    def wait(self, timeout: float) -> None:
+        """Waits up to ``timeout`` for the oldest push (what a full window waits on)."""
+        if self.pushes:
+            self.t.done(self.pushes[0], timeout)
+        else:
+            time.sleep(timeout)
+
+    def spent(self) -> bool:
+        return self.worker.env_steps >= self.budget
+
+    def _wait(self, handle: Any) -> Any:
+        while not self.t.done(handle, 1.0):
+            pass
+        return handle
+
+    def _adopt(self, refs: list[Any] | None) -> None:
+        if refs:
+            weights: Weights = self.t.fetch(refs[0])
+            with self.lock:
+                self.worker.set_weights(weights)
+
+
+class LearnerLoop:
+    """The learner's loop: sample, update, priorities back, publish.
+
+    ``publish``: called with the learner's new weights (the Ray shell puts them in the object store
+    and wakes the long-polls; in-process they go on the board). ``lock``: held around each update,
+    so that a checkpoint taken from another thread falls between two.
+    """
+
+    def __init__(self, learner: Learner, replay: Any, transport: Transport, batches_per_call: int, prefetch: bool,
+                 publish: Callable[[Weights], None], lock: Any = None) -> None:
+        self.learner, self.replay, self.t = learner, replay, transport
+        self.k, self.prefetch, self.publish = batches_per_call, prefetch, publish
+        self.lock = lock if lock is not None else contextlib.nullcontext()
+        self.next_sample: Any = None
+        self.priority_pushes: collections.deque = collections.deque()
+
+    def step(self) -> bool:
+        """One update if a sample has answered; False if none has yet."""
+        if self.next_sample is None:
+            self.next_sample = self.t.call(self.replay, "sample", self.k)
+        if not self.t.done(self.next_sample):
+            return False
+        sampled: SampledBatch = self.t.get(self.next_sample)
+        self.next_sample = self.t.call(self.replay, "sample", self.k) if self.prefetch else None
+        with self.lock:
+            before = self.learner.updates
+            prios = self.learner.update(sampled)
+        if prios is not None:
+            self.priority_pushes.append(self.t.call(self.replay, "update_priorities", sampled.indices,
+                                                    sampled.generations, prios))
+        # Without prefetch the next sample is sent after the priorities, so it samples with them.
+        while len(self.priority_pushes) > 2:
+            oldest = self.priority_pushes.popleft()
+            while not self.t.done(oldest, 1.0):
+                pass
+        if self.learner.should_publish(before):
+            self.publish(self.learner.publish())
+        return True
+
+    def wait(self, timeout: float) -> None:
+        """Waits up to ``timeout`` for the sample in flight."""
+        if self.next_sample is not None:
+            self.t.done(self.next_sample, timeout)

@@ -1,0 +1,123 @@
+"""The data loops with the in-process transport: what runs when, backpressure, prefetch order, long-polls."""
+
+from __future__ import annotations
+
+import pytest
+
+from a2cper_dist import config
+from a2cper_dist.backends import InProcessBackend
+from a2cper_dist.envs import check_env
+from a2cper_dist.learner import Learner
+from a2cper_dist.loops import LearnerLoop, LocalActor, LocalTransport, WeightsBoard, WorkerLoop, local_replay
+from a2cper_dist.replay.store import make_store
+from a2cper_dist.types import Weights
+from a2cper_dist.worker import EnvWorker
+
+
+class Log:
+    def __init__(self) -> None:
+        self.calls: list[str] = []
+        self.open = False
+
+    def add(self, x: int) -> int:
+        self.calls.append(f"add {x}")
+        return x
+
+    def fail(self) -> None:
+        raise ValueError("no")
+
+
+def test_a_local_call_runs_once_its_target_could_answer_it_in_the_order_sent():
+    log = Log()
+    t = LocalTransport()
+    gated = LocalActor(log, {"add": lambda x: log.open or x == 0})
+    first, second, third = (t.call(gated, "add", x) for x in (1, 0, 2))
+    assert log.calls == ["add 0"] and t.done(second) and not t.done(first)
+    log.open = True
+    assert t.done(third) and log.calls == ["add 0", "add 1", "add 2"] and t.get(first) == 1
+    failing = t.call(LocalActor(log), "fail")
+    with pytest.raises(ValueError, match="no"):
+        t.get(failing)
+
+
+def test_a_long_poll_answers_when_a_newer_version_is_published_or_the_board_closes():
+    board, t = WeightsBoard(), LocalTransport()
+    board.publish(Weights(0, 0, {}))
+    poll = t.call(board.local_actor(), "wait_weights", 0)
+    assert not t.done(poll)
+    board.publish(Weights(1, 10, {}))
+    assert t.done(poll) and t.get(poll)[0].version == 1
+    again = t.call(board.local_actor(), "wait_weights", 1)
+    board.closed = True
+    assert t.done(again) and t.get(again) is None
+
+
+def _parts(overrides: list[str]):
+    cfg = config.load(None, ["replay.min_size=64", "learner.batch_size=16", "worker.chunk_size=8",
+                             "worker.envs_per_worker=2", *overrides])
+    info = check_env(cfg.run.env_id)
+    return cfg, info, make_store(cfg, info.encoder.dim, info.num_actions)
+
+
+def test_a_worker_stops_at_max_pushes_in_flight_until_the_replay_takes_them():
+    cfg, _, store = _parts(["worker.max_pushes_in_flight=2"])
+    open_ = {"yes": False}
+    replay = LocalActor(store, {"add": lambda batch: open_["yes"]})
+    board, t = WeightsBoard(), LocalTransport()
+    learner = Learner(cfg, 4, 2)
+    board.publish(learner.publish())
+    loop = WorkerLoop(EnvWorker(cfg, 0), replay, board.local_actor(), t, 2, budget=10_000)
+    loop.start()
+    steps = 0
+    while loop.step():
+        steps += 1
+    assert len(loop.pushes) == 2 and store.inserted == 0 and steps >= 8  # 2 chunks of 8 from 2 envs
+    open_["yes"] = True
+    assert loop.step() and store.inserted == 16
+    assert loop.worker.weights_version == board.version >= 0  # adopted the published weights first
+
+
+@pytest.mark.parametrize("prefetch", [True, False])
+def test_the_learner_samples_ahead_with_prefetch_and_after_the_priorities_without(prefetch):
+    cfg, info, store = _parts([f"learner.prefetch={str(prefetch).lower()}", "learner.batches_per_call=1",
+                               "learner.compile=eager"])
+    order: list[str] = []
+
+    class Recording:
+        def sample(self, k):
+            order.append("sample")
+            return store.sample(k)
+
+        def update_priorities(self, *args):
+            order.append("priorities")
+            return store.update_priorities(*args)
+
+    t = LocalTransport()
+    worker = EnvWorker(cfg, 0)
+    while store.inserted < 200:
+        worker.step()
+        for chunk in worker.take_chunks():
+            store.add(chunk)
+    replay = LocalActor(Recording(), {"sample": lambda k: store.limiter.can_sample(k)})
+    published: list[Weights] = []
+    loop = LearnerLoop(Learner(cfg, info.encoder.dim, info.num_actions), replay, t, 1, prefetch, published.append)
+    assert loop.step() and loop.step()
+    expected = ["sample", "sample", "priorities", "sample", "priorities"] if prefetch else \
+        ["sample", "priorities", "sample", "priorities"]
+    assert order == expected, order
+
+
+def test_the_in_process_backend_runs_the_shared_loops():
+    cfg = config.load(None, ["run.in_process=true", "replay.min_size=200", "worker.num_workers=2",
+                             "run.total_env_steps=1000"])
+    backend = InProcessBackend(cfg, check_env(cfg.run.env_id))
+    assert all(isinstance(loop, WorkerLoop) for loop in backend.worker_loops)
+    assert isinstance(backend.learner_loop, LearnerLoop)
+    for _ in range(100):
+        backend.advance()
+        if all(loop.spent() for loop in backend.worker_loops):
+            break
+    snap = backend.poll()
+    assert sum(s.env_steps for s in snap.workers) >= 1000 and snap.learner["updates"] > 0
+    assert min(s.weights_version for s in snap.workers) >= 1  # the workers adopted published weights
+    assert isinstance(local_replay(backend.replay, 1), LocalActor)
