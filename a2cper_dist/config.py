@@ -19,6 +19,8 @@ from typing import Any, Mapping
 
 import yaml
 
+from a2cper_dist.algo_defaults import DEFAULTS, ON_POLICY
+
 
 class ConfigError(ValueError):
     """A user mistake in a config file or override; the message names the field."""
@@ -318,17 +320,13 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     return data or {}
 
 
-ALGOS = ("a2cper", "dqn", "reinforce", "ac", "acer")
+ALGOS = tuple(DEFAULTS)
 """The names ``a2cper_dist.algos`` registers (a test keeps the two equal)."""
 
 
 def algo_defaults(algo: str) -> dict[str, dict[str, Any]]:
-    """The config an algorithm starts from (its plug-in's ``defaults``); {} for an unknown name."""
-    if algo not in ALGOS:
-        return {}
-    from a2cper_dist import algos  # imports torch: only when needed
-
-    return algos.get(algo).defaults
+    """The config an algorithm starts from (``algo_defaults.DEFAULTS``); {} for an unknown name."""
+    return DEFAULTS.get(algo, {})
 
 
 def load(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
@@ -348,10 +346,7 @@ def load(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] 
 
 
 def _on_policy(algo: str) -> bool:
-    """Whether ``algo`` learns from each chunk once, in arrival order, without the replay."""
-    from a2cper_dist import algos  # imports torch: only when needed
-
-    return algos.get(algo).on_policy
+    return algo in ON_POLICY
 
 
 def _check(ok: bool, message: str) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import torch
 
 from a2cper_dist import losses
+from a2cper_dist.algo_defaults import DEFAULTS
 from a2cper_dist.algos.base import Algorithm, Step
 from a2cper_dist.config import Config
 from a2cper_dist.policy import build_actor, build_value
@@ -43,13 +44,7 @@ def policy_gradient_loss(logits: torch.Tensor, actions: torch.Tensor, returns: t
 class AC(Algorithm):
     name = "ac"
     on_policy = True
-    defaults = {
-        "network": {"encoder": "mlp"},
-        "learner": {"actor_lr": 1e-3, "critic_lr": 1e-3, "batch_size": 64, "batches_per_call": 1,
-                    "publish_every": 1, "max_grad_norm": 0.5, "prefetch": False},
-        "worker": {"n_step": 5},
-        "replay": {"rate_tolerance": 2},
-    }
+    defaults = DEFAULTS["ac"]
 
     def __init__(self, cfg: Config, obs_dim: int, num_actions: int, device: torch.device) -> None:
         super().__init__(cfg, obs_dim, num_actions, device)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import torch
 
 from a2cper_dist import losses
+from a2cper_dist.algo_defaults import DEFAULTS
 from a2cper_dist.algos.a2cper import A2CPER
 
 
@@ -52,11 +53,7 @@ class ACER(A2CPER):
     """A2CPER's networks and targets (actor, Q-critic, Polyak copies) with ACER's actor loss."""
 
     name = "acer"
-    defaults = {
-        "network": {"encoder": "mlp"},
-        "worker": {"n_step": 1},
-        "replay": {"prioritized": False},
-    }
+    defaults = DEFAULTS["acer"]
 
     def loss_fn(self, flat: torch.Tensor, obs: torch.Tensor, action: torch.Tensor, behaviour_probs: torch.Tensor,
                 q_ret: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:

@@ -12,6 +12,7 @@ import torch
 from torch import nn
 
 from a2cper_dist import losses
+from a2cper_dist.algo_defaults import DEFAULTS
 from a2cper_dist.algos.base import Algorithm, Behaviour, Step
 from a2cper_dist.config import Config, NetworkConfig
 from a2cper_dist.policy import build_critic
@@ -44,10 +45,7 @@ def epsilon_at(start: float, end: float, decay_steps: int, env_steps: float) -> 
 
 class DQN(Algorithm):
     name = "dqn"
-    defaults = {
-        "network": {"encoder": "mlp", "hidden": 256},
-        "learner": {"critic_lr": 1e-3, "tau": 1.0, "target_update_period": 8},
-    }
+    defaults = DEFAULTS["dqn"]
 
     def __init__(self, cfg: Config, obs_dim: int, num_actions: int, device: torch.device) -> None:
         super().__init__(cfg, obs_dim, num_actions, device)

@@ -8,6 +8,7 @@ episode did not really end and ``V`` of the last state stands in for the rest.
 
 from __future__ import annotations
 
+from a2cper_dist.algo_defaults import DEFAULTS
 from a2cper_dist.algos.ac import AC
 from a2cper_dist.config import Config
 from a2cper_dist.envs import EnvError, EnvInfo
@@ -15,12 +16,7 @@ from a2cper_dist.envs import EnvError, EnvInfo
 
 class REINFORCE(AC):
     name = "reinforce"
-    defaults = {
-        "network": {"encoder": "mlp"},
-        "learner": {"actor_lr": 1e-3, "critic_lr": 1e-3, "batch_size": 256, "batches_per_call": 1,
-                    "publish_every": 1, "max_grad_norm": 0.5, "prefetch": False},
-        "replay": {"rate_tolerance": 2},
-    }
+    defaults = DEFAULTS["reinforce"]
 
     @staticmethod
     def n_step(cfg: Config, info: EnvInfo) -> int:

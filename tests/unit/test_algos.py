@@ -23,7 +23,22 @@ t = torch.tensor
 
 
 def test_registry_matches_the_names_config_accepts() -> None:
+    from a2cper_dist import algo_defaults
+
     assert tuple(algos.ALGORITHMS) == config.ALGOS
+    for name, cls in algos.ALGORITHMS.items():
+        assert cls.defaults == config.algo_defaults(name), name
+        assert cls.on_policy == (name in algo_defaults.ON_POLICY), name
+
+
+def test_config_is_a_leaf_that_imports_no_algorithm() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, a2cper_dist.config as c; c.load(None, ['run.algo=dqn']); "
+            "print(sorted(m for m in sys.modules if m.startswith('a2cper_dist')), 'torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "['a2cper_dist', 'a2cper_dist.algo_defaults', 'a2cper_dist.config'] False"
 
 
 # ----------------------------------------------------------------------------- dqn
