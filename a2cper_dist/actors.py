@@ -20,7 +20,7 @@ import ray
 from a2cper_dist.checkpoint import load_learner, save_learner
 from a2cper_dist.config import Config
 from a2cper_dist.learner import Learner
-from a2cper_dist.loops import LearnerLoop, WeightsBoard, WorkerLoop
+from a2cper_dist.loops import LearnerLoop, WeightsBoard, WorkerLoop, adopts_at_episode_end
 from a2cper_dist.replay import store
 from a2cper_dist.replay.store import make_store
 from a2cper_dist.types import EpisodeStats, SampledBatch, TransitionBatch, Weights
@@ -194,7 +194,7 @@ class EnvWorkerShell(_Placement):
         self._error: str | None = None
         self._lock = threading.Lock()
         self.loop = WorkerLoop(self.worker, self.replay, self.learner, RayTransport(),
-                               cfg.worker.max_pushes_in_flight, max_env_steps, self._lock)
+                               cfg.worker.max_pushes_in_flight, max_env_steps, self._lock, adopts_at_episode_end(cfg))
         self._running = True
         self._thread = threading.Thread(target=self._loop, name=f"worker-{index}", daemon=True)
         self._thread.start()

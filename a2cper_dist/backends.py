@@ -16,7 +16,8 @@ from a2cper_dist.checkpoint import load_learner, save_learner
 from a2cper_dist.config import Config
 from a2cper_dist.envs import EnvInfo
 from a2cper_dist.learner import Learner
-from a2cper_dist.loops import LearnerLoop, LocalTransport, WeightsBoard, WorkerLoop, local_replay
+from a2cper_dist.loops import (LearnerLoop, LocalTransport, WeightsBoard, WorkerLoop, adopts_at_episode_end,
+                               local_replay)
 from a2cper_dist.replay import store
 from a2cper_dist.replay.store import make_store
 from a2cper_dist.supervision import Supervisor, split
@@ -88,7 +89,8 @@ class InProcessBackend:
         self.board = WeightsBoard()
         self.board.publish(self.learner.publish())
         board = self.board.local_actor()
-        self.worker_loops = [WorkerLoop(w, replay, board, transport, cfg.worker.max_pushes_in_flight, budget)
+        self.worker_loops = [WorkerLoop(w, replay, board, transport, cfg.worker.max_pushes_in_flight, budget,
+                                        at_episode_end=adopts_at_episode_end(cfg))
                              for w, budget in zip(self.workers, self.budgets)]
         self.learner_loop = LearnerLoop(self.learner, replay, transport, lr.batches_per_call, lr.prefetch,
                                         self.board.publish)

@@ -149,6 +149,11 @@ class BaselinesConfig:
     """dqn: env steps (over all workers) of the linear decay from ``epsilon_start`` to ``epsilon_end``."""
     value_coef: float = 0.5
     """reinforce, ac: weight of the value (baseline) loss (> 0)."""
+    staleness: str = "none"
+    """reinforce, ac, on Ray, where an episode spans many weight versions: ``none`` (the data counts as
+    on-policy), ``ratio`` (each term weighted by ``min(learner.ratio_clip, pi/mu)`` from the behaviour
+    probabilities each transition stores) or ``episode`` (a worker adopts new weights only when one of
+    its episodes ends)."""
 
 
 @dataclass(frozen=True)
@@ -410,6 +415,8 @@ def validate(cfg: Config) -> None:
         _check(0.0 <= getattr(b, name) <= 1.0, f"baselines.{name} must be in [0, 1], got {getattr(b, name)}")
     _check(b.epsilon_decay_steps >= 0, f"baselines.epsilon_decay_steps must be >= 0, got {b.epsilon_decay_steps}")
     _check(b.value_coef > 0, f"baselines.value_coef must be > 0, got {b.value_coef}")
+    _check(b.staleness in ("none", "ratio", "episode"),
+           f"baselines.staleness must be none, ratio or episode, got {b.staleness!r}")
     _check(e.episodes >= 1, f"eval.episodes must be >= 1, got {e.episodes}")
     _check(e.every_env_steps >= 1, f"eval.every_env_steps must be >= 1, got {e.every_env_steps}")
     ck = cfg.checkpoint

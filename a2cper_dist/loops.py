@@ -22,6 +22,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from a2cper_dist.algo_defaults import ON_POLICY
+from a2cper_dist.config import Config
 from a2cper_dist.learner import Learner
 from a2cper_dist.types import SampledBatch, Weights
 from a2cper_dist.worker import EnvWorker
@@ -139,6 +141,11 @@ class WeightsBoard:
         return LocalActor(self, {"wait_weights": lambda have, *_: self.newer_than(have)})
 
 
+def adopts_at_episode_end(cfg: Config) -> bool:
+    """Whether the workers hold new weights until an episode ends (on-policy algorithms, ``staleness=episode``)."""
+    return cfg.run.algo in ON_POLICY and cfg.baselines.staleness == "episode"
+
+
 def local_replay(replay: Any, batches_per_call: int) -> LocalActor:
     """The replay store in-process: an add waits for the rate limiter to let it in, a sample to let it out."""
     return LocalActor(replay, {"add": lambda batch: replay.limiter.can_insert(),
@@ -156,10 +163,13 @@ class WorkerLoop:
     """
 
     def __init__(self, worker: EnvWorker, replay: Any, learner: Any, transport: Transport,
-                 max_pushes_in_flight: int, budget: int, lock: Any = None) -> None:
+                 max_pushes_in_flight: int, budget: int, lock: Any = None, at_episode_end: bool = False) -> None:
         self.worker, self.replay, self.learner, self.t = worker, replay, learner, transport
         self.max_pushes, self.budget = max_pushes_in_flight, budget
         self.lock = lock if lock is not None else contextlib.nullcontext()
+        self.at_episode_end = at_episode_end
+        """Hold new weights until one of the worker's episodes ends (``baselines.staleness=episode``)."""
+        self.held: Weights | None = None
         self.pushes: collections.deque = collections.deque()
         self.poll: Any = None
 
@@ -170,11 +180,18 @@ class WorkerLoop:
     def step(self) -> bool:
         """One step of every env and its chunks sent; False if the budget is spent or the replay has not
         answered ``max_pushes_in_flight`` pushes."""
+        if self.held is not None and self.worker.just_ended.any():
+            self._set(self.held)
         if self.poll is None:
-            self.poll = self.t.call(self.learner, "wait_weights", self.worker.weights_version)
+            have = self.worker.weights_version if self.held is None else self.held.version
+            self.poll = self.t.call(self.learner, "wait_weights", have)
         elif self.t.done(self.poll):
-            self._adopt(self.t.get(self.poll))
+            refs = self.t.get(self.poll)
             self.poll = None
+            if refs and self.at_episode_end:
+                self.held = self.t.fetch(refs[0])
+            else:
+                self._adopt(refs)
         while self.pushes and self.t.done(self.pushes[0]):
             self.t.get(self.pushes.popleft())
         if len(self.pushes) >= self.max_pushes or self.worker.env_steps >= self.budget:
@@ -203,9 +220,12 @@ class WorkerLoop:
 
     def _adopt(self, refs: list[Any] | None) -> None:
         if refs:
-            weights: Weights = self.t.fetch(refs[0])
-            with self.lock:
-                self.worker.set_weights(weights)
+            self._set(self.t.fetch(refs[0]))
+
+    def _set(self, weights: Weights) -> None:
+        with self.lock:
+            self.worker.set_weights(weights)
+        self.held = None
 
 
 class LearnerLoop:

@@ -61,6 +61,7 @@ baselines:
   epsilon_end: 0.04  # dqn: exploration rate after epsilon_decay_steps, in [0, 1].
   epsilon_decay_steps: 8000  # dqn: env steps (over all workers) of the linear decay from epsilon_start to epsilon_end.
   value_coef: 0.5  # reinforce, ac: weight of the value (baseline) loss (> 0).
+  staleness: none  # reinforce, ac on Ray: none (data counts as on-policy), ratio (truncated pi/mu weights) or episode (adopt new weights at episode ends).
 
 eval:
   episodes: 20  # Greedy episodes per evaluation.
