@@ -95,6 +95,24 @@ def test_policy_gradient_loss_by_hand() -> None:
     assert np.sign(logits.grad[0].numpy()).tolist() == np.sign(g_pg).tolist()
 
 
+def test_the_ratio_correction_weights_each_term_by_the_truncated_pi_over_mu() -> None:
+    logits = t([[0.0, 0.0], [math.log(3.0), 0.0]], requires_grad=True)  # pi(0) = 0.5, then 0.75
+    actions, g, v = t([0, 0]), t([2.0, 4.0]), t([1.0, 1.0])
+    plain, _ = policy_gradient_loss(logits, actions, g, v, 0.0, 0.5)
+    pi = logits.detach().softmax(-1)
+    same, stats = policy_gradient_loss(logits, actions, g, v, 0.0, 0.5, pi, ratio_clip=10.0)
+    assert torch.allclose(same, plain) and float(stats["ratio_mean"]) == pytest.approx(1.0)
+    mu = t([[0.25, 0.75], [0.75, 0.25]])  # ratios 2 and 1: the first term counts twice
+    corrected, stats = policy_gradient_loss(logits, actions, g, v, 0.0, 0.5, mu, ratio_clip=10.0)
+    logp = logits.detach().log_softmax(-1)[:, 0]
+    actor = -(2.0 * logp[0] * 1.0 + 1.0 * logp[1] * 3.0) / 2
+    critic = 0.5 * ((1.0 ** 2 + 3.0 ** 2) / 2)
+    assert float(corrected) == pytest.approx(float(actor) + 0.5 * critic, rel=1e-6)
+    assert float(stats["ratio_mean"]) == pytest.approx(1.5)
+    clipped, stats = policy_gradient_loss(logits, actions, g, v, 0.0, 0.5, mu, ratio_clip=1.5)
+    assert float(stats["ratio_mean"]) == pytest.approx(1.25)
+
+
 def test_reinforce_returns_run_to_the_time_limit() -> None:
     cfg = config.load(None, ["run.algo=reinforce"])
     assert algos.get("reinforce").n_step(cfg, check_env("CartPole-v1")) == 500

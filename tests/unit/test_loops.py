@@ -121,3 +121,26 @@ def test_the_in_process_backend_runs_the_shared_loops():
     assert sum(s.env_steps for s in snap.workers) >= 1000 and snap.learner["updates"] > 0
     assert min(s.weights_version for s in snap.workers) >= 1  # the workers adopted published weights
     assert isinstance(local_replay(backend.replay, 1), LocalActor)
+
+
+def test_with_staleness_episode_a_worker_holds_new_weights_until_an_episode_ends():
+    from a2cper_dist.loops import adopts_at_episode_end
+
+    cfg, _, store = _parts(["run.algo=reinforce", "baselines.staleness=episode", "worker.envs_per_worker=1",
+                            "worker.chunk_size=1"])
+    assert adopts_at_episode_end(cfg) and not adopts_at_episode_end(config.load(None, ["baselines.staleness=episode"]))
+    board, t = WeightsBoard(), LocalTransport()
+    board.publish(Weights(0, 0, Learner(cfg, 4, 2).publish().state))
+    loop = WorkerLoop(EnvWorker(cfg, 0), LocalActor(store), board.local_actor(), t, 100, budget=10_000,
+                      at_episode_end=True)
+    loop.start()
+    loop.step()  # opens the long-poll
+    board.publish(Weights(1, 5, board.ref.state))
+    versions, ended = [], []
+    for _ in range(300):
+        loop.step()
+        versions.append(loop.worker.weights_version)
+        ended.append(bool(loop.worker.just_ended.any()))
+    first = versions.index(1)
+    assert first > 0 and ended[first - 1]  # adopted at the step after an episode ended, not before
+    assert not any(ended[:first - 1])
