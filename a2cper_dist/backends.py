@@ -27,6 +27,7 @@ from a2cper_dist.worker import EnvWorker
 POLL_INTERVAL_S = 0.25
 STARTUP_TIMEOUT_S = 180.0
 WORKER_STATS_WAIT_S = 1.0
+STOP_WAIT_S = 10.0
 
 
 class Snapshot(NamedTuple):
@@ -276,13 +277,29 @@ class RayBackend:
         return f"Ray {self.ray.__version__}, {len(self.workers)} env workers on {nodes} node(s)"
 
     def stop(self) -> None:
+        """Stops every actor, and waits (up to ``STOP_WAIT_S``) until Ray reports each dead, so that a run
+        started next on the same cluster finds their resources free (one actor's failure stops no other)."""
         ray = self.ray
-        try:
-            for actor in [*self.workers, self.learner]:
+        actors = [*self.workers, self.learner, self.replay]
+        for actor in [*self.workers, self.learner]:
+            try:
                 actor.stop.remote()
-            for actor in [*self.workers, self.learner, self.replay]:
+            except Exception:  # already dead or unreachable: the kill below is what counts
+                pass
+        for actor in actors:
+            try:
                 ray.kill(actor)
-        except Exception:
-            pass
+            except Exception:
+                pass
+        deadline = time.monotonic() + STOP_WAIT_S
+        for actor in actors:
+            while time.monotonic() < deadline:
+                try:
+                    ray.get(actor.ready.remote(), timeout=max(deadline - time.monotonic(), 0.1))
+                except ray.exceptions.RayActorError:
+                    break  # dead: its resources are back
+                except Exception:
+                    break  # timed out, or the cluster is gone
+                time.sleep(0.1)  # answered: the kill is still on its way
         if self.owns_ray:
             ray.shutdown()

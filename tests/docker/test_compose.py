@@ -44,6 +44,7 @@ PARTITION_S = UNHEALTHY_S + 10
 RUNS = "/app/runs"
 
 # Run inside the head container (docker exec): alive nodes (id -> IP) and alive actors (class, node id).
+SHELLS = ("LearnerShell", "ReplayShell", "EnvWorkerShell")
 RAY_STATE = r"""
 import json, ray
 ray.init(address="auto", logging_level="error", log_to_driver=False)
@@ -334,6 +335,9 @@ def test_compose_stack(stack: Stack, tmp_path: Path):
     ckpts = sorted(run.glob("checkpoints/ckpt-*/manifest.json"))
     assert ckpts, f"no checkpoint in the runs volume: {sorted(p.name for p in run.rglob('*'))}"
     budget = stopped["env_steps"] + 1500
+    # The stopped driver waits (10 s at most) for its actors to die; the resumed one needs their resources.
+    wait_for("the stopped run's actors to be gone",
+             lambda: not [cls for cls, _ in s.ray_state()["actors"] if cls in SHELLS], 90, 2)
     t_resume = time.monotonic()
     resumed = s.compose("run", "--rm", "--no-deps", "-T", "trainer", "python", "-m", "a2cper_dist.launch",
                         "--address", "ray-head:6379", "--resume", f"{RUNS}/chaos", "--metrics-port", "0",
