@@ -24,6 +24,9 @@ DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
         "network": {"encoder": "mlp"},
         "learner": {**ON_POLICY_LEARNER, "batch_size": 256},
         "replay": {"rate_tolerance": 2},
+        # Its episodes span many weight versions on Ray; adopting new weights at episode ends solved CartPole
+        # in the fewest env steps of the three ways (bench/results/staleness-*.json, docs/results.md).
+        "baselines": {"staleness": "episode"},
     },
     "ac": {
         "network": {"encoder": "mlp"},
