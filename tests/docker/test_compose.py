@@ -338,6 +338,8 @@ def test_compose_stack(stack: Stack, tmp_path: Path):
     # The stopped driver waits (10 s at most) for its actors to die; the resumed one needs their resources.
     wait_for("the stopped run's actors to be gone",
              lambda: not [cls for cls, _ in s.ray_state()["actors"] if cls in SHELLS], 90, 2)
+    # and its node marked dead: the resumed trainer's container may be given the same IP address.
+    wait_for("the stopped trainer's Ray node to be marked dead", lambda: len(s.ray_state()["nodes"]) == 3, 120, 3)
     t_resume = time.monotonic()
     resumed = s.compose("run", "--rm", "--no-deps", "-T", "trainer", "python", "-m", "a2cper_dist.launch",
                         "--address", "ray-head:6379", "--resume", f"{RUNS}/chaos", "--metrics-port", "0",
