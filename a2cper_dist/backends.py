@@ -86,7 +86,7 @@ class InProcessBackend:
         self.budgets = worker_budgets(cfg, resume.env_steps if resume else 0)
         self.started = time.perf_counter()
         transport, lr = LocalTransport(), cfg.learner
-        replay = local_replay(self.replay, lr.batches_per_call)
+        replay = local_replay(self.replay)
         self.board = WeightsBoard()
         self.board.publish(self.learner.publish())
         board = self.board.local_actor()

@@ -146,7 +146,7 @@ def adopts_at_episode_end(cfg: Config) -> bool:
     return cfg.run.algo in ON_POLICY and cfg.baselines.staleness == "episode"
 
 
-def local_replay(replay: Any, batches_per_call: int) -> LocalActor:
+def local_replay(replay: Any) -> LocalActor:
     """The replay store in-process: an add waits for the rate limiter to let it in, a sample to let it out."""
     return LocalActor(replay, {"add": lambda batch: replay.limiter.can_insert(),
                                "sample": lambda k: replay.limiter.can_sample(k)})
@@ -192,7 +192,7 @@ class WorkerLoop:
                 self.held = self.t.fetch(refs[0])
             else:
                 self._adopt(refs)
-        while self.pushes and self.t.done(self.pushes[0]):
+        while len(self.pushes) >= self.max_pushes and self.t.done(self.pushes[0]):  # asked only when full
             self.t.get(self.pushes.popleft())
         if len(self.pushes) >= self.max_pushes or self.worker.env_steps >= self.budget:
             return False

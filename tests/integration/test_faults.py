@@ -12,6 +12,24 @@ from a2cper_dist.envs import check_env
 pytestmark = pytest.mark.ray
 
 
+def killer(ray, kills: list[int], times: int, steps_apart: int = 0):
+    """An on_poll hook that SIGKILLs each incarnation of worker 0 once, ``times`` in all (its pids go in
+    ``kills``), each after worker 0 has taken ``steps_apart`` more env steps."""
+
+    def kill_worker_zero(backend, snap):
+        n = len(kills)
+        if n < times and snap.restarts[0] == n and snap.workers[0].env_steps > steps_apart * (n + 1):
+            try:
+                pid = ray.get(backend.workers[0].pid.remote(), timeout=10)
+            except ray.exceptions.RayActorError:
+                return
+            if pid not in kills:
+                os.kill(pid, signal.SIGKILL)
+                kills.append(pid)
+
+    return kill_worker_zero
+
+
 def test_killed_worker_restarts_with_the_latest_weights(ray_cluster, tmp_path):
     ray = ray_cluster
     cfg = config.load(None, ["run.total_env_steps=5000", "run.early_stop=false", "eval.every_env_steps=2500",
@@ -47,16 +65,7 @@ def test_worker_that_keeps_dying_is_retired_and_the_run_stops_below_min_workers(
                              "worker.num_workers=2", "worker.max_restarts=1", "worker.min_workers=2",
                              "worker.unhealthy_after_s=3"])
     kills: list[int] = []
-
-    def kill_worker_zero(backend, snap):
-        if len(kills) < 2 and snap.restarts[0] == len(kills):  # kill each incarnation once
-            try:
-                pid = ray.get(backend.workers[0].pid.remote(), timeout=10)
-            except ray.exceptions.RayActorError:
-                return
-            if pid not in kills:
-                os.kill(pid, signal.SIGKILL)
-                kills.append(pid)
+    kill_worker_zero = killer(ray, kills, times=2)
 
     with pytest.raises(BackendError, match="fewer than worker.min_workers=2"):
         Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lambda line: None, on_poll=kill_worker_zero).run()
@@ -75,16 +84,7 @@ def test_a_retired_worker_leaves_its_budget_to_the_others_and_the_run_ends(ray_c
                              "worker.max_restarts=1", "worker.min_workers=1", "worker.unhealthy_after_s=3"])
     kills: list[int] = []
     lines: list[str] = []
-
-    def kill_worker_zero(backend, snap):
-        if len(kills) < 2 and snap.restarts[0] == len(kills) and snap.workers[0].env_steps > 300 * (len(kills) + 1):
-            try:
-                pid = ray.get(backend.workers[0].pid.remote(), timeout=10)
-            except ray.exceptions.RayActorError:
-                return
-            if pid not in kills:
-                os.kill(pid, signal.SIGKILL)
-                kills.append(pid)
+    kill_worker_zero = killer(ray, kills, times=2, steps_apart=300)
 
     summary = Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lines.append, on_poll=kill_worker_zero).run()
     assert len(kills) == 2

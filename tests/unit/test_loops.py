@@ -120,7 +120,7 @@ def test_the_in_process_backend_runs_the_shared_loops():
     snap = backend.poll()
     assert sum(s.env_steps for s in snap.workers) >= 1000 and snap.learner["updates"] > 0
     assert min(s.weights_version for s in snap.workers) >= 1  # the workers adopted published weights
-    assert isinstance(local_replay(backend.replay, 1), LocalActor)
+    assert isinstance(local_replay(backend.replay), LocalActor)
 
 
 def test_with_staleness_episode_a_worker_holds_new_weights_until_an_episode_ends():
