@@ -76,16 +76,12 @@ services:
 
   trainer:
     <<: *a2cper-image
-    # A Ray driver attaches to a raylet on its own machine, so the trainer first joins the
-    # cluster as a zero-CPU node (no actor is placed on it), then `exec`s the launcher, so that
-    # the SIGTERM of `docker compose stop` (forwarded by init) reaches it and ends the run
-    # cleanly. The launcher's flags are all in `command`; add more there (e.g. --set ...).
-    entrypoint:
-      - sh
-      - -c
-      # A2CPER_EXTRA_ARGS: more launcher flags, split at spaces (e.g. "--no-early-stop --set worker.unhealthy_after_s=10").
-      - 'set -f; ray start --address=ray-head:6379 --num-cpus=0 --disable-usage-stats && exec "$$@" $${A2CPER_EXTRA_ARGS:-}'
-      - trainer
+    # deploy/trainer-entrypoint.sh joins the cluster as a zero-CPU node (a Ray driver needs a
+    # raylet on its own machine; no actor is placed on it), runs the launcher given in `command`
+    # (SIGTERM from `docker compose stop`, forwarded by init, reaches it and ends the run cleanly),
+    # and leaves the cluster with `ray stop` when it ends. Add launcher flags in `command`, or in
+    # A2CPER_EXTRA_ARGS (split at spaces, e.g. "--no-early-stop --set worker.unhealthy_after_s=10").
+    entrypoint: ["sh", "/app/deploy/trainer-entrypoint.sh"]
     command:
       - python
       - -m

@@ -185,11 +185,19 @@ class RayBackend:
             ray.get(refs, timeout=STARTUP_TIMEOUT_S)
         except ray.exceptions.GetTimeoutError:
             need = self.cfg.resources
+            _, waiting = ray.wait(refs, num_returns=len(refs), timeout=1, fetch_local=False)
+            names = ["replay", "learner", *(f"worker {i}" for i in range(len(actors) - 2))]
+            late = [name for name, ref in zip(names, refs) if ref in waiting]
+            for a in actors:  # the ones that did start hold resources that a retry will need
+                ray.kill(a)
             raise BackendError(
-                f"actors not running after {STARTUP_TIMEOUT_S:.0f} s; the cluster may lack resources "
-                f"(learner {need.learner_cpus} CPU {dict(need.learner_resources) or ''}, replay {need.replay_cpus} CPU, "
-                f"{self.cfg.worker.num_workers} workers x {need.worker_cpus} CPU): {ray.cluster_resources()}") from None
+                f"actors not running after {STARTUP_TIMEOUT_S:.0f} s ({', '.join(late)}); the cluster may lack "
+                f"resources (learner {need.learner_cpus} CPU {dict(need.learner_resources) or ''}, replay "
+                f"{need.replay_cpus} CPU {dict(need.replay_resources) or ''}, {self.cfg.worker.num_workers} workers x "
+                f"{need.worker_cpus} CPU); available: {ray.available_resources()}") from None
         except ray.exceptions.RayActorError as exc:
+            for a in actors:
+                ray.kill(a)
             raise BackendError(f"an actor failed to start: {exc}") from None
 
     def advance(self, until_env_steps: int | None = None) -> None:

@@ -75,6 +75,7 @@ COPY --from=build /opt/a2cper /opt/a2cper
 # directory first.
 WORKDIR /app
 COPY configs/ configs/
+COPY deploy/trainer-entrypoint.sh deploy/
 
 USER a2cper
 

@@ -1,6 +1,7 @@
 """The Ray shells on a real (local) cluster: replay rate limiting, and a short training run."""
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -92,3 +93,21 @@ def test_baselines_run_through_the_same_ray_runtime(ray_cluster, tmp_path, algo)
         assert replay["size"] <= replay["capacity"] + cfg.worker.chunk_size
     else:
         assert replay["size"] == replay["inserted"] and replay["priority_max"] > 1.0  # priorities came back
+
+
+
+def test_an_actor_that_cannot_be_placed_is_named_and_the_others_are_removed(ray_cluster, monkeypatch):
+    from ray.util import list_named_actors
+
+    from a2cper_dist import backends
+
+    monkeypatch.setattr(backends, "STARTUP_TIMEOUT_S", 20.0)
+    cfg = config.load(None, ['resources.learner_resources={"no_such_node": 1}', "worker.num_workers=1",
+                             "learner.compile=eager"])
+    before = set(list_named_actors())
+    with pytest.raises(backends.BackendError, match=r"not running after 20 s \([^)]*learner[^)]*\).*no_such_node"):
+        backends.RayBackend(cfg, check_env(cfg.run.env_id), None, "127.0.0.2")
+    deadline = time.monotonic() + 15
+    while set(list_named_actors()) - before:  # the replay (which started) and the learner are gone
+        assert time.monotonic() < deadline, set(list_named_actors()) - before
+        time.sleep(0.2)
