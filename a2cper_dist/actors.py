@@ -12,6 +12,7 @@ import os
 import threading
 import time
 import uuid
+import warnings
 from typing import Any
 
 import numpy as np
@@ -185,7 +186,9 @@ class EnvWorkerShell(_Placement):
         self.cfg = cfg
         self.incarnation = uuid.uuid4().hex
         # A re-created actor seeds its envs from its own incarnation number: it must not replay the first's episodes.
-        again = ray.get_runtime_context().was_current_actor_reconstructed
+        with warnings.catch_warnings():  # Ray 2.61 warns that the property reads its deprecated actor_id
+            warnings.simplefilter("ignore", DeprecationWarning)
+            again = ray.get_runtime_context().was_current_actor_reconstructed
         self.worker = EnvWorker(cfg, index, segment, start_env_steps, int(self.incarnation[:8], 16) if again else 0)
         # Looked up by name rather than passed in: Ray keeps handle arguments in the object store,
         # which a restarted actor could lose.

@@ -66,11 +66,11 @@ def test_sigterm_reaches_the_launcher_and_the_node_leaves_after_it(tmp_path):
 def test_a_run_that_ends_by_itself_keeps_its_exit_status_and_leaves_the_cluster(tmp_path):
     env, log, launcher = setup(tmp_path)
     rc = subprocess.run(["sh", str(SCRIPT), sys.executable, str(launcher), str(log), "quick"], env=env,
-                        timeout=30).returncode
+                        timeout=30, check=False).returncode
     assert rc == 0
     assert log.read_text().splitlines()[-1] == "ray stop --grace-period 10"
     env["A2CPER_EXTRA_ARGS"] = ""
-    rc = subprocess.run(["sh", str(SCRIPT), "sh", "-c", "exit 7"], env=env, timeout=30).returncode
+    rc = subprocess.run(["sh", str(SCRIPT), "sh", "-c", "exit 7"], env=env, timeout=30, check=False).returncode
     assert rc == 7
 
 
