@@ -56,3 +56,10 @@ def test_the_report_rebuilds_from_the_committed_runs(tmp_path):
     assert rebuilt["main"] == committed["main"]
     assert rebuilt["ablations"] == committed["ablations"]
     assert (tmp_path / "report" / "table.md").read_text() == (PAPER / "report" / "table.md").read_text()
+
+
+def test_the_docs_show_the_committed_report_table():
+    """docs/results.md's table is results/paper/report/table.md, as the report wrote it (paste it after a rerun)."""
+    table = (PAPER / "report" / "table.md").read_text().strip()
+    assert table.count("\n") >= 2
+    assert table in (REPO / "docs" / "results.md").read_text()
