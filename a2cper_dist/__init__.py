@@ -12,12 +12,12 @@ __version__ = "0.1.0"
 __all__ = ["__version__", "load_policy", "train"]
 
 if TYPE_CHECKING:
-    from a2cper_dist.api import load_policy, train
+    from a2cper_dist.use.api import load_policy, train
 
 
 def __getattr__(name: str) -> Any:
     if name in ("train", "load_policy"):
-        from a2cper_dist import api
+        from a2cper_dist.use import api
 
         return getattr(api, name)
     raise AttributeError(f"module 'a2cper_dist' has no attribute {name!r}")

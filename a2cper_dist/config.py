@@ -19,7 +19,7 @@ from typing import Any, Mapping
 
 import yaml
 
-from a2cper_dist.algo_defaults import DEFAULTS, ON_POLICY
+from a2cper_dist.algos.defaults import DEFAULTS, ON_POLICY
 
 
 class ConfigError(ValueError):
@@ -91,13 +91,13 @@ class LearnerConfig:
     torch_threads: int = 1
     """Torch intra-op threads of the learner."""
     compile: str = "auto"
-    """torch.compile of the update (same maths, a few fused kernels; see ``a2cper_dist/compiled.py``): ``eager``,
+    """torch.compile of the update (same maths, a few fused kernels; see ``a2cper_dist/nn/compiled.py``): ``eager``,
     ``blocking`` (compile before the first update: tens of seconds on a machine whose inductor cache is empty,
     about two after), ``background`` (eager updates until the compiled ones are ready), ``auto``
     (``background`` under Ray, ``eager`` in-process, which keeps in-process runs deterministic)."""
     malloc_mmap_threshold: int = 1048576
     """Bytes: in the learner's process, blocks this large get their own mmap, so long runs cannot fragment
-    its heap (glibc only; see ``a2cper_dist/heap.py``). 0 keeps glibc's dynamic threshold: 10 to 25%
+    its heap (glibc only; see ``a2cper_dist/telemetry/heap.py``). 0 keeps glibc's dynamic threshold: 10 to 25%
     more updates/s with batches of 1024 (measured), but the learner's memory grows through the run."""
 
 

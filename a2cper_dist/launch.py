@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from a2cper_dist import config as config_mod
-from a2cper_dist import netaddr
+from a2cper_dist.runtime import netaddr
 from a2cper_dist.config import Config, ConfigError
 
 LAUNCHED_AT = time.time()
@@ -167,8 +167,8 @@ def check_checkpoint(checkpoint, cfg: Config, info) -> None:
 
     import torch
 
-    from a2cper_dist.checkpoint import load_learner
-    from a2cper_dist.learner import Learner
+    from a2cper_dist.persist.checkpoint import load_learner
+    from a2cper_dist.runtime.learner import Learner
     from a2cper_dist.replay import store
 
     store.from_bytes(checkpoint.replay, cfg, info.encoder.dim, info.num_actions,
@@ -187,10 +187,10 @@ def check_checkpoint(checkpoint, cfg: Config, info) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from a2cper_dist.envs import EnvError, check_env
+    from a2cper_dist.runtime.envs import EnvError, check_env
 
-    from a2cper_dist.checkpoint import CheckpointError, complete_checkpoints, latest_checkpoint
-    from a2cper_dist.serialization import SerializationError
+    from a2cper_dist.persist.checkpoint import CheckpointError, complete_checkpoints, latest_checkpoint
+    from a2cper_dist.persist.serialization import SerializationError
 
     checkpoint, changes = None, []
     try:
@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.address:
             check_address(args.address)
         if args.tensorboard:
-            from a2cper_dist import tensorboard
+            from a2cper_dist.telemetry import tensorboard
 
             if not tensorboard.available():
                 raise ConfigError(tensorboard.INSTALL_HINT)
@@ -222,8 +222,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: cannot reach the Ray cluster: {exc}", file=sys.stderr)
         return 1
     run_dir = Path(args.resume or args.run_dir or default_run_dir(cfg.run.env_id))
-    from a2cper_dist.backends import BackendError
-    from a2cper_dist.driver import Driver
+    from a2cper_dist.runtime.backends import BackendError
+    from a2cper_dist.runtime.driver import Driver
 
     if path is not None:
         print(f"config: {path}")

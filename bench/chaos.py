@@ -77,8 +77,8 @@ class Killer:
 
 
 def run_seed(seed: int, every: float, overrides: list[str], echo) -> dict[str, Any]:
-    from a2cper_dist.driver import Driver
-    from a2cper_dist.envs import check_env
+    from a2cper_dist.runtime.driver import Driver
+    from a2cper_dist.runtime.envs import check_env
 
     cfg = config_mod.load(CARTPOLE_CONFIG, [f"run.seed={seed}", "worker.num_workers=2", "worker.max_restarts=1000",
                                             "worker.unhealthy_after_s=20", *overrides])

@@ -77,7 +77,7 @@ def filled_replay(cfg: Any, rng: np.random.Generator) -> Any:
 
 
 def trained_learner(cfg: Any, rng: np.random.Generator) -> Any:
-    from a2cper_dist.learner import Learner
+    from a2cper_dist.runtime.learner import Learner
 
     learner = Learner(cfg, OBS_DIM, NUM_ACTIONS)
     batch = random_sampled_batch(rng, cfg.learner.batches_per_call, cfg.learner.batch_size)
@@ -87,8 +87,8 @@ def trained_learner(cfg: Any, rng: np.random.Generator) -> Any:
 
 
 def measure_capacity(capacity: int, repeats: int, echo: Callable[[str], None]) -> dict[str, Any]:
-    from a2cper_dist.checkpoint import latest_checkpoint, load_learner, save_learner, write_checkpoint
-    from a2cper_dist.learner import Learner
+    from a2cper_dist.persist.checkpoint import latest_checkpoint, load_learner, save_learner, write_checkpoint
+    from a2cper_dist.runtime.learner import Learner
     from a2cper_dist.replay import snapshot as replay_snapshot
 
     cfg = cfg_with(f"replay.capacity={capacity}", "run.total_env_steps=2000000")
@@ -165,8 +165,8 @@ class UpdateWatch:
 
 def measure_ray(capacity: int, snapshot: tuple[bytes, bytes], echo: Callable[[str], None]) -> dict[str, Any]:
     """One RayBackend.checkpoint() with the replay actor holding ``capacity`` transitions."""
-    from a2cper_dist.backends import RayBackend, Resume
-    from a2cper_dist.envs import check_env
+    from a2cper_dist.runtime.backends import RayBackend, Resume
+    from a2cper_dist.runtime.envs import check_env
 
     cfg = cfg_with(f"replay.capacity={capacity}", "run.total_env_steps=2000000", "worker.num_workers=2")
     learner_bytes, replay_bytes = snapshot
@@ -188,7 +188,7 @@ def measure_ray(capacity: int, snapshot: tuple[bytes, bytes], echo: Callable[[st
             after = time.perf_counter()
         with tempfile.TemporaryDirectory(prefix="a2cper-ckpt-cost-") as tmp:
             w = time.perf_counter()
-            from a2cper_dist.checkpoint import write_checkpoint
+            from a2cper_dist.persist.checkpoint import write_checkpoint
 
             write_checkpoint(Path(tmp), 1, learner, replay, {"env_steps": capacity}, keep=1)
             write_s = time.perf_counter() - w

@@ -32,7 +32,7 @@ import torch
 
 from a2cper_dist import config as config_mod
 from a2cper_dist.config import Config
-from a2cper_dist.types import SampledBatch, TransitionBatch
+from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
 
 BENCH_DIR = Path(__file__).resolve().parent
 OBS_DIM, NUM_ACTIONS = 4, 2  # CartPole
@@ -87,12 +87,12 @@ def bench_metrics(report: Report, timing: Timing) -> None:
     """What the Prometheus endpoint costs the driver: one metrics update per poll, and one scrape."""
     import urllib.request
 
-    from a2cper_dist.backends import Snapshot
-    from a2cper_dist.driver import Driver
-    from a2cper_dist.envs import check_env
-    from a2cper_dist.histogram import UPDATE_SECONDS_BUCKETS, Histogram
-    from a2cper_dist.metrics import MetricsServer
-    from a2cper_dist.types import EpisodeStats
+    from a2cper_dist.runtime.backends import Snapshot
+    from a2cper_dist.runtime.driver import Driver
+    from a2cper_dist.runtime.envs import check_env
+    from a2cper_dist.telemetry.histogram import UPDATE_SECONDS_BUCKETS, Histogram
+    from a2cper_dist.telemetry.metrics import MetricsServer
+    from a2cper_dist.runtime.types import EpisodeStats
 
     with tempfile.TemporaryDirectory() as tmp:
         driver = Driver(cfg_with(), check_env(ENV_ID), tmp, echo=lambda line: None)
@@ -200,7 +200,7 @@ def random_sampled_batch(rng: np.random.Generator, k: int, b: int) -> SampledBat
 
 def learner_rate(cfg: Config, timing: Timing) -> tuple[float, str]:
     """Updates per second of ``Learner.update`` on random [K, B] batches; and the device."""
-    from a2cper_dist.learner import Learner
+    from a2cper_dist.runtime.learner import Learner
 
     learner = Learner(cfg, obs_dim=OBS_DIM, num_actions=NUM_ACTIONS)
     torch.set_num_threads(1)  # Learner sets learner.torch_threads (1 by default); keep the bench at 1 whatever it is
@@ -240,7 +240,7 @@ def bench_learner(report: Report, timing: Timing, rates: dict[tuple, float]) -> 
 
 def worker_rate(width: int, timing: Timing) -> float:
     """Env steps per second (every env.step call, autoreset steps included) of EnvWorker."""
-    from a2cper_dist.worker import EnvWorker
+    from a2cper_dist.runtime.worker import EnvWorker
 
     cfg = cfg_with(f"run.env_id={ENV_ID}", f"worker.envs_per_worker={width}")
     worker = EnvWorker(cfg, 0)
@@ -292,8 +292,8 @@ def progress_rows(run_dir: Path) -> list[dict[str, str]]:
 
 def bench_system(report: Report, cfg: Config, standalone: float, worker_rates: dict[int, float],
                  echo: Callable[[str], None]) -> dict[str, Any]:
-    from a2cper_dist.driver import Driver
-    from a2cper_dist.envs import check_env
+    from a2cper_dist.runtime.driver import Driver
+    from a2cper_dist.runtime.envs import check_env
 
     with tempfile.TemporaryDirectory(prefix="a2cper-bench-") as tmp:
         run_dir = Path(tmp) / "system"
@@ -412,7 +412,7 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 
 def environment(device: str) -> dict[str, Any]:
-    from a2cper_dist.rundir import versions
+    from a2cper_dist.persist.rundir import versions
 
     return {"versions": versions(), "cpu_count": os.cpu_count(), "machine": platform.machine(),
             "torch_threads": torch.get_num_threads(), "learner_device": device,

@@ -101,7 +101,7 @@ def memory_columns(mem: dict[str, dict[str, float]]) -> dict[str, dict[str, floa
 
 def learner_heap(shell: Any) -> dict[str, int] | None:
     """Runs inside the learner actor (``__ray_call__``): its malloc heap, to tell a leak from fragmentation."""
-    from a2cper_dist import heap
+    from a2cper_dist.telemetry import heap
 
     return heap.stats()
 
@@ -250,8 +250,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     from a2cper_dist.config import ConfigError
-    from a2cper_dist.driver import Driver
-    from a2cper_dist.envs import check_env
+    from a2cper_dist.runtime.driver import Driver
+    from a2cper_dist.runtime.envs import check_env
 
     try:
         cfg = soak_config(args.capacity, args.min_size, args.overrides)

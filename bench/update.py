@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from a2cper_dist import config as config_mod
-from a2cper_dist.types import SampledBatch, TransitionBatch
+from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
 
 K, B, F, A = 4, 128, 4, 2
 
@@ -78,7 +78,7 @@ def _windows(fns: dict[str, Callable[[], int]], seconds: float, rounds: int, war
 
 def measure(seconds: float = 1.5, rounds: int = 5, warmup_s: float = 3.0) -> dict[str, Any]:
     """ms per update of the eager and the compiled learner, and of SB3's step (None without SB3)."""
-    from a2cper_dist.learner import Learner
+    from a2cper_dist.runtime.learner import Learner
 
     torch.set_num_threads(1)
     sampled = _sampled()
@@ -106,7 +106,7 @@ def measure(seconds: float = 1.5, rounds: int = 5, warmup_s: float = 3.0) -> dic
 COMPILE_SNIPPET = """
 import json, time, torch
 from a2cper_dist import config
-from a2cper_dist.learner import Learner
+from a2cper_dist.runtime.learner import Learner
 t0 = time.perf_counter()
 learner = Learner(config.load(None, ["learner.compile=blocking", "learner.device=cpu"]), 4, 2)
 print(json.dumps({"seconds": time.perf_counter() - t0, "status": learner.algo.compile_status()}))

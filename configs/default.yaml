@@ -34,8 +34,8 @@ learner:
   prefetch: true  # Request the next batches before training on the current ones (their priorities then lag one request).
   device: auto  # auto (CUDA when present), cpu or cuda.
   torch_threads: 1  # Torch intra-op threads of the learner.
-  compile: auto  # torch.compile of the update (same maths, a few fused kernels; see a2cper_dist/compiled.py): eager, blocking (compile before the first update: tens of seconds on a machine whose inductor cache is empty, about two after), background (eager updates until the compiled ones are ready), auto (background under Ray, eager in-process, which keeps in-process runs deterministic).
-  malloc_mmap_threshold: 1048576  # Bytes: in the learner's process, blocks this large get their own mmap, so long runs cannot fragment its heap (glibc only; see a2cper_dist/heap.py). 0 keeps glibc's dynamic threshold: 10 to 25% more updates/s with batches of 1024 (measured), but the learner's memory grows through the run.
+  compile: auto  # torch.compile of the update (same maths, a few fused kernels; see a2cper_dist/nn/compiled.py): eager, blocking (compile before the first update: tens of seconds on a machine whose inductor cache is empty, about two after), background (eager updates until the compiled ones are ready), auto (background under Ray, eager in-process, which keeps in-process runs deterministic).
+  malloc_mmap_threshold: 1048576  # Bytes: in the learner's process, blocks this large get their own mmap, so long runs cannot fragment its heap (glibc only; see a2cper_dist/telemetry/heap.py). 0 keeps glibc's dynamic threshold: 10 to 25% more updates/s with batches of 1024 (measured), but the learner's memory grows through the run.
 
 replay:
   capacity: 100000  # Transitions held; the oldest are overwritten.

@@ -13,12 +13,14 @@ import copy
 
 import torch
 
-from a2cper_dist import losses, stacked
+from a2cper_dist.nn import losses
+
+from a2cper_dist.nn import stacked
 from a2cper_dist.algos.base import Algorithm, Step
-from a2cper_dist.compiled import Compiled
+from a2cper_dist.nn.compiled import Compiled
 from a2cper_dist.config import Config
-from a2cper_dist.policy import build_actor, build_critic
-from a2cper_dist.types import TransitionBatch
+from a2cper_dist.nn.policy import build_actor, build_critic
+from a2cper_dist.runtime.types import TransitionBatch
 
 
 class A2CPER(Algorithm):

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import torch
 
-from a2cper_dist import losses
-from a2cper_dist.algo_defaults import DEFAULTS
+from a2cper_dist.nn import losses
+from a2cper_dist.algos.defaults import DEFAULTS
 from a2cper_dist.algos.a2cper import A2CPER
 
 

@@ -19,11 +19,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from a2cper_dist import losses
+from a2cper_dist.nn import losses
 from a2cper_dist.config import Config, NetworkConfig
-from a2cper_dist.envs import EnvInfo
-from a2cper_dist.policy import build_actor, softmax_probs
-from a2cper_dist.types import TransitionBatch
+from a2cper_dist.runtime.envs import EnvInfo
+from a2cper_dist.nn.policy import build_actor, softmax_probs
+from a2cper_dist.runtime.types import TransitionBatch
 
 Behaviour = Callable[[torch.Tensor, float], torch.Tensor]
 """(acting-network outputs [E, A], env steps done so far) -> action probabilities [E, A]."""

@@ -11,12 +11,12 @@ import copy
 import torch
 from torch import nn
 
-from a2cper_dist import losses
-from a2cper_dist.algo_defaults import DEFAULTS
+from a2cper_dist.nn import losses
+from a2cper_dist.algos.defaults import DEFAULTS
 from a2cper_dist.algos.base import Algorithm, Behaviour, Step
 from a2cper_dist.config import Config, NetworkConfig
-from a2cper_dist.policy import build_critic
-from a2cper_dist.types import TransitionBatch
+from a2cper_dist.nn.policy import build_critic
+from a2cper_dist.runtime.types import TransitionBatch
 
 
 def double_q_target(rewards: torch.Tensor, discounts: torch.Tensor, terminated: torch.Tensor,

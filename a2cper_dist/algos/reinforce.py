@@ -8,10 +8,10 @@ episode did not really end and ``V`` of the last state stands in for the rest.
 
 from __future__ import annotations
 
-from a2cper_dist.algo_defaults import DEFAULTS
+from a2cper_dist.algos.defaults import DEFAULTS
 from a2cper_dist.algos.ac import AC
 from a2cper_dist.config import Config
-from a2cper_dist.envs import EnvError, EnvInfo
+from a2cper_dist.runtime.envs import EnvError, EnvInfo
 
 
 class REINFORCE(AC):

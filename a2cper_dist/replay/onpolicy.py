@@ -12,8 +12,8 @@ import collections
 
 import numpy as np
 
-from a2cper_dist.serialization import SerializationError, pack, unpack
-from a2cper_dist.types import SampledBatch, TransitionBatch
+from a2cper_dist.persist.serialization import SerializationError, pack, unpack
+from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
 
 KIND = "onpolicy-queue"
 _COUNTERS = ("inserted", "sampled")

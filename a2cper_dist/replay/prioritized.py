@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from a2cper_dist.config import ReplayConfig
-from a2cper_dist.losses import importance_weights, linear_schedule
+from a2cper_dist.nn.losses import importance_weights, linear_schedule
 from a2cper_dist.replay.sumtree import SumTree
-from a2cper_dist.types import SampledBatch, TransitionBatch
+from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
 
 
 class RateLimiter:

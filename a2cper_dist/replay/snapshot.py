@@ -1,4 +1,4 @@
-"""Exact snapshots of a PrioritizedReplay, for checkpoint/resume (msgpack via a2cper_dist.serialization).
+"""Exact snapshots of a PrioritizedReplay, for checkpoint/resume (msgpack via a2cper_dist.persist.serialization).
 
 A snapshot holds the stored slots (only ``[0, size)``: the ring fills slots in order, so
 nothing past ``size`` was ever written), their generations and sum-tree leaves (the internal
@@ -24,8 +24,8 @@ import numpy as np
 
 from a2cper_dist.config import ReplayConfig
 from a2cper_dist.replay.prioritized import PrioritizedReplay
-from a2cper_dist.serialization import SerializationError, pack, read_file, unpack, write_atomic
-from a2cper_dist.types import TransitionBatch
+from a2cper_dist.persist.serialization import SerializationError, pack, read_file, unpack, write_atomic
+from a2cper_dist.runtime.types import TransitionBatch
 
 KIND = "replay"
 

@@ -6,8 +6,8 @@ import json, time
 import numpy as np, torch, gymnasium as gym
 torch.set_num_threads(1)
 from a2cper_dist import config as C
-from a2cper_dist.learner import Learner
-from a2cper_dist.types import SampledBatch, TransitionBatch
+from a2cper_dist.runtime.learner import Learner
+from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
 from stable_baselines3 import DQN
 
 rng = np.random.default_rng(0)

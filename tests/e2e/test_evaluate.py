@@ -67,7 +67,7 @@ def test_best_is_the_highest_evaluation_of_the_run(run_dir):
 @pytest.mark.parametrize("suffix", [".mp4", ".gif"])
 def test_video_of_a_cartpole_episode(run_dir, tmp_path, suffix):
     pytest.importorskip("imageio")
-    from a2cper_dist import video
+    from a2cper_dist.use import video
 
     out = tmp_path / f"cartpole{suffix}"
     proc = cli("evaluate", str(run_dir), "--episodes", "2", "--video", str(out))
@@ -144,7 +144,7 @@ def bad(tmp_path_factory, run_dir):
     (["{run}", "--episodes", "0"], "--episodes must be >= 1"),
 ])
 def test_bad_input_is_one_line_and_exit_code_2(bad, run_dir, args, message, capsys):
-    from a2cper_dist import evaluate
+    from a2cper_dist.use import evaluate
 
     argv = [a.format(root=bad, run=run_dir) for a in args]
     if args[0] in ("{root}/empty", "{root}/xor"):  # through the real CLI; the others call its main() (the same code)

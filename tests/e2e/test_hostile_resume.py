@@ -22,12 +22,12 @@ import pytest
 import torch
 
 from a2cper_dist import config
-from a2cper_dist.checkpoint import save_learner, write_checkpoint
-from a2cper_dist.learner import Learner
+from a2cper_dist.persist.checkpoint import save_learner, write_checkpoint
+from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.replay import PrioritizedReplay
 from a2cper_dist.replay import snapshot as replay_snapshot
-from a2cper_dist.rundir import RunDir
-from a2cper_dist.serialization import EXT_NDARRAY, _to_wire, unpack
+from a2cper_dist.persist.rundir import RunDir
+from a2cper_dist.persist.serialization import EXT_NDARRAY, _to_wire, unpack
 from bench.run import random_transitions
 from tests.e2e.test_cli import launch
 
@@ -72,7 +72,7 @@ def template(tmp_path_factory) -> Path:
 
 
 def envelope(body: bytes, schema: int = 1) -> bytes:
-    """The documented file format around an already packed payload (see a2cper_dist.serialization)."""
+    """The documented file format around an already packed payload (see a2cper_dist.persist.serialization)."""
     packer = msgpack.Packer(use_bin_type=True)
     head = packer.pack_map_header(5)
     for key, value in (("magic", "a2cper"), ("kind", "replay"), ("schema", schema), ("crc32", zlib.crc32(body))):

@@ -6,8 +6,8 @@ import signal
 import pytest
 
 from a2cper_dist import config
-from a2cper_dist.driver import Driver
-from a2cper_dist.envs import check_env
+from a2cper_dist.runtime.driver import Driver
+from a2cper_dist.runtime.envs import check_env
 
 pytestmark = pytest.mark.ray
 
@@ -58,7 +58,7 @@ def test_killed_worker_restarts_with_the_latest_weights(ray_cluster, tmp_path):
 
 
 def test_worker_that_keeps_dying_is_retired_and_the_run_stops_below_min_workers(ray_cluster, tmp_path):
-    from a2cper_dist.backends import BackendError
+    from a2cper_dist.runtime.backends import BackendError
 
     ray = ray_cluster
     cfg = config.load(None, ["run.total_env_steps=200000", "eval.every_env_steps=100000", "replay.min_size=500",

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from a2cper_dist import config
-from a2cper_dist.actors import remote_classes
-from a2cper_dist.driver import Driver
-from a2cper_dist.envs import check_env
-from a2cper_dist.types import TransitionBatch
+from a2cper_dist.runtime.actors import remote_classes
+from a2cper_dist.runtime.driver import Driver
+from a2cper_dist.runtime.envs import check_env
+from a2cper_dist.runtime.types import TransitionBatch
 
 pytestmark = pytest.mark.ray
 
@@ -99,7 +99,7 @@ def test_baselines_run_through_the_same_ray_runtime(ray_cluster, tmp_path, algo)
 def test_an_actor_that_cannot_be_placed_is_named_and_the_others_are_removed(ray_cluster, monkeypatch):
     from ray.util import list_named_actors
 
-    from a2cper_dist import backends
+    from a2cper_dist.runtime import backends
 
     monkeypatch.setattr(backends, "STARTUP_TIMEOUT_S", 20.0)
     cfg = config.load(None, ['resources.learner_resources={"no_such_node": 1}', "worker.num_workers=1",

@@ -11,8 +11,8 @@ where the earlier seeds got 54%, these got 47%).
 import numpy as np
 import pytest
 
-from a2cper_dist import attention_map
-from a2cper_dist.api import load_policy, train
+from a2cper_dist.use import attention_map
+from a2cper_dist.use.api import load_policy, train
 from tests.synthetic_envs import NUM_FEATURES, RELEVANT
 
 pytestmark = pytest.mark.learning

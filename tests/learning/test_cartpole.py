@@ -3,8 +3,8 @@
 import pytest
 
 from a2cper_dist import config
-from a2cper_dist.driver import Driver
-from a2cper_dist.envs import check_env
+from a2cper_dist.runtime.driver import Driver
+from a2cper_dist.runtime.envs import check_env
 
 pytestmark = pytest.mark.learning
 

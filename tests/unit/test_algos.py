@@ -12,18 +12,18 @@ from a2cper_dist import algos, config
 from a2cper_dist.algos.ac import bootstrapped_returns, policy_gradient_loss
 from a2cper_dist.algos.acer import acer_actor_loss
 from a2cper_dist.algos.dqn import double_q_target, epsilon_at, epsilon_greedy_probs
-from a2cper_dist.checkpoint import load_learner, save_learner
-from a2cper_dist.envs import EnvError, check_env
-from a2cper_dist.learner import Learner
+from a2cper_dist.persist.checkpoint import load_learner, save_learner
+from a2cper_dist.runtime.envs import EnvError, check_env
+from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.replay.store import make_store
-from a2cper_dist.types import SampledBatch, TransitionBatch
-from a2cper_dist.worker import EnvWorker
+from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
+from a2cper_dist.runtime.worker import EnvWorker
 
 t = torch.tensor
 
 
 def test_registry_matches_the_names_config_accepts() -> None:
-    from a2cper_dist import algo_defaults
+    from a2cper_dist.algos import defaults as algo_defaults
 
     assert tuple(algos.ALGORITHMS) == config.ALGOS
     for name, cls in algos.ALGORITHMS.items():
@@ -38,7 +38,7 @@ def test_config_is_a_leaf_that_imports_no_algorithm() -> None:
     code = ("import sys, a2cper_dist.config as c; c.load(None, ['run.algo=dqn']); "
             "print(sorted(m for m in sys.modules if m.startswith('a2cper_dist')), 'torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
-    assert out == "['a2cper_dist', 'a2cper_dist.algo_defaults', 'a2cper_dist.config'] False"
+    assert out == "['a2cper_dist', 'a2cper_dist.algos', 'a2cper_dist.algos.defaults', 'a2cper_dist.config'] False"
 
 
 # ----------------------------------------------------------------------------- dqn

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from a2cper_dist import attention_map
+from a2cper_dist.use import attention_map
 
 
 def test_feature_names_of_classic_control_and_indices_otherwise():

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from a2cper_dist import config
-from a2cper_dist.checkpoint import CheckpointError, load_learner, save_learner
-from a2cper_dist.learner import Learner
+from a2cper_dist.persist.checkpoint import CheckpointError, load_learner, save_learner
+from a2cper_dist.runtime.learner import Learner
 from tests.unit.test_learner import make_batch
 
 

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from a2cper_dist import config
-from a2cper_dist.backends import InProcessBackend, Resume
-from a2cper_dist.checkpoint import CheckpointError, latest_checkpoint, save_learner, write_checkpoint
-from a2cper_dist.envs import check_env
-from a2cper_dist.learner import Learner
+from a2cper_dist.runtime.backends import InProcessBackend, Resume
+from a2cper_dist.persist.checkpoint import CheckpointError, latest_checkpoint, save_learner, write_checkpoint
+from a2cper_dist.runtime.envs import check_env
+from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.replay import PrioritizedReplay
 from a2cper_dist.replay import snapshot as replay_snapshot
 from bench.run import random_transitions
@@ -73,7 +73,7 @@ def test_a_part_over_the_limit_is_refused_before_it_is_read(tmp_path):
 DYING_WRITER = """
 import os, signal, sys
 from pathlib import Path
-from a2cper_dist import checkpoint
+from a2cper_dist.persist import checkpoint
 
 root, point, n, learner, replay = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5]
 calls = {"write": 0, "rename": 0}

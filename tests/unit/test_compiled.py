@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from a2cper_dist.compiled import repair_inductor_cache
+from a2cper_dist.nn.compiled import repair_inductor_cache
 
 COMPILE = """
 import sys
@@ -22,10 +22,10 @@ from torch._inductor import codecache
 headers = sys.argv[1]
 codecache._HEADER_DIR, codecache._HEADER_LOCK_DIR = headers, headers + "/locks"
 import torch
-from a2cper_dist.compiled import Compiled
+from a2cper_dist.nn.compiled import Compiled
 scale, repair = float(sys.argv[2]), sys.argv[3] == "repair"
 if not repair:
-    import a2cper_dist.compiled as c
+    import a2cper_dist.nn.compiled as c
     c.repair_inductor_cache = lambda *a: []
 fn = Compiled(lambda x: (x * scale + 1).sin(), "blocking", torch.device("cpu"), "test")
 fn.warm_up((torch.ones(64),), backward=False)

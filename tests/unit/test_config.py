@@ -209,7 +209,8 @@ def test_min_size_beyond_the_budget_is_allowed_on_policy(algo: str) -> None:
 
 
 def test_every_shipped_config_and_experiment_run_is_valid() -> None:
-    from a2cper_dist import experiment, launch
+    from a2cper_dist import launch
+    from a2cper_dist.research import experiment
 
     for path in sorted((REPO / "configs").glob("*.yaml")):
         C.load(path)

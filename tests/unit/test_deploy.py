@@ -380,7 +380,7 @@ def test_grafana_provisioning_files():
 
 
 def test_metric_list_matches_the_exporter():
-    metrics = pytest.importorskip("a2cper_dist.metrics", reason="a2cper_dist.metrics is not there yet")
+    metrics = pytest.importorskip("a2cper_dist.telemetry.metrics", reason="a2cper_dist.telemetry.metrics is not there yet")
     # Histograms are always collected, so their series come from the collector itself; gauges and
     # counters appear only once the driver sets them, so they come from the declared names.
     families = {family.name: family for family in metrics.RunMetrics().collect()}
@@ -393,7 +393,7 @@ def test_metric_list_matches_the_exporter():
         else:
             exported.add(name)
     assert exported == EXPORTED_METRICS, (
-        f"EXPORTED_METRICS in this test and a2cper_dist.metrics disagree: only in the exporter "
+        f"EXPORTED_METRICS in this test and a2cper_dist.telemetry.metrics disagree: only in the exporter "
         f"{sorted(exported - EXPORTED_METRICS)}, only in the test {sorted(EXPORTED_METRICS - exported)}")
 
 

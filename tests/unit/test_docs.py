@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from a2cper_dist import docs_tables
-from a2cper_dist.metrics import DESCRIPTIONS
+from a2cper_dist.research import docs_tables
+from a2cper_dist.telemetry.metrics import DESCRIPTIONS
 
 REPO = Path(__file__).resolve().parents[2]
 PAGES = docs_tables.files(REPO)
@@ -23,7 +23,7 @@ def test_the_pages_exist():
 def test_generated_tables_agree_with_the_code(page):
     text = page.read_text()
     assert docs_tables.render(text, str(page)) == text, \
-        f"{page.relative_to(REPO)} is stale: run python -m a2cper_dist.docs_tables"
+        f"{page.relative_to(REPO)} is stale: run python -m a2cper_dist.research.docs_tables"
 
 
 def test_a_stale_table_is_caught_and_every_metric_is_listed():
@@ -55,7 +55,7 @@ def test_the_readme_keeps_the_two_quickstart_commands():
 
 def _names_the_driver_sets() -> set[str]:
     """The keywords of every ``self.metrics.set(...)`` call in ``driver.py``."""
-    tree = ast.parse((REPO / "a2cper_dist" / "driver.py").read_text())
+    tree = ast.parse((REPO / "a2cper_dist" / "runtime" / "driver.py").read_text())
     return {kw.arg for node in ast.walk(tree) if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
             and node.func.attr == "set" and ast.unparse(node.func.value) == "self.metrics"
             for kw in node.keywords if kw.arg is not None}

@@ -5,9 +5,9 @@ import json
 import pytest
 
 from a2cper_dist import config
-from a2cper_dist.checkpoint import latest_checkpoint
-from a2cper_dist.driver import Driver
-from a2cper_dist.envs import check_env
+from a2cper_dist.persist.checkpoint import latest_checkpoint
+from a2cper_dist.runtime.driver import Driver
+from a2cper_dist.runtime.envs import check_env
 
 
 def test_an_interrupted_run_reports_its_live_counters(tmp_path):

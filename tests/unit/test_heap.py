@@ -13,14 +13,14 @@ import sys
 
 import pytest
 
-from a2cper_dist import heap
+from a2cper_dist.telemetry import heap
 
 pytestmark = pytest.mark.skipif(heap.stats() is None, reason="needs glibc (mallopt, mallinfo2)")
 
 MB = 1024 * 1024
 SCRIPT = """
 import json, sys
-from a2cper_dist import heap
+from a2cper_dist.telemetry import heap
 mode = sys.argv[1]
 if mode == "fixed":
     assert heap.fix_mmap_threshold(1024 * 1024)
@@ -28,7 +28,7 @@ elif mode == "zero":
     assert not heap.fix_mmap_threshold(0)
 elif mode.startswith("learner"):
     from a2cper_dist.config import load
-    from a2cper_dist.learner import Learner
+    from a2cper_dist.runtime.learner import Learner
     Learner(load(None, [f"learner.malloc_mmap_threshold={mode.split('=')[1]}"]), obs_dim=4, num_actions=2)
 big = bytes(8 * 1024 * 1024)  # mmapped whatever the setting (over glibc's 128 kB starting threshold)
 del big                        # glibc's dynamic threshold now rises to 8 MB
@@ -63,7 +63,7 @@ def test_fixed_threshold_gives_a_large_buffer_its_own_mmap(mode: str) -> None:
 
 STATS_SCRIPT = """
 import json
-from a2cper_dist import heap
+from a2cper_dist.telemetry import heap
 before = heap.stats()
 blocks = [bytes(4000) + bytes([i % 256]) for i in range(10_000)]  # ~40 MB of heap chunks
 during = heap.stats()

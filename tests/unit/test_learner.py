@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from a2cper_dist import config
-from a2cper_dist.learner import Learner
-from a2cper_dist.types import SampledBatch, TransitionBatch
+from a2cper_dist.runtime.learner import Learner
+from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
 
 
 def make_batch(k: int, b: int, seed: int = 0, terminated: float = 0.0) -> SampledBatch:

@@ -5,13 +5,13 @@ from __future__ import annotations
 import pytest
 
 from a2cper_dist import config
-from a2cper_dist.backends import InProcessBackend
-from a2cper_dist.envs import check_env
-from a2cper_dist.learner import Learner
-from a2cper_dist.loops import LearnerLoop, LocalActor, LocalTransport, WeightsBoard, WorkerLoop, local_replay
+from a2cper_dist.runtime.backends import InProcessBackend
+from a2cper_dist.runtime.envs import check_env
+from a2cper_dist.runtime.learner import Learner
+from a2cper_dist.runtime.loops import LearnerLoop, LocalActor, LocalTransport, WeightsBoard, WorkerLoop, local_replay
 from a2cper_dist.replay.store import make_store
-from a2cper_dist.types import Weights
-from a2cper_dist.worker import EnvWorker
+from a2cper_dist.runtime.types import Weights
+from a2cper_dist.runtime.worker import EnvWorker
 
 
 class Log:
@@ -124,7 +124,7 @@ def test_the_in_process_backend_runs_the_shared_loops():
 
 
 def test_with_staleness_episode_a_worker_holds_new_weights_until_an_episode_ends():
-    from a2cper_dist.loops import adopts_at_episode_end
+    from a2cper_dist.runtime.loops import adopts_at_episode_end
 
     cfg, _, store = _parts(["run.algo=reinforce", "baselines.staleness=episode", "worker.envs_per_worker=1",
                             "worker.chunk_size=1"])

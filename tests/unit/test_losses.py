@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from a2cper_dist import losses as L
+from a2cper_dist.nn import losses as L
 
 torch.set_num_threads(1)
 

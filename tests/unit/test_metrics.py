@@ -6,8 +6,8 @@ import urllib.request
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from a2cper_dist.histogram import Histogram
-from a2cper_dist.metrics import DESCRIPTIONS, MetricsServer, RunMetrics
+from a2cper_dist.telemetry.histogram import Histogram
+from a2cper_dist.telemetry.metrics import DESCRIPTIONS, MetricsServer, RunMetrics
 
 
 def scrape(server: MetricsServer) -> dict:

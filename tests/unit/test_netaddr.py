@@ -4,7 +4,9 @@ from typing import ClassVar
 
 import pytest
 
-from a2cper_dist import launch, netaddr
+from a2cper_dist import launch
+
+from a2cper_dist.runtime import netaddr
 
 
 def test_can_bind_the_loopback_and_not_a_foreign_address():
@@ -68,7 +70,7 @@ class FakeDriver:
     (["--in-process"], False, "127.0.0.2"),
 ])
 def test_launch_hands_the_driver_the_checked_node_ip(monkeypatch, tmp_path, capsys, argv, binds, expected):
-    from a2cper_dist import driver
+    from a2cper_dist.runtime import driver
 
     monkeypatch.setattr(driver, "Driver", FakeDriver)
     monkeypatch.setattr(netaddr, "can_bind", lambda host: binds)

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from a2cper_dist.networks import Actor, AttentionEncoder, MLPEncoder, QCritic, SelfAttention, make_encoder
+from a2cper_dist.nn.networks import Actor, AttentionEncoder, MLPEncoder, QCritic, SelfAttention, make_encoder
 
 torch.set_num_threads(1)
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from a2cper_dist.nstep import NStepBuilder
-from a2cper_dist.types import TransitionBatch
+from a2cper_dist.runtime.nstep import NStepBuilder
+from a2cper_dist.runtime.types import TransitionBatch
 
 N, GAMMA = 3, 0.5
 

@@ -7,8 +7,8 @@ import pytest
 
 from a2cper_dist.replay import onpolicy
 from a2cper_dist.replay.onpolicy import OnPolicyQueue
-from a2cper_dist.serialization import SerializationError
-from a2cper_dist.types import TransitionBatch
+from a2cper_dist.persist.serialization import SerializationError
+from a2cper_dist.runtime.types import TransitionBatch
 
 
 def chunk(start: int, n: int) -> TransitionBatch:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from a2cper_dist import report
+from a2cper_dist.research import report
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER = REPO / "results" / "paper"

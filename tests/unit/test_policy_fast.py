@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from a2cper_dist.config import NetworkConfig
-from a2cper_dist.policy import ActingPolicy, build_actor, build_critic, state_to_numpy
+from a2cper_dist.nn.policy import ActingPolicy, build_actor, build_critic, state_to_numpy
 
 
 @pytest.mark.parametrize("encoder", ["attention", "mlp"])

@@ -7,7 +7,7 @@ import pytest
 
 from a2cper_dist.config import ReplayConfig
 from a2cper_dist.replay import PrioritizedReplay, RateLimiter
-from a2cper_dist.types import TransitionBatch
+from a2cper_dist.runtime.types import TransitionBatch
 
 OBS_DIM = 2
 

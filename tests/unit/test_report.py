@@ -7,7 +7,9 @@ import math
 
 import pytest
 
-from a2cper_dist import experiment, report
+from a2cper_dist.research import experiment
+
+from a2cper_dist.research import report
 
 
 def rows(*points):

@@ -4,8 +4,10 @@ import itertools
 
 import numpy as np
 
-from a2cper_dist import config, seeding
-from a2cper_dist.worker import EnvWorker
+from a2cper_dist import config
+
+from a2cper_dist.runtime import seeding
+from a2cper_dist.runtime.worker import EnvWorker
 
 
 def test_neighbouring_run_seeds_and_workers_get_unrelated_seeds():

@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 
 import a2cper_dist
-from a2cper_dist import serialization
+from a2cper_dist.persist import serialization
 from a2cper_dist.config import ReplayConfig
 from a2cper_dist.replay import PrioritizedReplay
 from a2cper_dist.replay import snapshot as snap
-from a2cper_dist.serialization import (EXT_BIGINT, EXT_NDARRAY, SCHEMA_VERSION, SerializationError, pack, read_file,
+from a2cper_dist.persist.serialization import (EXT_BIGINT, EXT_NDARRAY, SCHEMA_VERSION, SerializationError, pack, read_file,
                                        unpack, write_atomic)
-from a2cper_dist.types import TransitionBatch
+from a2cper_dist.runtime.types import TransitionBatch
 
 OBS_DIM = 3
 CAPACITY = 16
@@ -457,6 +457,6 @@ def test_the_static_check_catches_unsafe_code() -> None:
 def test_no_module_in_the_package_unpickles() -> None:
     root = Path(a2cper_dist.__file__).parent
     files = sorted(root.rglob("*.py"))
-    assert root / "serialization.py" in files and root / "replay" / "snapshot.py" in files
+    assert root / "persist" / "serialization.py" in files and root / "replay" / "snapshot.py" in files
     problems = {str(f.relative_to(root)): found for f in files if (found := unsafe_loads(f.read_text()))}
     assert problems == {}

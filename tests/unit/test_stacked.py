@@ -13,11 +13,15 @@ import numpy as np
 import pytest
 import torch
 
-from a2cper_dist import config, losses, stacked
+from a2cper_dist import config
+
+from a2cper_dist.nn import losses
+
+from a2cper_dist.nn import stacked
 from a2cper_dist.config import NetworkConfig
-from a2cper_dist.learner import Learner
-from a2cper_dist.policy import build_actor, build_critic
-from a2cper_dist.types import SampledBatch, TransitionBatch
+from a2cper_dist.runtime.learner import Learner
+from a2cper_dist.nn.policy import build_actor, build_critic
+from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
 
 CPU = torch.device("cpu")
 NO_GRADIENT = {"encoder.attention.key.bias"}
@@ -224,7 +228,7 @@ def test_compiled_update_equals_the_eager_one() -> None:
 def test_the_cuda_graph_path_runs_on_the_cpu() -> None:
     """``reduce-overhead`` (CUDA graphs on a GPU learner) skips graphs for CPU tensors, so the path that
     marks each step and copies the outputs runs here; a failed compile falls back to eager."""
-    from a2cper_dist.compiled import Compiled
+    from a2cper_dist.nn.compiled import Compiled
 
     def fn(x: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         y = (x * 2).sum()
@@ -247,7 +251,7 @@ def test_the_cuda_graph_path_runs_on_the_cpu() -> None:
 
 
 def test_without_a_cxx_compiler_the_update_stays_eager(monkeypatch: pytest.MonkeyPatch) -> None:
-    from a2cper_dist import compiled
+    from a2cper_dist.nn import compiled
 
     monkeypatch.setattr(compiled, "CXX", ("no-such-compiler-a2cper",))
     c = compiled.Compiled(lambda x: x + 1, "blocking", CPU, "test")

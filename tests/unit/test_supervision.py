@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from a2cper_dist.supervision import Supervisor, split
-from a2cper_dist.types import EpisodeStats
+from a2cper_dist.runtime.supervision import Supervisor, split
+from a2cper_dist.runtime.types import EpisodeStats
 
 
 class Clock:

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from a2cper_dist import tensorboard
+from a2cper_dist.telemetry import tensorboard
 
 pytest.importorskip("tensorboard")
 

@@ -6,7 +6,7 @@ import pytest
 
 pytest.importorskip("imageio")
 
-from a2cper_dist import video
+from a2cper_dist.use import video
 
 
 def frames(n=6, h=40, w=60):

@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from a2cper_dist import config
-from a2cper_dist.policy import build_actor, state_to_numpy
-from a2cper_dist.types import TransitionBatch, Weights
-from a2cper_dist.worker import EnvWorker
+from a2cper_dist.nn.policy import build_actor, state_to_numpy
+from a2cper_dist.runtime.types import TransitionBatch, Weights
+from a2cper_dist.runtime.worker import EnvWorker
 
 torch.set_num_threads(1)
 

@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from a2cper_dist.types import EpisodeStats
+from a2cper_dist.runtime.types import EpisodeStats
 
 RETIRE_FACTOR, RETIRE_MIN_S = 4, 60.0
 """A worker neither answering nor dead for ``max(4 * unhealthy_after_s, 60 s)`` is retired: long enough for

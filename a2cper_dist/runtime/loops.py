@@ -22,11 +22,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from a2cper_dist.algo_defaults import ON_POLICY
+from a2cper_dist.algos.defaults import ON_POLICY
 from a2cper_dist.config import Config
-from a2cper_dist.learner import Learner
-from a2cper_dist.types import SampledBatch, Weights
-from a2cper_dist.worker import EnvWorker
+from a2cper_dist.runtime.learner import Learner
+from a2cper_dist.runtime.types import SampledBatch, Weights
+from a2cper_dist.runtime.worker import EnvWorker
 
 
 class Transport(Protocol):

@@ -15,7 +15,7 @@ from prometheus_client.core import CollectorRegistry, CounterMetricFamily, Gauge
 from prometheus_client.exposition import start_http_server
 from prometheus_client.registry import Collector
 
-from a2cper_dist.histogram import RETURN_BUCKETS, UPDATE_SECONDS_BUCKETS, Histogram
+from a2cper_dist.telemetry.histogram import RETURN_BUCKETS, UPDATE_SECONDS_BUCKETS, Histogram
 
 # name: (kind, help). Counters are declared without their _total suffix (prometheus_client adds it).
 DESCRIPTIONS: dict[str, tuple[str, str]] = {

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from a2cper_dist.losses import n_step_discounts
-from a2cper_dist.types import TransitionBatch
+from a2cper_dist.nn.losses import n_step_discounts
+from a2cper_dist.runtime.types import TransitionBatch
 
 
 class NStepBuilder:

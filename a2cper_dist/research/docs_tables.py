@@ -6,7 +6,7 @@ Each sits between two markers in a Markdown file::
     ...
     <!-- end generated: metrics -->
 
-``python -m a2cper_dist.docs_tables`` rewrites them from the code; ``--check`` only says which
+``python -m a2cper_dist.research.docs_tables`` rewrites them from the code; ``--check`` only says which
 are stale (a test runs the check).
 """
 
@@ -29,7 +29,7 @@ def _cell(text: str) -> str:
 
 def metrics_table() -> str:
     """Every metric of the run's /metrics endpoint: name as scraped, type, meaning (``metrics.DESCRIPTIONS``)."""
-    from a2cper_dist.metrics import DESCRIPTIONS
+    from a2cper_dist.telemetry.metrics import DESCRIPTIONS
 
     lines = ["| metric | type | meaning |", "| --- | --- | --- |"]
     for name, (kind, doc) in DESCRIPTIONS.items():
@@ -74,13 +74,13 @@ def _launch_flags() -> str:
 
 
 def _evaluate_flags() -> str:
-    from a2cper_dist import evaluate
+    from a2cper_dist.use import evaluate
 
     return flags_table(evaluate.build_parser())
 
 
 def _export_flags() -> str:
-    from a2cper_dist import export
+    from a2cper_dist.use import export
 
     return flags_table(export.build_parser())
 
@@ -112,7 +112,7 @@ def files(root: Path = REPO) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m a2cper_dist.docs_tables", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m a2cper_dist.research.docs_tables", description=__doc__.split("\n\n")[0])
     p.add_argument("--check", action="store_true", help="write nothing; exit 1 when a table is stale")
     args = p.parse_args(argv)
     stale = []

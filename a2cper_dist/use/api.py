@@ -20,7 +20,7 @@ import yaml
 
 from a2cper_dist import config as config_mod
 from a2cper_dist.config import ConfigError, RunConfig
-from a2cper_dist.trained import Policy
+from a2cper_dist.use.trained import Policy
 
 RUN_FIELDS = tuple(f.name for f in fields(RunConfig))
 """Keyword arguments of ``train`` that set a ``run`` field directly (``seed=1``, ``algo="dqn"``, ...)."""
@@ -84,9 +84,10 @@ def train(env_id: str = "CartPole-v1", workers: int = 2, *, run_dir: str | Path 
         ConfigError: an unknown or out-of-range setting.
         EnvError: an env it cannot train on.
     """
-    from a2cper_dist import launch, netaddr
-    from a2cper_dist.driver import Driver
-    from a2cper_dist.envs import check_env
+    from a2cper_dist import launch
+    from a2cper_dist.runtime import netaddr
+    from a2cper_dist.runtime.driver import Driver
+    from a2cper_dist.runtime.envs import check_env
 
     argv = ["--env", env_id, "--workers", str(workers)]
     argv += ["--config", str(config)] if config is not None else []
@@ -98,7 +99,7 @@ def train(env_id: str = "CartPole-v1", workers: int = 2, *, run_dir: str | Path 
         raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more tokens: "
                           "pass network={'encoder': 'mlp'}")
     if tensorboard:
-        from a2cper_dist import tensorboard as tb
+        from a2cper_dist.telemetry import tensorboard as tb
 
         if not tb.available():
             raise ConfigError(tb.INSTALL_HINT)
@@ -125,6 +126,6 @@ def load_policy(run_dir_or_checkpoint: str | Path, checkpoint: str = "latest", s
     Raises:
         CheckpointError: no checkpoint there, a damaged one, or one that does not fit its config.
     """
-    from a2cper_dist import trained
+    from a2cper_dist.use import trained
 
     return Policy(trained.load(run_dir_or_checkpoint, checkpoint), seed=seed)

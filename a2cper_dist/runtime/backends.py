@@ -12,17 +12,17 @@ import time
 import uuid
 from typing import Any, NamedTuple
 
-from a2cper_dist.checkpoint import load_learner, save_learner
+from a2cper_dist.persist.checkpoint import load_learner, save_learner
 from a2cper_dist.config import Config
-from a2cper_dist.envs import EnvInfo
-from a2cper_dist.learner import Learner
-from a2cper_dist.loops import (LearnerLoop, LocalTransport, WeightsBoard, WorkerLoop, adopts_at_episode_end,
+from a2cper_dist.runtime.envs import EnvInfo
+from a2cper_dist.runtime.learner import Learner
+from a2cper_dist.runtime.loops import (LearnerLoop, LocalTransport, WeightsBoard, WorkerLoop, adopts_at_episode_end,
                                local_replay)
 from a2cper_dist.replay import store
 from a2cper_dist.replay.store import make_store
-from a2cper_dist.supervision import Supervisor, split
-from a2cper_dist.types import EpisodeStats, Weights
-from a2cper_dist.worker import EnvWorker
+from a2cper_dist.runtime.supervision import Supervisor, split
+from a2cper_dist.runtime.types import EpisodeStats, Weights
+from a2cper_dist.runtime.worker import EnvWorker
 
 POLL_INTERVAL_S = 0.25
 STARTUP_TIMEOUT_S = 180.0
@@ -144,7 +144,7 @@ class RayBackend:
                  resume: Resume | None = None) -> None:
         import ray
 
-        from a2cper_dist.actors import remote_classes
+        from a2cper_dist.runtime.actors import remote_classes
 
         self.ray = ray
         self.cfg = cfg

@@ -15,16 +15,18 @@ from typing import Any, Callable
 
 import numpy as np
 
-from a2cper_dist import algos, seeding
-from a2cper_dist.backends import BackendError, InProcessBackend, RayBackend, Resume, Snapshot
-from a2cper_dist.checkpoint import Checkpoint, write_best, write_checkpoint
+from a2cper_dist import algos
+
+from a2cper_dist.runtime import seeding
+from a2cper_dist.runtime.backends import BackendError, InProcessBackend, RayBackend, Resume, Snapshot
+from a2cper_dist.persist.checkpoint import Checkpoint, write_best, write_checkpoint
 from a2cper_dist.config import Config
-from a2cper_dist.envs import EnvInfo
-from a2cper_dist.evaluation import Evaluator
-from a2cper_dist.histogram import Histogram
-from a2cper_dist.metrics import MetricsServer, RunMetrics
-from a2cper_dist.policy import ActingPolicy
-from a2cper_dist.rundir import RunDir
+from a2cper_dist.runtime.envs import EnvInfo
+from a2cper_dist.use.episodes import Evaluator
+from a2cper_dist.telemetry.histogram import Histogram
+from a2cper_dist.telemetry.metrics import MetricsServer, RunMetrics
+from a2cper_dist.nn.policy import ActingPolicy
+from a2cper_dist.persist.rundir import RunDir
 
 RECENT_EPISODES = 100
 SIGTERM_EXIT_CODE = 143
@@ -102,7 +104,7 @@ class Driver:
             if self.metrics_port else None
         try:
             if self.tensorboard_dir is not None:
-                from a2cper_dist.tensorboard import ScalarWriter
+                from a2cper_dist.telemetry.tensorboard import ScalarWriter
 
                 self.scalars = ScalarWriter(self.tensorboard_dir)
             backend = InProcessBackend(cfg, self.info, resume) if cfg.run.in_process else \

@@ -13,7 +13,7 @@ from typing import Any
 import yaml
 
 from a2cper_dist.config import Config
-from a2cper_dist.serialization import write_atomic
+from a2cper_dist.persist.serialization import write_atomic
 
 PROGRESS_FIELDS = [
     "env_steps", "updates", "wall_seconds", "eval_return_mean", "eval_return_std", "train_return_mean",

@@ -21,7 +21,7 @@ import yaml
 
 from a2cper_dist import algos
 from a2cper_dist import config as config_mod
-from a2cper_dist.checkpoint import (
+from a2cper_dist.persist.checkpoint import (
     ACTING_FILE,
     BEST,
     MANIFEST,
@@ -32,8 +32,8 @@ from a2cper_dist.checkpoint import (
     read_acting,
 )
 from a2cper_dist.config import Config, ConfigError
-from a2cper_dist.envs import EnvInfo, check_env, make_env_fn
-from a2cper_dist.policy import ActingPolicy
+from a2cper_dist.runtime.envs import EnvInfo, check_env, make_env_fn
+from a2cper_dist.nn.policy import ActingPolicy
 
 CHECKPOINTS = ("latest", "best")
 """What ``--checkpoint`` names besides a path: the newest rolling checkpoint, or the best one."""
@@ -109,7 +109,7 @@ def locate(path: str | Path, which: str = "latest") -> Path:
 
 def _acting_from_learner(cfg: Config, info: EnvInfo, learner_bytes: bytes, source: Path) -> torch.nn.Module:
     """Decodes a learner checkpoint on the CPU (as ``--resume`` checks it) and returns its acting network."""
-    from a2cper_dist.learner import Learner
+    from a2cper_dist.runtime.learner import Learner
 
     on_cpu = dataclasses.replace(cfg, learner=dataclasses.replace(cfg.learner, device="cpu"))
     rng, threads = torch.get_rng_state(), torch.get_num_threads()

@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from a2cper_dist.rundir import PROGRESS_FIELDS
+from a2cper_dist.persist.rundir import PROGRESS_FIELDS
 
 INSTALL_HINT = 'TensorBoard logging needs the tensorboard extra: pip install -e ".[tensorboard]"'
 LEARNER_SKIP = {"updates", "weights_version", "busy_seconds", "skipped_updates", "algo", "device", "update_seconds"}

@@ -1,0 +1,1 @@
+"""Persistence: checkpoints, their safe serialization, and the run directory."""

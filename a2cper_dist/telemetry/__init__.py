@@ -1,0 +1,1 @@
+"""Observability: the Prometheus endpoint, histograms, TensorBoard, the learner's heap."""

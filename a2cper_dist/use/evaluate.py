@@ -1,0 +1,210 @@
+"""``python -m a2cper_dist.evaluate RUN_DIR``: run a trained agent, and watch it or see its attention.
+
+Loads the acting network from one of the run's checkpoints (``weights_only``), runs
+``--episodes`` episodes side by side (episode i reset with seed ``--seed + i``), prints the
+mean ± std of the returns and writes ``RUN_DIR/eval-<checkpoint>-<time>.json``. ``--video``
+records episodes from the env's ``rgb_array`` rendering; ``--attention`` draws the actor's
+attention weights, averaged over every state the episodes visit (or for ``--attention-state``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from a2cper_dist.use import attention_map
+
+from a2cper_dist.use import trained
+
+from a2cper_dist.use import video
+from a2cper_dist.persist.checkpoint import CheckpointError
+from a2cper_dist.config import ConfigError
+from a2cper_dist.runtime.envs import EnvError, make_env_fn
+from a2cper_dist.use.episodes import EvalResult, run_episodes
+from a2cper_dist.persist.rundir import versions
+from a2cper_dist.persist.serialization import write_atomic
+
+MAX_ATTENTION_STATES = 20_000
+"""States kept for the attention map (the first ones visited): enough for a stable mean, bounded memory."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m a2cper_dist.evaluate", description=__doc__.split("\n\n")[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (what launch wrote)")
+    p.add_argument("--checkpoint", default="latest", metavar="latest|best|PATH",
+                   help="latest: the newest rolling checkpoint; best: the acting network at the run's highest greedy "
+                        "evaluation; or the path of a checkpoint (a ckpt-* directory or an acting.pt) of this run's "
+                        "env and algorithm (default: latest)")
+    p.add_argument("--episodes", type=int, default=10, metavar="N", help="episodes, run side by side (default: 10)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="episode i is reset with seed SEED + i (default: 0)")
+    p.add_argument("--stochastic", action="store_true",
+                   help="sample actions from the policy instead of taking the greedy one (DQN: epsilon-greedy)")
+    p.add_argument("--video", metavar="PATH", help="record episodes to PATH (.gif or .mp4; needs the video extra)")
+    p.add_argument("--video-episodes", type=int, default=1, metavar="N", help="episodes recorded, one after another (default: 1)")
+    p.add_argument("--fps", type=float, default=None, help="video frames per second (default: the env's render_fps, or 30)")
+    p.add_argument("--attention", metavar="PNG",
+                   help="draw the actor's attention (one feature x feature heatmap per head) averaged over the visited "
+                        "states to PNG")
+    p.add_argument("--attention-state", metavar="X1,X2,...",
+                   help="with --attention: draw it for this one observation instead (comma-separated values)")
+    return p
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.video_episodes < 1 or args.video_episodes > args.episodes:
+        raise ConfigError(f"--video-episodes must be in [1, --episodes={args.episodes}], got {args.video_episodes}")
+    if args.fps is not None and not args.fps > 0:
+        raise ConfigError(f"--fps must be > 0, got {args.fps}")
+    if args.attention_state and not args.attention:
+        raise ConfigError("--attention-state needs --attention PNG (where to draw it)")
+    if args.attention and Path(args.attention).suffix.lower() != ".png":
+        raise ConfigError(f"--attention {args.attention}: the file name must end in .png")
+
+
+def load_for(args: argparse.Namespace) -> trained.Loaded:
+    """The checkpoint that ``--checkpoint`` names, refused when it is of another env or algorithm than RUN_DIR."""
+    run_dir = Path(args.run_dir)
+    run_cfg = trained.run_config(run_dir)
+    if args.checkpoint in trained.CHECKPOINTS:
+        return trained.load(run_dir, args.checkpoint, expect=run_cfg)
+    return trained.load(args.checkpoint, expect=run_cfg)
+
+
+def parse_state(text: str, policy: trained.Policy) -> np.ndarray:
+    """``"0.1,0,-0.2,0"`` -> one observation of the env's observation space."""
+    try:
+        values = np.array([float(v) for v in text.split(",")], dtype=np.float64)
+    except ValueError:
+        raise ConfigError(f"--attention-state {text!r}: expected comma-separated numbers") from None
+    space = policy.observation_space
+    shape = tuple(getattr(space, "shape", ()) or ())
+    if values.size == 1 and shape == ():
+        return values.reshape(()).astype(np.int64)
+    if values.size != int(np.prod(shape)):
+        raise ConfigError(f"--attention-state has {values.size} values; {policy.env_id} observations have shape {shape}")
+    return values.reshape(shape).astype(np.float32)
+
+
+class Recorder:
+    """Keeps the rendered frames of the first ``episodes`` episodes."""
+
+    def __init__(self, envs: list, episodes: int, env_id: str) -> None:
+        self.envs, self.env_id = envs, env_id
+        self.frames: list[list[np.ndarray]] = [[] for _ in range(episodes)]
+
+    def __call__(self, i: int) -> None:
+        if i < len(self.frames):
+            self.frames[i].append(video.check_frame(self.envs[i].render(), self.env_id))
+
+    def all_frames(self) -> list[np.ndarray]:
+        return [f for episode in self.frames for f in episode]
+
+
+def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
+    """Runs the evaluation that ``args`` describes; returns what it writes to the eval JSON."""
+    _check_args(args)
+    loaded = load_for(args)
+    policy = trained.Policy(loaded, seed=args.seed)
+    info = loaded.info
+    state = parse_state(args.attention_state, policy) if args.attention_state else None
+    if args.attention:  # an mlp encoder has none: say so before running any episode
+        trained.attention_weights(policy.network, np.zeros((1, info.encoder.dim), np.float32))
+    recorded = args.video_episodes if args.video else 0
+    if args.video:
+        video.check_target(args.video)
+        probe = make_env_fn(info.env_id)()
+        try:
+            video.check_renders(probe, info.env_id)
+        finally:
+            probe.close()
+    envs = [make_env_fn(info.env_id, render_mode="rgb_array")() if i < recorded else make_env_fn(info.env_id)()
+            for i in range(args.episodes)]
+    try:
+        recorder = Recorder(envs, recorded, info.env_id) if recorded else None
+        visited: list[np.ndarray] = []
+        kept = [0]
+
+        def observe(idx: np.ndarray, x: np.ndarray) -> None:
+            if kept[0] < MAX_ATTENTION_STATES:
+                visited.append(x[: MAX_ATTENTION_STATES - kept[0]])
+                kept[0] += len(visited[-1])
+
+        seeds = [args.seed + i for i in range(args.episodes)]
+        result: EvalResult = run_episodes(info, envs, seeds,
+                                          lambda x: policy.act_features(x, deterministic=not args.stochastic),
+                                          observe=observe if args.attention and state is None else None,
+                                          after_step=recorder)
+        fps = args.fps or float((envs[0].metadata or {}).get("render_fps") or 30)
+    finally:
+        for env in envs:
+            env.close()
+    name = trained.checkpoint_name(loaded.source)
+    echo(f"checkpoint: {trained.describe(loaded)}")
+    mode = "stochastic" if args.stochastic else "greedy"
+    echo(f"{args.episodes} {mode} episodes (seeds {seeds[0]}..{seeds[-1]}): return {result.mean:.2f} ± "
+         f"{result.std:.2f}, length {np.mean(result.lengths):.1f}")
+    doc: dict[str, Any] = {
+        "env_id": info.env_id, "algo": loaded.cfg.run.algo, "checkpoint": str(loaded.source), "checkpoint_name": name,
+        "checkpoint_meta": trained.meta_json(loaded), "episodes": args.episodes, "seed": args.seed,
+        "seeds": seeds, "deterministic": not args.stochastic, "return_mean": result.mean, "return_std": result.std,
+        "returns": result.returns, "lengths": result.lengths, "length_mean": float(np.mean(result.lengths)),
+    }
+    if recorder is not None:
+        frames = recorder.all_frames()
+        path = video.write(args.video, frames, fps)
+        doc["video"] = {"path": str(path), "frames": len(frames), "fps": fps, "episodes": recorded}
+        echo(f"video: {path} ({len(frames)} frames, {recorded} episode(s))")
+    if args.attention:
+        names = attention_map.feature_names(info.env_id, info.encoder.dim)
+        if state is not None:
+            mean = policy.attention(state)
+            title, states = f"{info.env_id}: attention at one state", 1
+        else:
+            mean = attention_map.mean_attention(np.concatenate(
+                [trained.attention_weights(policy.network, x) for x in visited]))
+            states = kept[0]
+            title = f"{info.env_id}: attention, mean over {states:,} states of {args.episodes} episodes"
+        path = attention_map.plot(mean, names, args.attention, f"{title}\n{name}")
+        share = attention_map.key_share(mean)
+        doc["attention"] = {"path": str(path), "states": states, "features": names,
+                            "key_share": [round(float(s), 4) for s in share],
+                            "mean": np.round(mean, 4).tolist()}
+        top = ", ".join(f"{names[i]} {share[i]:.0%}" for i in np.argsort(-share)[:3])
+        echo(f"attention: {path} (most attended: {top})")
+    doc.update({"args": vars(args), "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "versions": versions()})
+    out = _eval_path(Path(args.run_dir), name)
+    write_atomic(out, (json.dumps(doc, indent=2) + "\n").encode())
+    doc["written_to"] = str(out)
+    echo(f"wrote {out}")
+    return doc
+
+
+def _eval_path(run_dir: Path, name: str) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    path, n = run_dir / f"eval-{name}-{stamp}.json", 1
+    while path.exists():
+        path, n = run_dir / f"eval-{name}-{stamp}-{n}.json", n + 1
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        evaluate(args)
+    except (CheckpointError, ConfigError, EnvError, video.VideoError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,106 @@
+"""``python -m a2cper_dist.export RUN_DIR OUT.onnx``: the acting network alone, as an ONNX file.
+
+The file runs without this package (``onnxruntime`` is enough). Its input ``obs`` is
+[B, F] float32, the encoded observation (a Box observation flattened; a Discrete one
+one-hot); its output [B, A] is the actor's logits (``logits``) or, for DQN, the Q-values
+(``q_values``). The greedy action is ``argmax + action_start``. The file's metadata
+(``onnx.load(path).metadata_props``) records env_id, algo, action_start, the feature count
+and the checkpoint it came from. Needs the ``export`` extra (``pip install -e ".[export]"``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from a2cper_dist.use import trained
+from a2cper_dist.persist.checkpoint import CheckpointError
+from a2cper_dist.runtime.envs import EnvError
+
+INSTALL_HINT = 'ONNX export needs the export extra: pip install -e ".[export]"'
+EXAMPLE_BATCH = 4
+"""Batch of the example input traced at export (more than 1, so the batch axis stays dynamic)."""
+
+
+class ExportError(ValueError):
+    """An export that cannot be done: the message says why."""
+
+
+def output_name(algo: str) -> str:
+    return "q_values" if algo == "dqn" else "logits"
+
+
+def export_onnx(loaded: trained.Loaded, path: str | Path) -> Path:
+    """Writes ``loaded``'s acting network to ``path`` as ONNX, with a dynamic batch axis and metadata.
+
+    Raises:
+        ExportError: the export extra is not installed, or the file name does not end in .onnx.
+    """
+    try:
+        import onnx
+        import onnxscript  # noqa: F401  (torch's exporter needs it)
+    except ImportError:
+        raise ExportError(INSTALL_HINT) from None
+    out = Path(path)
+    if out.suffix.lower() != ".onnx":
+        raise ExportError(f"{out}: the file name must end in .onnx")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    info, network = loaded.info, loaded.network.eval()
+    example = torch.zeros(EXAMPLE_BATCH, info.encoder.dim)
+    logging.getLogger("torch.onnx").setLevel(logging.ERROR)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(network, (example,), str(out), input_names=["obs"],
+                          output_names=[output_name(loaded.cfg.run.algo)],
+                          dynamic_shapes={"obs": {0: torch.export.Dim("batch")}}, dynamo=True, verbose=False)
+    model = onnx.load(str(out))
+    onnx.helper.set_model_props(model, {
+        "env_id": info.env_id, "algo": loaded.cfg.run.algo, "action_start": str(info.action_start),
+        "num_features": str(info.encoder.dim), "num_actions": str(info.num_actions),
+        "observation_encoding": info.encoder.kind, "checkpoint": str(loaded.source),
+        "greedy_action": f"argmax({output_name(loaded.cfg.run.algo)}) + action_start",
+    })
+    onnx.save(model, str(out))
+    return out
+
+
+def onnx_actions(path: str | Path, features: np.ndarray) -> np.ndarray:
+    """Greedy action indices [B] (0-based) that the exported file gives for encoded features [B, F], by onnxruntime."""
+    import onnxruntime
+
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    (outputs,) = session.run(None, {"obs": np.ascontiguousarray(features, dtype=np.float32)})
+    return np.asarray(outputs).argmax(axis=-1)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m a2cper_dist.export", description=__doc__.split("\n\n")[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("source", metavar="RUN_DIR", help="a run directory, or one of its checkpoints")
+    p.add_argument("out", metavar="OUT.onnx", help="the file to write")
+    p.add_argument("--checkpoint", default="latest", choices=trained.CHECKPOINTS,
+                   help="for a run directory: the latest or the best checkpoint (default: latest)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        loaded = trained.load(args.source, args.checkpoint)
+        path = export_onnx(loaded, args.out)
+    except (CheckpointError, EnvError, ExportError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {path} from {trained.describe(loaded)}; input obs [B, {loaded.info.encoder.dim}] float32, "
+          f"output {output_name(loaded.cfg.run.algo)} [B, {loaded.info.num_actions}]")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
