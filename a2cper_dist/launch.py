@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 
 from a2cper_dist import config as config_mod
-from a2cper_dist.runtime import netaddr
 from a2cper_dist.config import Config, ConfigError
+from a2cper_dist.runtime import netaddr
 
 LAUNCHED_AT = time.time()
 DEFAULT_METRICS_PORT = 9095
@@ -168,8 +168,8 @@ def check_checkpoint(checkpoint, cfg: Config, info) -> None:
     import torch
 
     from a2cper_dist.persist.checkpoint import load_learner
-    from a2cper_dist.runtime.learner import Learner
     from a2cper_dist.replay import store
+    from a2cper_dist.runtime.learner import Learner
 
     store.from_bytes(checkpoint.replay, cfg, info.encoder.dim, info.num_actions,
                      source=str(checkpoint.path / "replay.msgpack"))
@@ -187,10 +187,9 @@ def check_checkpoint(checkpoint, cfg: Config, info) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from a2cper_dist.runtime.envs import EnvError, check_env
-
     from a2cper_dist.persist.checkpoint import CheckpointError, complete_checkpoints, latest_checkpoint
     from a2cper_dist.persist.serialization import SerializationError
+    from a2cper_dist.runtime.envs import EnvError, check_env
 
     checkpoint, changes = None, []
     try:

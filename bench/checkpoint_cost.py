@@ -30,14 +30,14 @@ import tempfile
 import threading
 import time
 import tracemalloc
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
 
-from bench.run import BENCH_DIR, OBS_DIM, NUM_ACTIONS, cfg_with, environment, random_sampled_batch, \
-    random_transitions
+from bench.run import BENCH_DIR, NUM_ACTIONS, OBS_DIM, cfg_with, environment, random_sampled_batch, random_transitions
 
 FILL_CHUNK = 10_000
 MB = 1e6
@@ -88,8 +88,8 @@ def trained_learner(cfg: Any, rng: np.random.Generator) -> Any:
 
 def measure_capacity(capacity: int, repeats: int, echo: Callable[[str], None]) -> dict[str, Any]:
     from a2cper_dist.persist.checkpoint import latest_checkpoint, load_learner, save_learner, write_checkpoint
-    from a2cper_dist.runtime.learner import Learner
     from a2cper_dist.replay import snapshot as replay_snapshot
+    from a2cper_dist.runtime.learner import Learner
 
     cfg = cfg_with(f"replay.capacity={capacity}", "run.total_env_steps=2000000")
     rng = np.random.default_rng(0)
@@ -142,7 +142,7 @@ class UpdateWatch:
             self.samples.append((time.perf_counter(), updates))
             time.sleep(self.every)
 
-    def __enter__(self) -> "UpdateWatch":
+    def __enter__(self) -> UpdateWatch:
         self._thread.start()
         return self
 

@@ -24,8 +24,9 @@ import sys
 import tempfile
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -90,9 +91,9 @@ def bench_metrics(report: Report, timing: Timing) -> None:
     from a2cper_dist.runtime.backends import Snapshot
     from a2cper_dist.runtime.driver import Driver
     from a2cper_dist.runtime.envs import check_env
+    from a2cper_dist.runtime.types import EpisodeStats
     from a2cper_dist.telemetry.histogram import UPDATE_SECONDS_BUCKETS, Histogram
     from a2cper_dist.telemetry.metrics import MetricsServer
-    from a2cper_dist.runtime.types import EpisodeStats
 
     with tempfile.TemporaryDirectory() as tmp:
         driver = Driver(cfg_with(), check_env(ENV_ID), tmp, echo=lambda line: None)

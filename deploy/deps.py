@@ -7,6 +7,7 @@ Usage: python3 deploy/deps.py [pyproject.toml]
 
 import re
 import sys
+
 import tomllib
 
 with open(sys.argv[1] if len(sys.argv) > 1 else "pyproject.toml", "rb") as f:

@@ -13,9 +13,9 @@ import torch
 
 from a2cper_dist import config as config_mod
 from a2cper_dist.persist.checkpoint import save_learner, write_best, write_checkpoint
+from a2cper_dist.persist.rundir import RunDir
 from a2cper_dist.runtime.envs import check_env
 from a2cper_dist.runtime.learner import Learner
-from a2cper_dist.persist.rundir import RunDir
 
 
 def make_run(path: Path, env_id: str = "CartPole-v1", algo: str = "a2cper", *, latest: bool = True,

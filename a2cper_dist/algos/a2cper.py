@@ -13,12 +13,10 @@ import copy
 
 import torch
 
-from a2cper_dist.nn import losses
-
-from a2cper_dist.nn import stacked
 from a2cper_dist.algos.base import Algorithm, Step
-from a2cper_dist.nn.compiled import Compiled
 from a2cper_dist.config import Config
+from a2cper_dist.nn import losses, stacked
+from a2cper_dist.nn.compiled import Compiled
 from a2cper_dist.nn.policy import build_actor, build_critic
 from a2cper_dist.runtime.types import TransitionBatch
 

@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import torch
 
-from a2cper_dist.nn import losses
-from a2cper_dist.algos.defaults import DEFAULTS
 from a2cper_dist.algos.base import Algorithm, Step
+from a2cper_dist.algos.defaults import DEFAULTS
 from a2cper_dist.config import Config
+from a2cper_dist.nn import losses
 from a2cper_dist.nn.policy import build_actor, build_value
 from a2cper_dist.runtime.types import TransitionBatch
 

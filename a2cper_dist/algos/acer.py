@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import torch
 
-from a2cper_dist.nn import losses
-from a2cper_dist.algos.defaults import DEFAULTS
 from a2cper_dist.algos.a2cper import A2CPER
+from a2cper_dist.algos.defaults import DEFAULTS
+from a2cper_dist.nn import losses
 
 
 def acer_actor_loss(logits: torch.Tensor, actions: torch.Tensor, q: torch.Tensor, q_ret: torch.Tensor,

@@ -13,16 +13,17 @@ is the same for every algorithm. A plug-in says:
 
 from __future__ import annotations
 
-from typing import Any, Callable, ClassVar, Iterable, NamedTuple
+from collections.abc import Callable, Iterable
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import torch
 from torch import nn
 
-from a2cper_dist.nn import losses
 from a2cper_dist.config import Config, NetworkConfig
-from a2cper_dist.runtime.envs import EnvInfo
+from a2cper_dist.nn import losses
 from a2cper_dist.nn.policy import build_actor, softmax_probs
+from a2cper_dist.runtime.envs import EnvInfo
 from a2cper_dist.runtime.types import TransitionBatch
 
 Behaviour = Callable[[torch.Tensor, float], torch.Tensor]

@@ -11,10 +11,10 @@ import copy
 import torch
 from torch import nn
 
-from a2cper_dist.nn import losses
-from a2cper_dist.algos.defaults import DEFAULTS
 from a2cper_dist.algos.base import Algorithm, Behaviour, Step
+from a2cper_dist.algos.defaults import DEFAULTS
 from a2cper_dist.config import Config, NetworkConfig
+from a2cper_dist.nn import losses
 from a2cper_dist.nn.policy import build_critic
 from a2cper_dist.runtime.types import TransitionBatch
 

@@ -8,8 +8,8 @@ episode did not really end and ``V`` of the last state stands in for the rest.
 
 from __future__ import annotations
 
-from a2cper_dist.algos.defaults import DEFAULTS
 from a2cper_dist.algos.ac import AC
+from a2cper_dist.algos.defaults import DEFAULTS
 from a2cper_dist.config import Config
 from a2cper_dist.runtime.envs import EnvError, EnvInfo
 

@@ -5,7 +5,7 @@ Shapes: B = batch, A = number of actions.
 
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 import torch

@@ -8,7 +8,7 @@ microseconds of dispatch on each of its ~20 ops, numpy about one. The maths is
 
 from __future__ import annotations
 
-from typing import Mapping
+from collections.abc import Mapping
 
 import numpy as np
 

@@ -2,15 +2,23 @@
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import torch
 
 from a2cper_dist.config import NetworkConfig
 from a2cper_dist.nn import stacked
+from a2cper_dist.nn.networks import (
+    Actor,
+    AttentionEncoder,
+    DiscreteHead,
+    MLPEncoder,
+    QCritic,
+    ValueCritic,
+    make_encoder,
+)
 from a2cper_dist.nn.numpy_net import NumpyNetwork, softmax
-from a2cper_dist.nn.networks import Actor, AttentionEncoder, DiscreteHead, MLPEncoder, QCritic, ValueCritic, make_encoder
 
 
 def build_actor(cfg: NetworkConfig, obs_dim: int, num_actions: int) -> Actor:

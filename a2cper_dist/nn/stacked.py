@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import copy
 import math
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
 from torch import nn
@@ -200,7 +200,7 @@ class FlatStack:
                 sub = module.get_submodule(owner) if owner else module
                 sub._parameters[leaf] = nn.Parameter(piece.view(shape), requires_grad=False)
 
-    def __deepcopy__(self, memo: dict) -> "FlatStack":
+    def __deepcopy__(self, memo: dict) -> FlatStack:
         """A copy whose modules (the same copies as elsewhere in the copied object) view the copied stack."""
         new = FlatStack.__new__(FlatStack)
         memo[id(self)] = new

@@ -22,9 +22,9 @@ from typing import Any, NamedTuple
 
 import torch
 
-from a2cper_dist.telemetry.histogram import Histogram
-from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.persist.serialization import _fsync_dir, write_atomic
+from a2cper_dist.runtime.learner import Learner
+from a2cper_dist.telemetry.histogram import Histogram
 
 SCHEMA_VERSION = 2
 KIND = "a2cper-learner"

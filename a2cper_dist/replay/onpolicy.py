@@ -23,7 +23,7 @@ _LIMITER_COUNTERS = ("inserts", "updates", "insert_waits", "sample_waits")
 class QueueLimiter:
     """Samples wait for K whole batches; inserts wait while ``bound`` transitions are queued."""
 
-    def __init__(self, queue: "OnPolicyQueue", bound: int) -> None:
+    def __init__(self, queue: OnPolicyQueue, bound: int) -> None:
         self.queue = queue
         self.bound = bound
         self.inserts = 0

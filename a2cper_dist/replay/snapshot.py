@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 
 from a2cper_dist.config import ReplayConfig
-from a2cper_dist.replay.prioritized import PrioritizedReplay
 from a2cper_dist.persist.serialization import SerializationError, pack, read_file, unpack, write_atomic
+from a2cper_dist.replay.prioritized import PrioritizedReplay
 from a2cper_dist.runtime.types import TransitionBatch
 
 KIND = "replay"

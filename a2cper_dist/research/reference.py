@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 
 from a2cper_dist import config as config_mod
+from a2cper_dist.persist.rundir import RunDir, atomic_write, versions
 from a2cper_dist.runtime import seeding
 from a2cper_dist.runtime.envs import check_env, make_env_fn
 from a2cper_dist.use.episodes import Evaluator
-from a2cper_dist.persist.rundir import RunDir, atomic_write, versions
 
 ZOO: dict[str, dict[str, Any]] = {
     "CartPole-v1": dict(learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1000, gamma=0.99,

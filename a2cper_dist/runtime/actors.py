@@ -18,12 +18,12 @@ from typing import Any
 import numpy as np
 import ray
 
-from a2cper_dist.persist.checkpoint import load_learner, save_learner
 from a2cper_dist.config import Config
-from a2cper_dist.runtime.learner import Learner
-from a2cper_dist.runtime.loops import LearnerLoop, WeightsBoard, WorkerLoop, adopts_at_episode_end
+from a2cper_dist.persist.checkpoint import load_learner, save_learner
 from a2cper_dist.replay import store
 from a2cper_dist.replay.store import make_store
+from a2cper_dist.runtime.learner import Learner
+from a2cper_dist.runtime.loops import LearnerLoop, WeightsBoard, WorkerLoop, adopts_at_episode_end
 from a2cper_dist.runtime.types import EpisodeStats, SampledBatch, TransitionBatch, Weights
 from a2cper_dist.runtime.worker import EnvWorker
 

@@ -12,14 +12,20 @@ import time
 import uuid
 from typing import Any, NamedTuple
 
-from a2cper_dist.persist.checkpoint import load_learner, save_learner
 from a2cper_dist.config import Config
-from a2cper_dist.runtime.envs import EnvInfo
-from a2cper_dist.runtime.learner import Learner
-from a2cper_dist.runtime.loops import (LearnerLoop, LocalTransport, WeightsBoard, WorkerLoop, adopts_at_episode_end,
-                               local_replay)
+from a2cper_dist.persist.checkpoint import load_learner, save_learner
 from a2cper_dist.replay import store
 from a2cper_dist.replay.store import make_store
+from a2cper_dist.runtime.envs import EnvInfo
+from a2cper_dist.runtime.learner import Learner
+from a2cper_dist.runtime.loops import (
+    LearnerLoop,
+    LocalTransport,
+    WeightsBoard,
+    WorkerLoop,
+    adopts_at_episode_end,
+    local_replay,
+)
 from a2cper_dist.runtime.supervision import Supervisor, split
 from a2cper_dist.runtime.types import EpisodeStats, Weights
 from a2cper_dist.runtime.worker import EnvWorker

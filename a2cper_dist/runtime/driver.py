@@ -10,23 +10,23 @@ import signal
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from a2cper_dist import algos
-
+from a2cper_dist.config import Config
+from a2cper_dist.nn.policy import ActingPolicy
+from a2cper_dist.persist.checkpoint import Checkpoint, write_best, write_checkpoint
+from a2cper_dist.persist.rundir import RunDir
 from a2cper_dist.runtime import seeding
 from a2cper_dist.runtime.backends import BackendError, InProcessBackend, RayBackend, Resume, Snapshot
-from a2cper_dist.persist.checkpoint import Checkpoint, write_best, write_checkpoint
-from a2cper_dist.config import Config
 from a2cper_dist.runtime.envs import EnvInfo
-from a2cper_dist.use.episodes import Evaluator
 from a2cper_dist.telemetry.histogram import Histogram
 from a2cper_dist.telemetry.metrics import MetricsServer, RunMetrics
-from a2cper_dist.nn.policy import ActingPolicy
-from a2cper_dist.persist.rundir import RunDir
+from a2cper_dist.use.episodes import Evaluator
 
 RECENT_EPISODES = 100
 SIGTERM_EXIT_CODE = 143

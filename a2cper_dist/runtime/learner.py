@@ -8,15 +8,13 @@ import numpy as np
 import torch
 
 from a2cper_dist import algos
-
-from a2cper_dist.telemetry import heap
-
-from a2cper_dist.runtime import seeding
 from a2cper_dist.algos.base import Algorithm, priorities_or_none
 from a2cper_dist.config import Config
-from a2cper_dist.telemetry.histogram import UPDATE_SECONDS_BUCKETS, Histogram
 from a2cper_dist.nn.policy import state_to_numpy
+from a2cper_dist.runtime import seeding
 from a2cper_dist.runtime.types import SampledBatch, TransitionBatch, Weights
+from a2cper_dist.telemetry import heap
+from a2cper_dist.telemetry.histogram import UPDATE_SECONDS_BUCKETS, Histogram
 
 
 def pick_device(name: str) -> torch.device:

@@ -32,10 +32,10 @@ class TransitionBatch(NamedTuple):
         return int(self.action.shape[0])
 
     @staticmethod
-    def concat(batches: list["TransitionBatch"]) -> "TransitionBatch":
+    def concat(batches: list[TransitionBatch]) -> TransitionBatch:
         return TransitionBatch(*(np.concatenate(parts) for parts in zip(*batches)))
 
-    def slice(self, start: int, stop: int) -> "TransitionBatch":
+    def slice(self, start: int, stop: int) -> TransitionBatch:
         return TransitionBatch(*(a[start:stop] for a in self))
 
 

@@ -8,13 +8,12 @@ import numpy as np
 import torch
 
 from a2cper_dist import algos
-
-from a2cper_dist.runtime import seeding
 from a2cper_dist.algos.base import softmax_behaviour
 from a2cper_dist.config import Config
+from a2cper_dist.nn.policy import ActingPolicy
+from a2cper_dist.runtime import seeding
 from a2cper_dist.runtime.envs import check_env, make_vector_env
 from a2cper_dist.runtime.nstep import NStepBuilder
-from a2cper_dist.nn.policy import ActingPolicy
 from a2cper_dist.runtime.types import EpisodeStats, TransitionBatch, Weights
 
 

@@ -34,7 +34,7 @@ class Histogram:
         return {"bounds": self.bounds.tolist(), "counts": self.counts.tolist(), "sum": self.sum}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Histogram":
+    def from_dict(cls, d: dict) -> Histogram:
         h = cls(tuple(d["bounds"]))
         h.counts = np.asarray(d["counts"], dtype=np.int64)
         h.sum = float(d["sum"])

@@ -13,8 +13,8 @@ from typing import NamedTuple
 import gymnasium as gym
 import numpy as np
 
-from a2cper_dist.runtime.envs import EnvInfo, make_env_fn
 from a2cper_dist.nn.policy import ActingPolicy
+from a2cper_dist.runtime.envs import EnvInfo, make_env_fn
 
 ActFn = Callable[[np.ndarray], np.ndarray]
 """Encoded observations [E, F] float32 -> action indices [E] (0-based, before ``action_start``)."""

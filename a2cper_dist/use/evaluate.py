@@ -18,17 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from a2cper_dist.use import attention_map
-
-from a2cper_dist.use import trained
-
-from a2cper_dist.use import video
-from a2cper_dist.persist.checkpoint import CheckpointError
 from a2cper_dist.config import ConfigError
-from a2cper_dist.runtime.envs import EnvError, make_env_fn
-from a2cper_dist.use.episodes import EvalResult, run_episodes
+from a2cper_dist.persist.checkpoint import CheckpointError
 from a2cper_dist.persist.rundir import versions
 from a2cper_dist.persist.serialization import write_atomic
+from a2cper_dist.runtime.envs import EnvError, make_env_fn
+from a2cper_dist.use import attention_map, trained, video
+from a2cper_dist.use.episodes import EvalResult, run_episodes
 
 MAX_ATTENTION_STATES = 20_000
 """States kept for the attention map (the first ones visited): enough for a stable mean, bounded memory."""

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from a2cper_dist.use import trained
 from a2cper_dist.persist.checkpoint import CheckpointError
 from a2cper_dist.runtime.envs import EnvError
+from a2cper_dist.use import trained
 
 INSTALL_HINT = 'ONNX export needs the export extra: pip install -e ".[export]"'
 EXAMPLE_BATCH = 4

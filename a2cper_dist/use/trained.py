@@ -21,6 +21,8 @@ import yaml
 
 from a2cper_dist import algos
 from a2cper_dist import config as config_mod
+from a2cper_dist.config import Config, ConfigError
+from a2cper_dist.nn.policy import ActingPolicy
 from a2cper_dist.persist.checkpoint import (
     ACTING_FILE,
     BEST,
@@ -31,9 +33,7 @@ from a2cper_dist.persist.checkpoint import (
     load_learner,
     read_acting,
 )
-from a2cper_dist.config import Config, ConfigError
 from a2cper_dist.runtime.envs import EnvInfo, check_env, make_env_fn
-from a2cper_dist.nn.policy import ActingPolicy
 
 CHECKPOINTS = ("latest", "best")
 """What ``--checkpoint`` names besides a path: the newest rolling checkpoint, or the best one."""

@@ -5,7 +5,10 @@
 (hyperparams/dqn.yml at the zoo's 2026-04 head) for CartPole-v1, Acrobot-v1, MountainCar-v0.
 Prints one JSON line: env steps and training seconds until a greedy evaluation over 20
 episodes first reaches the env's reward threshold, checked every 2,500 steps."""
-import json, sys, time
+import json
+import sys
+import time
+
 import gymnasium as gym
 import numpy as np
 import torch

@@ -2,13 +2,19 @@
 """How the speed issue's update target is measured: one default A2CPER learner update vs one SB3 DQN gradient
 step (zoo CartPole settings), same process, one torch thread, alternating windows so machine noise hits both.
 Prints JSON: ms of each and the ratio. Run with the project installed and stable-baselines3 beside it."""
-import json, time
-import numpy as np, torch, gymnasium as gym
+import json
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+
 torch.set_num_threads(1)
+from stable_baselines3 import DQN
+
 from a2cper_dist import config as C
 from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
-from stable_baselines3 import DQN
 
 rng = np.random.default_rng(0)
 K, B, F, A = 4, 128, 4, 2

@@ -23,11 +23,11 @@ import torch
 
 from a2cper_dist import config
 from a2cper_dist.persist.checkpoint import save_learner, write_checkpoint
-from a2cper_dist.runtime.learner import Learner
-from a2cper_dist.replay import PrioritizedReplay
-from a2cper_dist.replay import snapshot as replay_snapshot
 from a2cper_dist.persist.rundir import RunDir
 from a2cper_dist.persist.serialization import EXT_NDARRAY, _to_wire, unpack
+from a2cper_dist.replay import PrioritizedReplay
+from a2cper_dist.replay import snapshot as replay_snapshot
+from a2cper_dist.runtime.learner import Learner
 from bench.run import random_transitions
 from tests.e2e.test_cli import launch
 

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from a2cper_dist import config
-from a2cper_dist.runtime.backends import InProcessBackend, Resume
 from a2cper_dist.persist.checkpoint import CheckpointError, latest_checkpoint, save_learner, write_checkpoint
-from a2cper_dist.runtime.envs import check_env
-from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.replay import PrioritizedReplay
 from a2cper_dist.replay import snapshot as replay_snapshot
+from a2cper_dist.runtime.backends import InProcessBackend, Resume
+from a2cper_dist.runtime.envs import check_env
+from a2cper_dist.runtime.learner import Learner
 from bench.run import random_transitions
 
 REPO = Path(__file__).resolve().parents[2]

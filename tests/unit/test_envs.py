@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from a2cper_dist.config import NetworkConfig
+from a2cper_dist.nn.policy import ActingPolicy, build_actor
 from a2cper_dist.runtime.envs import EnvError, ObsEncoder, check_env, make_vector_env, resolve_env_id
 from a2cper_dist.use.episodes import Evaluator
-from a2cper_dist.nn.policy import ActingPolicy, build_actor
 
 torch.set_num_threads(1)
 

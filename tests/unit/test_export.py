@@ -10,9 +10,7 @@ import pytest
 pytest.importorskip("onnxruntime")
 pytest.importorskip("onnxscript")
 
-from a2cper_dist.use import export
-
-from a2cper_dist.use import trained
+from a2cper_dist.use import export, trained
 from a2cper_dist.use.api import load_policy
 from tests.trained_runs import make_run
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 
 from a2cper_dist import config
+from a2cper_dist.replay.store import make_store
 from a2cper_dist.runtime.backends import InProcessBackend
 from a2cper_dist.runtime.envs import check_env
 from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.runtime.loops import LearnerLoop, LocalActor, LocalTransport, WeightsBoard, WorkerLoop, local_replay
-from a2cper_dist.replay.store import make_store
 from a2cper_dist.runtime.types import Weights
 from a2cper_dist.runtime.worker import EnvWorker
 

@@ -5,7 +5,6 @@ from typing import ClassVar
 import pytest
 
 from a2cper_dist import launch
-
 from a2cper_dist.runtime import netaddr
 
 

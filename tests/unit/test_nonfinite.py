@@ -6,8 +6,8 @@ import torch
 
 import tests.hostile_envs  # noqa: F401  (registers the envs)
 from a2cper_dist import config
-from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.replay import PrioritizedReplay
+from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.runtime.worker import EnvWorker
 from tests.unit.test_learner import make_batch
 

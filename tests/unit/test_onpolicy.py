@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from a2cper_dist.persist.serialization import SerializationError
 from a2cper_dist.replay import onpolicy
 from a2cper_dist.replay.onpolicy import OnPolicyQueue
-from a2cper_dist.persist.serialization import SerializationError
 from a2cper_dist.runtime.types import TransitionBatch
 
 

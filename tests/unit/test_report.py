@@ -7,9 +7,7 @@ import math
 
 import pytest
 
-from a2cper_dist.research import experiment
-
-from a2cper_dist.research import report
+from a2cper_dist.research import experiment, report
 
 
 def rows(*points):

@@ -6,11 +6,11 @@ import torch
 import yaml
 
 from a2cper_dist import config, launch
-from a2cper_dist.runtime.backends import InProcessBackend, Resume
 from a2cper_dist.persist.checkpoint import latest_checkpoint
+from a2cper_dist.replay import PrioritizedReplay, store
+from a2cper_dist.runtime.backends import InProcessBackend, Resume
 from a2cper_dist.runtime.driver import Driver
 from a2cper_dist.runtime.envs import check_env
-from a2cper_dist.replay import PrioritizedReplay, store
 from bench.run import NUM_ACTIONS, OBS_DIM, random_transitions
 from tests.e2e.test_hostile_resume import build_run
 

@@ -5,7 +5,6 @@ import itertools
 import numpy as np
 
 from a2cper_dist import config
-
 from a2cper_dist.runtime import seeding
 from a2cper_dist.runtime.worker import EnvWorker
 

@@ -13,12 +13,20 @@ import numpy as np
 import pytest
 
 import a2cper_dist
-from a2cper_dist.persist import serialization
 from a2cper_dist.config import ReplayConfig
+from a2cper_dist.persist import serialization
+from a2cper_dist.persist.serialization import (
+    EXT_BIGINT,
+    EXT_NDARRAY,
+    SCHEMA_VERSION,
+    SerializationError,
+    pack,
+    read_file,
+    unpack,
+    write_atomic,
+)
 from a2cper_dist.replay import PrioritizedReplay
 from a2cper_dist.replay import snapshot as snap
-from a2cper_dist.persist.serialization import (EXT_BIGINT, EXT_NDARRAY, SCHEMA_VERSION, SerializationError, pack, read_file,
-                                       unpack, write_atomic)
 from a2cper_dist.runtime.types import TransitionBatch
 
 OBS_DIM = 3

@@ -14,13 +14,10 @@ import pytest
 import torch
 
 from a2cper_dist import config
-
-from a2cper_dist.nn import losses
-
-from a2cper_dist.nn import stacked
 from a2cper_dist.config import NetworkConfig
-from a2cper_dist.runtime.learner import Learner
+from a2cper_dist.nn import losses, stacked
 from a2cper_dist.nn.policy import build_actor, build_critic
+from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
 
 CPU = torch.device("cpu")

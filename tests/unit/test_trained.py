@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
+from a2cper_dist.persist.checkpoint import CheckpointError, read_acting
 from a2cper_dist.use import trained
 from a2cper_dist.use.api import load_policy
-from a2cper_dist.persist.checkpoint import CheckpointError, read_acting
 from tests.trained_runs import make_run
 
 
@@ -124,11 +124,11 @@ def test_a_pickle_payload_never_runs(tmp_path, monkeypatch):
 
 def test_the_driver_keeps_the_best_evaluation(tmp_path):
     from a2cper_dist import config as config_mod
+    from a2cper_dist.nn.policy import build_actor, state_to_numpy
     from a2cper_dist.runtime.driver import Driver
     from a2cper_dist.runtime.envs import check_env
-    from a2cper_dist.use.episodes import EvalResult
-    from a2cper_dist.nn.policy import build_actor, state_to_numpy
     from a2cper_dist.runtime.types import Weights
+    from a2cper_dist.use.episodes import EvalResult
 
     cfg = config_mod.load(None, ["eval.episodes=1"])
     driver = Driver(cfg, check_env("CartPole-v1"), tmp_path, echo=lambda s: None)
