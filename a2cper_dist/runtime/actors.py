@@ -115,7 +115,7 @@ class RayTransport:
 class LearnerShell(_Placement):
     """Runs ``loops.LearnerLoop`` in a thread: one sample request stays in flight while the current batch trains.
 
-    A threaded actor: ``wait_weights`` long-polls (each worker keeps one call
+    A threaded actor: ``wait_newer_weights_ref`` long-polls (each worker keeps one call
     parked here until a newer version exists), so workers adopt new weights as
     soon as they are published without a stream of polling calls.
     """
@@ -156,23 +156,23 @@ class LearnerShell(_Placement):
         with self._lock:
             return save_learner(self.learner)
 
-    def latest_weights(self, have_version: int) -> list[ray.ObjectRef] | None:
-        """The newest weights as ``[ref]`` when newer than ``have_version``, else None."""
+    def newer_weights_ref(self, have_version: int) -> list[ray.ObjectRef] | None:
+        """The newest weights as ``[ref]`` when newer than ``have_version``, else None; never waits."""
         with self._published:
-            return self.board.latest_weights(have_version)
+            return self.board.newer_weights_ref(have_version)
 
-    def wait_weights(self, have_version: int, timeout_s: float = 5.0) -> list[ray.ObjectRef] | None:
-        """Like ``latest_weights``, but waits up to ``timeout_s`` for a version newer than ``have_version``."""
+    def wait_newer_weights_ref(self, have_version: int, timeout_s: float = 5.0) -> list[ray.ObjectRef] | None:
+        """Like ``newer_weights_ref``, but waits up to ``timeout_s`` for a version newer than ``have_version``."""
         with self._published:
             self._published.wait_for(lambda: self.board.newer_than(have_version), timeout_s)
-            return self.board.latest_weights(have_version)
+            return self.board.newer_weights_ref(have_version)
 
     def stats(self) -> dict[str, Any]:
         return {**self.learner.stats(), "wall_seconds": time.perf_counter() - self.started, "error": self._error}
 
     def stop(self) -> None:
         self._stop.set()
-        with self._published:  # wakes the parked wait_weights calls: they answer at once
+        with self._published:  # wakes the parked wait_newer_weights_ref calls: they answer at once
             self.board.closed = True
             self._published.notify_all()
         self._thread.join(timeout=5)

@@ -36,7 +36,9 @@ WORKER_STATS_WAIT_S = 1.0
 STOP_WAIT_S = 10.0
 
 
-class Snapshot(NamedTuple):
+class RunStatus(NamedTuple):
+    """What ``Backend.poll`` returns: the run's counters and the workers' health at one poll."""
+
     workers: list[EpisodeStats]
     """Each worker's counters over all its incarnations, and the episodes it finished since the previous poll."""
     learner: dict[str, Any]
@@ -87,7 +89,8 @@ class InProcessBackend:
         if resume is None:
             self.replay = make_store(cfg, dim, info.num_actions)
         else:
-            self.replay = store.from_bytes(resume.replay, cfg, dim, info.num_actions, source="checkpoint replay.msgpack")
+            self.replay = store.from_bytes(resume.replay, cfg, dim, info.num_actions,
+                                           source="checkpoint replay.msgpack")
             load_learner(self.learner, resume.learner, source="checkpoint learner.pt")
         self.budgets = worker_budgets(cfg, resume.env_steps if resume else 0)
         self.started = time.perf_counter()
@@ -120,10 +123,10 @@ class InProcessBackend:
             if until_env_steps is not None and sum(w.env_steps for w in self.workers) >= until_env_steps:
                 return
 
-    def poll(self) -> Snapshot:
+    def poll(self) -> RunStatus:
         learner = {**self.learner.stats(), "wall_seconds": time.perf_counter() - self.started}
         n = len(self.workers)
-        return Snapshot([w.stats() for w in self.workers], learner, self.replay.stats(), [], n, [0] * n, [], [])
+        return RunStatus([w.stats() for w in self.workers], learner, self.replay.stats(), [], n, [0] * n, [], [])
 
     def latest_weights(self) -> Weights:
         return self.board.ref
@@ -209,7 +212,7 @@ class RayBackend:
     def advance(self, until_env_steps: int | None = None) -> None:
         time.sleep(POLL_INTERVAL_S)
 
-    def poll(self) -> Snapshot:
+    def poll(self) -> RunStatus:
         ray = self.ray
         learner_ref, replay_ref = self.learner.stats.remote(), self.replay.stats.remote()
         try:
@@ -221,7 +224,7 @@ class RayBackend:
             raise BackendError(f"learner failed: {learner['error']}")
         self._poll_workers()
         sup = self.supervisor
-        return Snapshot(sup.stats(), learner, replay, sup.errors(), sup.alive(), sup.restarts(), sup.unhealthy(),
+        return RunStatus(sup.stats(), learner, replay, sup.errors(), sup.alive(), sup.restarts(), sup.unhealthy(),
                         sup.take_events())
 
     def _poll_workers(self) -> None:
@@ -266,7 +269,7 @@ class RayBackend:
     def latest_weights(self) -> Weights:
         ray = self.ray
         have = -1 if self._weights is None else self._weights.version
-        refs = ray.get(self.learner.latest_weights.remote(have), timeout=30)
+        refs = ray.get(self.learner.newer_weights_ref.remote(have), timeout=30)
         if refs:
             self._weights = ray.get(refs[0], timeout=30)
         assert self._weights is not None

@@ -22,7 +22,7 @@ from a2cper_dist.nn.policy import ActingPolicy
 from a2cper_dist.persist.checkpoint import Checkpoint, write_best, write_checkpoint
 from a2cper_dist.persist.rundir import RunDir
 from a2cper_dist.runtime import seeding
-from a2cper_dist.runtime.backends import BackendError, InProcessBackend, RayBackend, Resume, Snapshot
+from a2cper_dist.runtime.backends import BackendError, InProcessBackend, RayBackend, Resume, RunStatus
 from a2cper_dist.runtime.envs import EnvInfo
 from a2cper_dist.telemetry.histogram import Histogram
 from a2cper_dist.telemetry.metrics import MetricsServer, RunMetrics
@@ -51,7 +51,7 @@ class Driver:
                  node_ip: str = "127.0.0.2", launched_at: float | None = None,
                  metrics_host: str = "127.0.0.1", metrics_port: int = 0, metrics_spare_ports: int = 0,
                  echo: Callable[[str], None] = print,
-                 on_poll: Callable[[Any, Snapshot], None] | None = None,
+                 on_poll: Callable[[Any, RunStatus], None] | None = None,
                  resume: Checkpoint | None = None, tensorboard_dir: str | Path | None = None) -> None:
         self.cfg, self.info = cfg, info
         self.run_dir = RunDir(run_dir)
@@ -141,8 +141,8 @@ class Driver:
                 self.scalars.close()
             self.evaluator.close()
             summary = {**self._summary_base(), **summary, "status": status, "resumes": self.state["resumes"]}
-            for what, write in (("summary.json", lambda: self.run_dir.write_summary(summary)),
-                                ("curve.png", lambda: self.run_dir.write_curve(cfg.run.env_id, self.info.reward_threshold))):
+            curve = lambda: self.run_dir.write_curve(cfg.run.env_id, self.info.reward_threshold)  # noqa: E731
+            for what, write in (("summary.json", lambda: self.run_dir.write_summary(summary)), ("curve.png", curve)):
                 try:
                     write()
                 except OSError as exc:  # a full disk must not turn a finished run into a traceback
@@ -283,7 +283,7 @@ class Driver:
                       f"continue with: python -m a2cper_dist.launch --resume {self.run_dir.path}")
 
     def _keep_best(self, weights: Any, result: Any) -> None:
-        """RUN_DIR/checkpoints/best: the acting network at the highest greedy evaluation so far (with checkpoints on)."""
+        """RUN_DIR/checkpoints/best: the acting network at the highest greedy evaluation so far (checkpoints on)."""
         best = self.state.get("best_eval_return")
         if self.cfg.checkpoint.every_seconds <= 0 or (best is not None and result.mean <= best):
             return
@@ -296,11 +296,12 @@ class Driver:
         try:
             write_best(self.run_dir.path / "checkpoints", weights.state, meta)
         except OSError as exc:
-            self.echo(f"[{self.elapsed():7.1f}s] best checkpoint FAILED ({exc.strerror or exc}); the previous one is kept")
+            self.echo(f"[{self.elapsed():7.1f}s] best checkpoint FAILED ({exc.strerror or exc}); "
+                      "the previous one is kept")
             return
         st["best_eval_return"] = result.mean
 
-    def _report_health(self, snap: Snapshot) -> None:
+    def _report_health(self, snap: RunStatus) -> None:
         """One line for each worker event (a failed loop with its error, a restart, a retirement), and one
         whenever the workers' state changes (restarts, alive, not answering)."""
         for event in snap.events:
@@ -310,17 +311,18 @@ class Driver:
         state = (tuple(snap.restarts), snap.workers_alive, tuple(snap.unhealthy))
         if state != self._health:
             if self._health is not None:
-                self.echo(f"[{self.elapsed():7.1f}s] workers: {snap.workers_alive} alive, restarts {list(snap.restarts)}"
+                self.echo(f"[{self.elapsed():7.1f}s] workers: {snap.workers_alive} alive, "
+                          f"restarts {list(snap.restarts)}"
                           + (f", not answering: {snap.unhealthy}" if snap.unhealthy else "")
                           + (f" ({'; '.join(snap.worker_errors)})" if snap.worker_errors else ""))
             self._health = state
 
-    def _collect(self, snap: Snapshot) -> None:
+    def _collect(self, snap: RunStatus) -> None:
         for s in snap.workers:
             self.recent_returns.extend(s.returns)
             self.metrics.observe_returns(s.returns)
 
-    def _update_metrics(self, snap: Snapshot, env_steps: int) -> None:
+    def _update_metrics(self, snap: RunStatus, env_steps: int) -> None:
         now, updates = time.time(), snap.learner["updates"]
         window = self._rate_window
         window.append((now, env_steps, updates))
@@ -348,7 +350,7 @@ class Driver:
             a2cper_updates_per_second=(updates - window[0][2]) / dt,
         )
 
-    def _progress_line(self, row: dict[str, Any], snap: Snapshot) -> str:
+    def _progress_line(self, row: dict[str, Any], snap: RunStatus) -> str:
         return (f"[{row['wall_seconds']:7.1f}s] env_steps {row['env_steps']:>8,}  updates {row['updates']:>7,}  "
                 f"{row['env_steps_per_second']:>7.0f} steps/s  {row['updates_per_second']:>6.0f} upd/s  "
                 f"lag {row['policy_lag']:>5.1f}  eval {row['eval_return_mean']:8.2f} ± {row['eval_return_std']:6.2f}  "

@@ -129,16 +129,17 @@ class WeightsBoard:
     def newer_than(self, have_version: int) -> bool:
         return self.version > have_version or self.closed
 
-    def latest_weights(self, have_version: int) -> list[Any] | None:
-        """``[ref]`` of the newest weights when newer than ``have_version``, else None."""
+    def newer_weights_ref(self, have_version: int) -> list[Any] | None:
+        """``[ref]`` of the newest weights when newer than ``have_version``, else None; never waits."""
         return [self.ref] if self.version > have_version else None
 
-    def wait_weights(self, have_version: int, timeout_s: float = 5.0) -> list[Any] | None:
-        """In-process: answered (by ``LocalTransport``) once ``newer_than(have_version)``."""
-        return self.latest_weights(have_version)
+    def wait_newer_weights_ref(self, have_version: int, timeout_s: float = 5.0) -> list[Any] | None:
+        """The long-poll's in-process form: it does NOT wait by itself (it answers like ``newer_weights_ref``);
+        ``LocalTransport`` runs it only once ``newer_than(have_version)``, through ``local_actor``'s wait."""
+        return self.newer_weights_ref(have_version)
 
     def local_actor(self) -> LocalActor:
-        return LocalActor(self, {"wait_weights": lambda have, *_: self.newer_than(have)})
+        return LocalActor(self, {"wait_newer_weights_ref": lambda have, *_: self.newer_than(have)})
 
 
 def adopts_at_episode_end(cfg: Config) -> bool:
@@ -175,7 +176,7 @@ class WorkerLoop:
 
     def start(self) -> None:
         """Adopts the newest weights before the first step."""
-        self._adopt(self.t.get(self._wait(self.t.call(self.learner, "latest_weights", -1))))
+        self._adopt(self.t.get(self._wait(self.t.call(self.learner, "newer_weights_ref", -1))))
 
     def step(self) -> bool:
         """One step of every env and its chunks sent; False if the budget is spent or the replay has not
@@ -184,7 +185,7 @@ class WorkerLoop:
             self._set(self.held)
         if self.poll is None:
             have = self.worker.weights_version if self.held is None else self.held.version
-            self.poll = self.t.call(self.learner, "wait_weights", have)
+            self.poll = self.t.call(self.learner, "wait_newer_weights_ref", have)
         elif self.t.done(self.poll):
             refs = self.t.get(self.poll)
             self.poll = None

@@ -43,11 +43,11 @@ def test_a_local_call_runs_once_its_target_could_answer_it_in_the_order_sent():
 def test_a_long_poll_answers_when_a_newer_version_is_published_or_the_board_closes():
     board, t = WeightsBoard(), LocalTransport()
     board.publish(Weights(0, 0, {}))
-    poll = t.call(board.local_actor(), "wait_weights", 0)
+    poll = t.call(board.local_actor(), "wait_newer_weights_ref", 0)
     assert not t.done(poll)
     board.publish(Weights(1, 10, {}))
     assert t.done(poll) and t.get(poll)[0].version == 1
-    again = t.call(board.local_actor(), "wait_weights", 1)
+    again = t.call(board.local_actor(), "wait_newer_weights_ref", 1)
     board.closed = True
     assert t.done(again) and t.get(again) is None
 
