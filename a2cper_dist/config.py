@@ -164,7 +164,11 @@ class EvalConfig:
     every_env_steps: int = 2_500
     """Env steps between evaluations."""
     seed_offset: int = 10_000
-    """Part of the evaluation stream's key: the episodes' seeds are ``seeding.eval_seeds(run.seed, seed_offset, episodes)``."""
+    """Part of the evaluation stream's key: the episodes' seeds are
+    ``seeding.eval_seeds(run.seed, seed_offset, episodes)``."""
+    max_episode_steps: int = 10_000
+    """Cap on an evaluation episode's steps when the env has no time limit of its own (its
+    ``max_episode_steps`` wins); episodes cut there are reported."""
 
 
 @dataclass(frozen=True)
@@ -420,6 +424,7 @@ def validate(cfg: Config) -> None:
            f"baselines.staleness must be none, ratio or episode, got {b.staleness!r}")
     _check(e.episodes >= 1, f"eval.episodes must be >= 1, got {e.episodes}")
     _check(e.every_env_steps >= 1, f"eval.every_env_steps must be >= 1, got {e.every_env_steps}")
+    _check(e.max_episode_steps >= 1, f"eval.max_episode_steps must be >= 1, got {e.max_episode_steps}")
     ck = cfg.checkpoint
     _check(ck.every_seconds >= 0, f"checkpoint.every_seconds must be >= 0 (0 disables), got {ck.every_seconds}")
     _check(ck.keep >= 1, f"checkpoint.keep must be >= 1, got {ck.keep}")

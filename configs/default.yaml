@@ -67,6 +67,7 @@ eval:
   episodes: 20  # Greedy episodes per evaluation.
   every_env_steps: 2500  # Env steps between evaluations.
   seed_offset: 10000  # Eval episode i uses seed seed_offset + 100 * seed + i; far from the workers' seeds.
+  max_episode_steps: 10000  # Cap on an evaluation episode's steps when the env has no time limit of its own (its max_episode_steps wins); episodes cut there are reported.
 
 checkpoint:
   every_seconds: 300.0  # Seconds between checkpoints (one is also written at the end and on Ctrl-C / SIGTERM); 0 disables them.

@@ -82,3 +82,27 @@ class Crashing(gym.Wrapper):
 
 
 gym.register("CrashingCartPole-v0", entry_point=lambda: Crashing(gym.make("CartPole-v1")))
+
+
+class Endless(gym.Env):
+    """Never terminates and has no time limit (registered without ``max_episode_steps``): a policy that
+    never fails. Reward 1 per step, observations from a slow rotation (finite, bounded)."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = int(self.np_random.integers(0, 100))
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1 + int(action)
+        return self._obs(), 1.0, False, False, {}
+
+    def _obs(self):
+        a = self.t / 50.0
+        return np.array([np.sin(a), np.cos(a), np.sin(2 * a), np.cos(2 * a)], np.float32)
+
+
+gym.register("Endless-v0", entry_point=Endless)

@@ -26,7 +26,7 @@ from a2cper_dist.runtime.backends import BackendError, InProcessBackend, RayBack
 from a2cper_dist.runtime.envs import EnvInfo
 from a2cper_dist.telemetry.histogram import Histogram
 from a2cper_dist.telemetry.metrics import MetricsServer, RunMetrics
-from a2cper_dist.use.episodes import Evaluator
+from a2cper_dist.use.episodes import Evaluator, capped_line
 
 RECENT_EPISODES = 100
 SIGTERM_EXIT_CODE = 143
@@ -63,7 +63,8 @@ class Driver:
         actor = algos.get(cfg.run.algo).build_acting(cfg.network, info.encoder.dim, info.num_actions)
         self.eval_policy = ActingPolicy(actor, cfg.run.seed)  # evaluation acts greedily: only the argmax matters
         self.evaluator = Evaluator(info, cfg.eval.episodes,
-                                   seeds=seeding.eval_seeds(cfg.run.seed, cfg.eval.seed_offset, cfg.eval.episodes))
+                                   seeds=seeding.eval_seeds(cfg.run.seed, cfg.eval.seed_offset, cfg.eval.episodes),
+                                   max_episode_steps=cfg.eval.max_episode_steps)
         self.metrics = RunMetrics()
         self.metrics_host, self.metrics_port, self.metrics_spare_ports = metrics_host, metrics_port, metrics_spare_ports
         self._rate_window: deque[tuple[float, int, int]] = deque()
@@ -208,6 +209,8 @@ class Driver:
             weights = backend.latest_weights()
             self.eval_policy.load(weights.state)
             result = self.evaluator.run(self.eval_policy)
+            if result.capped:
+                self.echo(f"[{self.elapsed():7.1f}s] {capped_line(result, self.evaluator.cap)}")
             self.metrics.set(a2cper_eval_return_mean=result.mean, a2cper_eval_return_std=result.std)
             now = time.time()
             dt = max(now - last[0], 1e-9)

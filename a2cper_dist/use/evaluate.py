@@ -24,7 +24,7 @@ from a2cper_dist.persist.rundir import versions
 from a2cper_dist.persist.serialization import write_atomic
 from a2cper_dist.runtime.envs import EnvError, make_env_fn
 from a2cper_dist.use import attention_map, trained, video
-from a2cper_dist.use.episodes import EvalResult, run_episodes
+from a2cper_dist.use.episodes import EvalResult, capped_line, episode_cap, run_episodes
 
 MAX_ATTENTION_STATES = 20_000
 """States kept for the attention map (the first ones visited): enough for a stable mean, bounded memory."""
@@ -135,10 +135,11 @@ def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
                 kept[0] += len(visited[-1])
 
         seeds = [args.seed + i for i in range(args.episodes)]
+        cap = episode_cap(info, loaded.cfg.eval.max_episode_steps)
         result: EvalResult = run_episodes(info, envs, seeds,
                                           lambda x: policy.act_features(x, deterministic=not args.stochastic),
                                           observe=observe if args.attention and state is None else None,
-                                          after_step=recorder)
+                                          after_step=recorder, max_steps=cap)
         fps = args.fps or float((envs[0].metadata or {}).get("render_fps") or 30)
     finally:
         for env in envs:
@@ -148,11 +149,14 @@ def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
     mode = "stochastic" if args.stochastic else "greedy"
     echo(f"{args.episodes} {mode} episodes (seeds {seeds[0]}..{seeds[-1]}): return {result.mean:.2f} ± "
          f"{result.std:.2f}, length {np.mean(result.lengths):.1f}")
+    if result.capped:
+        echo(capped_line(result, cap))
     doc: dict[str, Any] = {
         "env_id": info.env_id, "algo": loaded.cfg.run.algo, "checkpoint": str(loaded.source), "checkpoint_name": name,
         "checkpoint_meta": trained.meta_json(loaded), "episodes": args.episodes, "seed": args.seed,
         "seeds": seeds, "deterministic": not args.stochastic, "return_mean": result.mean, "return_std": result.std,
         "returns": result.returns, "lengths": result.lengths, "length_mean": float(np.mean(result.lengths)),
+        "max_episode_steps": cap, "capped_episodes": result.capped,
     }
     if recorder is not None:
         frames = recorder.all_frames()

@@ -51,3 +51,21 @@ def test_a_loop_that_always_dies_retires_its_workers_and_fails_the_run_naming_th
     assert "fewer than worker.min_workers=1" in last and "RuntimeError: sensor unplugged" in last, proc.stderr
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["status"] == "failed" and summary["workers_alive"] == 0 and summary["worker_restarts"] == 2
+
+
+def test_an_evaluation_on_an_env_without_a_time_limit_ends_at_the_cap_and_says_so(tmp_path):
+    """Before the cap, the driver's greedy evaluation looped forever on an env that never ends its episodes."""
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "a2cper_dist.launch", "--env", "tests.hostile_envs:Endless-v0",
+                           "--in-process", "--workers", "1", "--total-env-steps", "1200", "--run-dir", str(run_dir),
+                           "--set", "replay.min_size=500", "--set", "eval.every_env_steps=600",
+                           "--set", "eval.episodes=2", "--set", "eval.max_episode_steps=150",
+                           "--set", "checkpoint.every_seconds=0"],
+                          cwd=REPO, env={**os.environ, "PYTHONUNBUFFERED": "1"}, capture_output=True, text=True,
+                          timeout=180)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    cut = [line for line in proc.stdout.splitlines() if "cut at 150 steps" in line]
+    assert len(cut) == 2 and "2 of 2 evaluation episode(s)" in cut[0], proc.stdout
+    header, *rows = (run_dir / "progress.csv").read_text().splitlines()
+    lengths = [float(row.split(",")[header.split(",").index("eval_length_mean")]) for row in rows]
+    assert lengths == [150.0, 150.0]
