@@ -50,21 +50,35 @@ class ReplayShell:
         self.replay = make_store(cfg, obs_dim, num_actions) if state is None else \
             store.from_bytes(state, cfg, obs_dim, num_actions, source="checkpoint replay.msgpack")
         self._cond: asyncio.Condition | None = None
+        self.retired: set[int] = set()
+        """Workers the driver retired: their pushes are dropped (counted in ``retired_pushes_dropped``)."""
+        self.dropped = 0
 
     def _condition(self) -> asyncio.Condition:
         if self._cond is None:
             self._cond = asyncio.Condition()
         return self._cond
 
-    async def add(self, batch: TransitionBatch) -> int:
+    async def add(self, batch: TransitionBatch, worker: int | None = None) -> int:
+        """Stores ``batch`` once the rate limiter lets it in; a push of a retired ``worker`` is dropped."""
         cond = self._condition()
         async with cond:
-            if not self.replay.limiter.can_insert():
+            if worker not in self.retired and not self.replay.limiter.can_insert():
                 self.replay.limiter.insert_waits += 1
-                await cond.wait_for(self.replay.limiter.can_insert)
+                await cond.wait_for(lambda: worker in self.retired or self.replay.limiter.can_insert())
+            if worker in self.retired:
+                self.dropped += 1
+                return self.replay.inserted
             self.replay.add(batch)
             cond.notify_all()
         return self.replay.inserted
+
+    async def retire_worker(self, worker: int) -> None:
+        """Drops every push of ``worker`` from now on, those waiting for the rate limiter included."""
+        cond = self._condition()
+        async with cond:
+            self.retired.add(worker)
+            cond.notify_all()
 
     async def sample(self, num_batches: int) -> SampledBatch:
         cond = self._condition()
@@ -80,7 +94,7 @@ class ReplayShell:
         return self.replay.update_priorities(indices, generations, priorities)
 
     async def stats(self) -> dict[str, float]:
-        return self.replay.stats()
+        return {**self.replay.stats(), "retired_pushes_dropped": self.dropped}
 
     async def snapshot(self) -> bytes:
         """The whole replay, exactly; no insert or sample interleaves (this coroutine never awaits)."""

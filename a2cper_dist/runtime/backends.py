@@ -51,6 +51,8 @@ class RunStatus(NamedTuple):
     """Indices of workers that have not answered for ``worker.unhealthy_after_s``."""
     events: list[str]
     """What happened to the workers since the previous poll (restarts, failed loops, retirements), one line each."""
+    retired: tuple[int, ...] = ()
+    """Indices of retired workers: their actors are killed, and their frozen weights count in no policy lag."""
 
 
 class BackendError(RuntimeError):
@@ -64,11 +66,6 @@ class Resume(NamedTuple):
     replay: bytes
     env_steps: int
     resumes: int
-
-
-def worker_budgets(cfg: Config, done: int = 0) -> list[int]:
-    """Each worker's share of the env steps left to take."""
-    return split(cfg.run.total_env_steps - done, cfg.worker.num_workers)
 
 
 def segment(resume: Resume | None) -> int:
@@ -92,7 +89,7 @@ class InProcessBackend:
             self.replay = store.from_bytes(resume.replay, cfg, dim, info.num_actions,
                                            source="checkpoint replay.msgpack")
             load_learner(self.learner, resume.learner, source="checkpoint learner.pt")
-        self.budgets = worker_budgets(cfg, resume.env_steps if resume else 0)
+        self.budgets = split(cfg.run.total_env_steps - (resume.env_steps if resume else 0), cfg.worker.num_workers)
         self.started = time.perf_counter()
         transport, lr = LocalTransport(), cfg.learner
         replay = local_replay(self.replay)
@@ -197,17 +194,23 @@ class RayBackend:
             _, waiting = ray.wait(refs, num_returns=len(refs), timeout=1, fetch_local=False)
             names = ["replay", "learner", *(f"worker {i}" for i in range(len(actors) - 2))]
             late = [name for name, ref in zip(names, refs) if ref in waiting]
-            for a in actors:  # the ones that did start hold resources that a retry will need
-                ray.kill(a)
+            self._kill_all(actors)  # the ones that did start hold resources that a retry will need
             raise BackendError(
                 f"actors not running after {STARTUP_TIMEOUT_S:.0f} s ({', '.join(late)}); the cluster may lack "
                 f"resources (learner {need.learner_cpus} CPU {dict(need.learner_resources) or ''}, replay "
                 f"{need.replay_cpus} CPU {dict(need.replay_resources) or ''}, {self.cfg.worker.num_workers} workers x "
                 f"{need.worker_cpus} CPU); available: {ray.available_resources()}") from None
         except ray.exceptions.RayActorError as exc:
-            for a in actors:
-                ray.kill(a)
+            self._kill_all(actors)
             raise BackendError(f"an actor failed to start: {exc}") from None
+
+    def _kill_all(self, actors: list[Any]) -> None:
+        """Kills each actor for good (no restart); one that is already dead or unreachable stops no other."""
+        for actor in actors:
+            try:
+                self.ray.kill(actor, no_restart=True)
+            except Exception:  # already dead, or its node is gone: nothing left to kill
+                pass
 
     def advance(self, until_env_steps: int | None = None) -> None:
         time.sleep(POLL_INTERVAL_S)
@@ -225,18 +228,20 @@ class RayBackend:
         self._poll_workers()
         sup = self.supervisor
         return RunStatus(sup.stats(), learner, replay, sup.errors(), sup.alive(), sup.restarts(), sup.unhealthy(),
-                        sup.take_events())
+                         sup.take_events(), sup.retired())
 
     def _poll_workers(self) -> None:
         """One stats call in flight per worker, then what the supervisor asks: restarts and budgets."""
         ray, sup = self.ray, self.supervisor
         now = time.monotonic()
         for i, w in enumerate(self.workers):
-            sent = self._stats_sent[i]
-            if self._stats_refs[i] is not None and sent is not None and now - sent > self._unhealthy_s:
+            sent, ref = self._stats_sent[i], self._stats_refs[i]
+            if ref is not None and sent is not None and now - sent > self._unhealthy_s and \
+                    not ray.wait([ref], timeout=0)[0]:
                 # A call into a node that vanished without closing its connections (a killed
                 # container, a partition) may never return: ask again; the handle sends the new
-                # call to the actor's current incarnation, so a restart is still noticed.
+                # call to the actor's current incarnation, so a restart is still noticed. A reply
+                # that did arrive (the driver was busy: an evaluation, a checkpoint) is read below.
                 self._stats_refs[i] = None
             if self._stats_refs[i] is None and not sup.workers[i].retired:
                 self._stats_refs[i] = w.stats.remote()
@@ -262,17 +267,29 @@ class RayBackend:
             ray.kill(self.workers[i], no_restart=False)
             sup.restart_sent(i)
             self._stats_refs[i], self._stats_sent[i] = None, None
+        for i in sup.to_kill():
+            # Retired: its share went to the live workers, so whatever it still steps is counted nowhere.
+            # Killed for good (no restart), and the replay drops any push of it still on its way.
+            self._kill_all([self.workers[i]])
+            self.replay.retire_worker.remote(i)
+            sup.kill_sent(i)
+            self._stats_refs[i], self._stats_sent[i] = None, None
         for i, budget in sup.budgets():
             self.workers[i].set_budget.remote(budget)
             sup.budget_sent(i, budget)
 
     def latest_weights(self) -> Weights:
+        """The newest published weights (fetched only when newer than the ones the driver holds)."""
         ray = self.ray
         have = -1 if self._weights is None else self._weights.version
-        refs = ray.get(self.learner.newer_weights_ref.remote(have), timeout=30)
-        if refs:
-            self._weights = ray.get(refs[0], timeout=30)
-        assert self._weights is not None
+        try:
+            refs = ray.get(self.learner.newer_weights_ref.remote(have), timeout=30)
+            if refs:
+                self._weights = ray.get(refs[0], timeout=30)
+        except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
+            raise BackendError(f"cannot fetch the learner's weights: {exc}") from None
+        if self._weights is None:
+            raise BackendError("the learner has published no weights")
         return self._weights
 
     def checkpoint(self) -> tuple[bytes, bytes]:
@@ -285,9 +302,13 @@ class RayBackend:
 
     def placement(self) -> dict[str, Any]:
         """Node id of each actor."""
-        get = lambda actors: self.ray.get([a.node_id.remote() for a in actors], timeout=30)  # noqa: E731
-        learner, replay = get([self.learner, self.replay])
-        return {"learner": learner, "replay": replay, "workers": get(self.workers)}
+        ray = self.ray
+        try:
+            learner, replay, *workers = ray.get([a.node_id.remote() for a in [self.learner, self.replay,
+                                                                               *self.workers]], timeout=30)
+        except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
+            raise BackendError(f"cannot ask the actors where they run: {exc}") from None
+        return {"learner": learner, "replay": replay, "workers": workers}
 
     def describe(self) -> str:
         nodes = len(set(self.placement()["workers"]))
@@ -303,11 +324,7 @@ class RayBackend:
                 actor.stop.remote()
             except Exception:  # already dead or unreachable: the kill below is what counts
                 pass
-        for actor in actors:
-            try:
-                ray.kill(actor)
-            except Exception:
-                pass
+        self._kill_all(actors)
         deadline = time.monotonic() + STOP_WAIT_S
         for actor in actors:
             while time.monotonic() < deadline:

@@ -46,6 +46,13 @@ RATE_WINDOW_S = 5.0
 ALL_BAD_AFTER_STEPS = 1_000
 
 
+def policy_lag(snap: RunStatus) -> float:
+    """Mean learner updates since the weights each live worker acts with were published (retired workers,
+    whose weights froze when they stopped, are left out; NaN when none is live)."""
+    live = [s for i, s in enumerate(snap.workers) if i not in snap.retired]
+    return float(np.mean([snap.learner["updates"] - s.weights_updates for s in live])) if live else float("nan")
+
+
 class Driver:
     def __init__(self, cfg: Config, info: EnvInfo, run_dir: str | Path, *, address: str | None = None,
                  node_ip: str = "127.0.0.2", launched_at: float | None = None,
@@ -214,7 +221,7 @@ class Driver:
             self.metrics.set(a2cper_eval_return_mean=result.mean, a2cper_eval_return_std=result.std)
             now = time.time()
             dt = max(now - last[0], 1e-9)
-            lag = float(np.mean([snap.learner["updates"] - s.weights_updates for s in snap.workers]))
+            lag = policy_lag(snap)
             row = {
                 "env_steps": env_steps, "updates": snap.learner["updates"], "wall_seconds": round(self.elapsed(), 2),
                 "eval_return_mean": result.mean, "eval_return_std": result.std,
@@ -345,7 +352,8 @@ class Driver:
             update_seconds=Histogram.from_dict(lr["update_seconds"]), a2cper_actor_loss=lr.get("actor_loss"),
             a2cper_critic_loss=lr.get("critic_loss"), a2cper_policy_entropy=lr.get("entropy"),
             a2cper_weights_version=lr["weights_version"],
-            a2cper_policy_lag_updates=("worker", {i: updates - s.weights_updates for i, s in workers.items()}),
+            a2cper_policy_lag_updates=("worker", {i: updates - s.weights_updates for i, s in workers.items()
+                                                  if int(i) not in snap.retired}),
             a2cper_worker_restarts=("worker", {str(i): n for i, n in enumerate(snap.restarts)}),
             a2cper_rejected_transitions=sum(s.rejected for s in snap.workers),
             a2cper_learner_skipped_updates=lr.get("skipped_updates", 0),

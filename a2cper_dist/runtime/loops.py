@@ -147,10 +147,27 @@ def adopts_at_episode_end(cfg: Config) -> bool:
     return cfg.run.algo in ON_POLICY and cfg.baselines.staleness == "episode"
 
 
+class LocalReplay:
+    """The replay store as the loops call it, in-process: ``add(batch, worker)`` as on the Ray replay
+    actor (no worker is retired in one process, so every push is stored)."""
+
+    def __init__(self, store: Any) -> None:
+        self.store = store
+
+    def add(self, batch: Any, worker: int | None = None) -> Any:
+        return self.store.add(batch)
+
+    def sample(self, num_batches: int) -> Any:
+        return self.store.sample(num_batches)
+
+    def update_priorities(self, *args: Any) -> Any:
+        return self.store.update_priorities(*args)
+
+
 def local_replay(replay: Any) -> LocalActor:
     """The replay store in-process: an add waits for the rate limiter to let it in, a sample to let it out."""
-    return LocalActor(replay, {"add": lambda batch: replay.limiter.can_insert(),
-                               "sample": lambda k: replay.limiter.can_sample(k)})
+    return LocalActor(LocalReplay(replay), {"add": lambda batch, *_: replay.limiter.can_insert(),
+                                            "sample": lambda k: replay.limiter.can_sample(k)})
 
 
 # -- the loops ---------------------------------------------------------------------------------------
@@ -201,7 +218,7 @@ class WorkerLoop:
             self.worker.step()
             chunks = self.worker.take_chunks()
         for chunk in chunks:
-            self.pushes.append(self.t.call(self.replay, "add", chunk))
+            self.pushes.append(self.t.call(self.replay, "add", chunk, self.worker.index))
         return True
 
     def wait(self, timeout: float) -> None:

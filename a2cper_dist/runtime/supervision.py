@@ -42,6 +42,8 @@ class _Worker:
     """What earlier incarnations counted: added to the current one's counters."""
     restarts: int = 0
     retired: bool = False
+    killed: bool = False
+    """Retired and its actor killed for good (asked once)."""
     error: str | None = None
     last_seen: float = 0.0
     failing_since: float | None = None
@@ -143,6 +145,15 @@ class Supervisor:
         w.restart_pending, w.error, w.cause = True, reason, reason
         self.events.append(f"worker {i} {reason}: restarting it")
 
+    def to_kill(self) -> list[int]:
+        """Retired workers whose actors are still to be killed for good (no restart): one cut off by a
+        partition may come back and step on, with its share already given to the live workers."""
+        return [i for i, w in enumerate(self.workers) if w.retired and not w.killed]
+
+    def kill_sent(self, i: int) -> None:
+        """The backend killed retired worker ``i`` (and told the replay to drop its pushes)."""
+        self.workers[i].killed = True
+
     def budgets(self) -> list[tuple[int, int]]:
         """(worker, budget of its current incarnation) for each worker whose budget changed since last sent."""
         out = []
@@ -179,6 +190,9 @@ class Supervisor:
 
     def alive(self) -> int:
         return sum(not w.retired for w in self.workers)
+
+    def retired(self) -> tuple[int, ...]:
+        return tuple(i for i, w in enumerate(self.workers) if w.retired)
 
     def restarts(self) -> list[int]:
         return [w.restarts for w in self.workers]

@@ -132,3 +132,32 @@ def test_a_hung_worker_is_restarted_and_the_run_ends(ray_cluster, tmp_path):
     assert summary["workers_alive"] == 2
     assert summary["env_steps"] >= 6000 and summary["updates"] > seen["updates_at_stop"]
     assert any("worker 0 not answering for" in line and "restarting it" in line for line in lines), lines
+
+
+def test_a_retired_worker_that_still_runs_is_killed_and_the_run_ends_on_the_live_one(ray_cluster, tmp_path):
+    """A worker retired while its process still runs (a partition that outlasted the retire timeout, then
+    healed) must not step on: its share went to the live worker. Its actor is killed for good."""
+    ray = ray_cluster
+    cfg = config.load(None, ["run.total_env_steps=5000", "run.early_stop=false", "eval.every_env_steps=100000",
+                             "eval.episodes=2", "replay.min_size=500", "worker.num_workers=2",
+                             "worker.min_workers=1", "checkpoint.every_seconds=0"])
+    seen: dict = {}
+
+    def retire_worker_zero(backend, snap):
+        if "pid" not in seen and sum(s.env_steps for s in snap.workers) > 1000:
+            seen["pid"] = ray.get(backend.workers[0].pid.remote(), timeout=30)
+            backend.supervisor.failed(0, "ActorUnavailableError (test: cut off too long)", dead=True)
+        elif "pid" in seen and "gone_after_polls" not in seen:
+            seen["polls"] = seen.get("polls", 0) + 1
+            try:
+                os.kill(seen["pid"], 0)
+            except ProcessLookupError:
+                seen["gone_after_polls"] = seen["polls"]
+        if snap.retired:
+            seen["retired"] = snap.retired
+
+    summary = Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lambda line: None,
+                     on_poll=retire_worker_zero).run()
+    assert seen.get("retired") == (0,)
+    assert "gone_after_polls" in seen, f"the retired worker's process still ran after {seen.get('polls')} polls"
+    assert summary["workers_alive"] == 1 and summary["worker_restarts"] == 0 and summary["env_steps"] >= 5000

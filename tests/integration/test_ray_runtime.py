@@ -42,6 +42,28 @@ def test_replay_actor_waits_for_min_size_then_samples(ray_cluster):
     ray.kill(replay)
 
 
+def test_the_replay_drops_the_pushes_of_a_retired_worker_those_parked_by_the_rate_limiter_too(ray_cluster):
+    ray = ray_cluster
+    cfg = config.load(None, ["replay.min_size=128", "learner.batch_size=32", "replay.capacity=10000"])
+    Replay, _, _ = remote_classes(cfg)
+    replay = Replay.remote(cfg, 4, 2)
+    ray.get(replay.ready.remote(), timeout=60)
+    parked = None
+    for k in range(200):  # no learner samples: the rate limiter soon parks the inserts
+        ref = replay.add.remote(_chunk(64, 64 * k), 7)
+        if not ray.wait([ref], timeout=1.0)[0]:
+            parked = ref
+            break
+    assert parked is not None, "the rate limiter never held an insert"
+    size = ray.get(replay.stats.remote())["size"]
+    ray.get(replay.retire_worker.remote(7), timeout=10)
+    ray.get(parked, timeout=10)  # woken by the retirement, and dropped
+    ray.get(replay.add.remote(_chunk(64, 0), 7), timeout=10)  # arrives after it: dropped at once
+    stats = ray.get(replay.stats.remote())
+    assert stats["insert_waits"] == 1 and stats["size"] == size > 0 and stats["retired_pushes_dropped"] == 2
+    ray.kill(replay)
+
+
 def test_stopping_the_learner_wakes_the_parked_weight_polls_at_once(ray_cluster):
     ray = ray_cluster
     cfg = config.load(None, ["replay.min_size=128", "learner.batch_size=32", "learner.compile=eager"])

@@ -9,7 +9,15 @@ from a2cper_dist.replay.store import make_store
 from a2cper_dist.runtime.backends import InProcessBackend
 from a2cper_dist.runtime.envs import check_env
 from a2cper_dist.runtime.learner import Learner
-from a2cper_dist.runtime.loops import LearnerLoop, LocalActor, LocalTransport, WeightsBoard, WorkerLoop, local_replay
+from a2cper_dist.runtime.loops import (
+    LearnerLoop,
+    LocalActor,
+    LocalReplay,
+    LocalTransport,
+    WeightsBoard,
+    WorkerLoop,
+    local_replay,
+)
 from a2cper_dist.runtime.types import Weights
 from a2cper_dist.runtime.worker import EnvWorker
 
@@ -62,7 +70,7 @@ def _parts(overrides: list[str]):
 def test_a_worker_stops_at_max_pushes_in_flight_until_the_replay_takes_them():
     cfg, _, store = _parts(["worker.max_pushes_in_flight=2"])
     open_ = {"yes": False}
-    replay = LocalActor(store, {"add": lambda batch: open_["yes"]})
+    replay = LocalActor(LocalReplay(store), {"add": lambda batch, worker: open_["yes"]})
     board, t = WeightsBoard(), LocalTransport()
     learner = Learner(cfg, 4, 2)
     board.publish(learner.publish())
@@ -120,7 +128,28 @@ def test_the_in_process_backend_runs_the_shared_loops():
     snap = backend.poll()
     assert sum(s.env_steps for s in snap.workers) >= 1000 and snap.learner["updates"] > 0
     assert min(s.weights_version for s in snap.workers) >= 1  # the workers adopted published weights
-    assert isinstance(local_replay(backend.replay), LocalActor)
+    # One replay behind every loop, the backend's own, and what the learner trained on came through the
+    # workers' pushes (whole chunks) into it.
+    loops = [*backend.worker_loops, backend.learner_loop]
+    assert all(loop.replay.obj.store is backend.replay for loop in loops)
+    assert backend.learner_loop.learner is backend.learner
+    assert snap.replay["inserted"] > 0 and snap.replay["inserted"] % cfg.worker.chunk_size == 0
+    assert snap.replay["sampled"] >= snap.learner["updates"] * cfg.learner.batch_size > 0
+
+
+def test_the_local_replay_gates_adds_on_the_rate_limiter_and_takes_the_worker_index():
+    cfg, _, store = _parts([])
+    gate, t = local_replay(store), LocalTransport()
+    worker = EnvWorker(cfg, 0)
+    chunks = []
+    while not chunks:
+        worker.step()
+        chunks = worker.take_chunks()
+    store.limiter.can_insert = lambda: False  # the learner lags: inserts wait
+    pending = t.call(gate, "add", chunks[0], 0)
+    assert not t.done(pending) and store.inserted == 0
+    del store.limiter.can_insert
+    assert t.done(pending) and store.inserted == len(chunks[0])
 
 
 def test_with_staleness_episode_a_worker_holds_new_weights_until_an_episode_ends():
@@ -131,7 +160,7 @@ def test_with_staleness_episode_a_worker_holds_new_weights_until_an_episode_ends
     assert adopts_at_episode_end(cfg) and not adopts_at_episode_end(config.load(None, ["baselines.staleness=episode"]))
     board, t = WeightsBoard(), LocalTransport()
     board.publish(Weights(0, 0, Learner(cfg, 4, 2).publish().state))
-    loop = WorkerLoop(EnvWorker(cfg, 0), LocalActor(store), board.local_actor(), t, 100, budget=10_000,
+    loop = WorkerLoop(EnvWorker(cfg, 0), LocalActor(LocalReplay(store)), board.local_actor(), t, 100, budget=10_000,
                       at_episode_end=True)
     loop.start()
     loop.step()  # opens the long-poll

@@ -149,3 +149,15 @@ def test_the_shares_add_up_to_the_total_whoever_is_lost(lost: int) -> None:
     assert sup.alive() == 3 - lost
     assert sum(w.share for w in sup.workers) == 10_000
     assert sum(w.share for w in sup.workers if not w.retired) == 10_000 - 1_000 * lost
+
+
+def test_a_retired_worker_is_to_be_killed_once_and_is_named_retired() -> None:
+    sup = Supervisor(3, 3_000, 5.0, Clock())
+    for i in range(3):
+        sup.answered(i, stats(100), None, True, "abc"[i])
+    assert sup.to_kill() == [] and sup.retired() == ()
+    sup.failed(1, "ActorDiedError", dead=True)
+    assert sup.to_kill() == [1] and sup.retired() == (1,)
+    sup.kill_sent(1)
+    assert sup.to_kill() == [] and sup.retired() == (1,)
+    assert all(i != 1 for i, _ in sup.budgets())  # and it gets no budget any more

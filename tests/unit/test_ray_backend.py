@@ -1,0 +1,138 @@
+"""RayBackend's polling and fetching against a fake ``ray`` (no cluster): what reaches the supervisor,
+what is killed, and which Ray failures become one-line ``BackendError``s."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import pytest
+import ray
+
+from a2cper_dist import config
+from a2cper_dist.runtime.backends import BackendError, RayBackend
+from a2cper_dist.runtime.supervision import Supervisor
+from a2cper_dist.runtime.types import EpisodeStats
+
+
+class Ref:
+    def __init__(self, value: Any = None, ready: bool = True, error: BaseException | None = None) -> None:
+        self.value, self.ready, self.error = value, ready, error
+
+
+class FakeRay:
+    exceptions = ray.exceptions
+
+    def __init__(self) -> None:
+        self.killed: list[tuple[Any, bool]] = []
+
+    def wait(self, refs, num_returns=1, timeout=None, fetch_local=True):
+        ready = [r for r in refs if r.ready]
+        return ready, [r for r in refs if not r.ready]
+
+    def get(self, ref, timeout=None):
+        if isinstance(ref, list):
+            return [self.get(r) for r in ref]
+        if ref.error is not None:
+            raise ref.error
+        return ref.value
+
+    def kill(self, actor, no_restart=True):
+        self.killed.append((actor, no_restart))
+
+
+class Method:
+    def __init__(self, answer=lambda *args: Ref()) -> None:
+        self.calls: list[tuple] = []
+        self.answer = answer
+
+    def remote(self, *args):
+        self.calls.append(args)
+        return self.answer(*args)
+
+
+class Actor:
+    def __init__(self, **methods: Method) -> None:
+        for name in ("stats", "set_budget", "retire_worker", "newer_weights_ref", "node_id"):
+            setattr(self, name, methods.get(name, Method()))
+
+
+def stats(steps: int) -> EpisodeStats:
+    return EpisodeStats(steps, 0, [], [], 1, 10, 0, 5.0)
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = time.monotonic()
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def backend(workers: list[Actor], learner: Actor | None = None, clock: Clock | None = None) -> RayBackend:
+    b = RayBackend.__new__(RayBackend)  # the wiring without a cluster: what _poll_workers and the getters use
+    b.ray, b.cfg = FakeRay(), config.load(None, [])
+    b.supervisor = Supervisor(len(workers), 1_000, 5.0, clock or time.monotonic)
+    b.workers, b.learner, b.replay = workers, learner or Actor(), Actor()
+    b._stats_refs, b._stats_sent = [None] * len(workers), [None] * len(workers)
+    b._unhealthy_s, b._weights = 5.0, None
+    return b
+
+
+def test_a_reply_that_arrived_is_read_even_when_the_call_is_older_than_unhealthy_after_s() -> None:
+    """After a long driver pause (an evaluation), the answer is there: it must count, not be asked again."""
+    w = Actor(stats=Method(lambda: Ref((stats(123), None, True, "inc-a"))))
+    b = backend([w])
+    b._stats_refs[0], b._stats_sent[0] = w.stats.remote(), time.monotonic() - 100.0
+    w.stats.calls.clear()
+    b._poll_workers()
+    assert b.supervisor.workers[0].raw.env_steps == 123 and b.supervisor.workers[0].incarnation == "inc-a"
+    assert w.stats.calls == [] and b.ray.killed == []  # not asked again, not restarted
+
+
+def test_a_call_that_has_not_answered_for_unhealthy_after_s_is_asked_again() -> None:
+    w = Actor(stats=Method(lambda: Ref(ready=False)))
+    b = backend([w])
+    first_sent = time.monotonic() - 100.0
+    b._stats_refs[0], b._stats_sent[0] = Ref(ready=False), first_sent
+    b._poll_workers()
+    assert len(w.stats.calls) == 1 and b._stats_sent[0] == first_sent  # silence is measured from the first
+
+
+def test_a_retired_worker_is_killed_for_good_once_and_the_replay_drops_its_pushes() -> None:
+    workers = [Actor(stats=Method(lambda: Ref(ready=False))) for _ in range(2)]
+    clock = Clock()
+    b = backend(workers, clock=clock)
+    b.supervisor.failed(0, "ActorUnavailableError", dead=False)  # its node is cut off ...
+    clock.t += b.supervisor.retire_after_s + 1
+    b.supervisor.failed(0, "ActorUnavailableError", dead=False)  # ... for longer than retire_after_s
+    b.supervisor.answered(1, stats(0), None, True, "b")  # worker 1 is fine
+    assert b.supervisor.alive() == 1
+    b._poll_workers()
+    assert b.ray.killed == [(workers[0], True)] and b.replay.retire_worker.calls == [(0,)]
+    b._poll_workers()
+    assert b.ray.killed == [(workers[0], True)]  # once
+    assert len(workers[0].stats.calls) == 0 and len(workers[1].stats.calls) == 1  # nobody asks it any more
+
+
+def test_a_retired_worker_is_left_out_of_the_policy_lag() -> None:
+    from a2cper_dist.runtime.backends import RunStatus
+    from a2cper_dist.runtime.driver import policy_lag
+
+    workers = [EpisodeStats(100, 0, [], [], v, u) for v, u in [(1, 10), (200, 2_000), (198, 1_980)]]
+    snap = RunStatus(workers, {"updates": 2_010}, {}, [], 2, [0, 0, 0], [], [], retired=(0,))
+    assert policy_lag(snap) == pytest.approx(20.0)  # (10 + 30) / 2; with the frozen worker 0 it was 680
+    assert policy_lag(snap._replace(retired=())) == pytest.approx((2_000 + 10 + 30) / 3)
+
+
+@pytest.mark.parametrize("error", [ray.exceptions.GetTimeoutError("timed out"),
+                                   ray.exceptions.RayActorError()])
+def test_ray_failures_in_the_getters_are_one_line_backend_errors(error: BaseException) -> None:
+    learner = Actor(newer_weights_ref=Method(lambda have: Ref(error=error)), node_id=Method(lambda: Ref(error=error)))
+    b = backend([Actor(node_id=Method(lambda: Ref("node")))], learner)
+    with pytest.raises(BackendError, match="cannot fetch the learner's weights"):
+        b.latest_weights()
+    with pytest.raises(BackendError, match="cannot ask the actors where they run"):
+        b.placement()
+    with pytest.raises(BackendError, match="cannot ask the actors where they run"):
+        b.describe()
