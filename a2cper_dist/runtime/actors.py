@@ -212,15 +212,25 @@ class EnvWorkerShell(_Placement):
         self._lock = threading.Lock()
         self.loop = WorkerLoop(self.worker, self.replay, self.learner, RayTransport(),
                                cfg.worker.max_pushes_in_flight, max_env_steps, self._lock, adopts_at_episode_end(cfg))
+        # Ray re-runs __init__ with the first incarnation's arguments: a re-created worker adopts the newest
+        # weights, then waits for the driver's first budget, which carries how far the run got (schedules
+        # such as DQN's epsilon go on from there, not from the segment's start).
+        self._carried = threading.Event()
+        if not again:
+            self._carried.set()
         self._running = True
         self._thread = threading.Thread(target=self._loop, name=f"worker-{index}", daemon=True)
         self._thread.start()
 
-    def set_budget(self, max_env_steps: int) -> None:
+    def set_budget(self, max_env_steps: int, run_env_steps: int | None = None) -> None:
         """This incarnation's env-step budget (the supervisor's share for it); a loop that had spent
-        a smaller one starts again."""
+        a smaller one starts again. ``run_env_steps``: the run's env steps so far, which a re-created
+        incarnation's schedules start from (it steps only once it has them)."""
         with self._lock:
             self.loop.budget = max_env_steps
+            if not self._carried.is_set() and run_env_steps is not None:
+                self.worker.start_env_steps = run_env_steps
+                self._carried.set()
             if not self._running and self._error is None and not self._stop.is_set() and not self.loop.spent():
                 self._running = True
                 self._thread = threading.Thread(target=self._loop, name=f"worker-{self.worker.index}", daemon=True)
@@ -229,6 +239,9 @@ class EnvWorkerShell(_Placement):
     def _loop(self) -> None:
         try:
             self.loop.start()
+            while not self._carried.wait(WAIT_SLICE_S):
+                if self._stop.is_set():
+                    return
             while not self._stop.is_set():
                 with self._lock:
                     if self.loop.spent():
@@ -239,6 +252,11 @@ class EnvWorkerShell(_Placement):
         except Exception as exc:  # the supervisor restarts this actor, and the driver prints this one line
             self._error = f"{type(exc).__name__}: {exc}"
             self._running = False
+
+    def schedule_env_steps(self) -> int:
+        """The run's env steps as this worker's schedules (DQN's epsilon) see them."""
+        with self._lock:
+            return self.worker.run_env_steps()
 
     def stats(self) -> tuple[EpisodeStats, str | None, bool, str]:
         """(episode stats, error or None, whether the loop is still running, incarnation id).

@@ -113,8 +113,11 @@ class InProcessBackend:
             progressed = False
             for loop in self.worker_loops:
                 progressed = loop.step() or progressed
-            while self.learner_loop.step():
-                progressed = True
+            try:
+                while self.learner_loop.step():
+                    progressed = True
+            except Exception as exc:  # as the Ray learner reports it: the run cannot go on without it
+                raise BackendError(f"learner failed: {type(exc).__name__}: {exc}") from exc
             if not progressed:
                 return
             if until_env_steps is not None and sum(w.env_steps for w in self.workers) >= until_env_steps:
@@ -183,6 +186,7 @@ class RayBackend:
         self._stats_refs: list[Any] = [None] * n
         self._stats_sent: list[float | None] = [None] * n
         self._unhealthy_s = cfg.worker.unhealthy_after_s
+        self._start_env_steps = start
 
     def _wait_ready(self, actors: list[Any]) -> None:
         ray = self.ray
@@ -274,8 +278,9 @@ class RayBackend:
             self.replay.retire_worker.remote(i)
             sup.kill_sent(i)
             self._stats_refs[i], self._stats_sent[i] = None, None
+        run_env_steps = self._start_env_steps + sum(w.env_steps for w in sup.workers)
         for i, budget in sup.budgets():
-            self.workers[i].set_budget.remote(budget)
+            self.workers[i].set_budget.remote(budget, run_env_steps)
             sup.budget_sent(i, budget)
 
     def latest_weights(self) -> Weights:

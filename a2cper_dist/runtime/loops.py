@@ -278,12 +278,19 @@ class LearnerLoop:
                                                     sampled.generations, prios))
         # Without prefetch the next sample is sent after the priorities, so it samples with them.
         while len(self.priority_pushes) > 2:
-            oldest = self.priority_pushes.popleft()
-            while not self.t.done(oldest, 1.0):
+            while not self.t.done(self.priority_pushes[0], 1.0):
                 pass
+            self.t.get(self.priority_pushes.popleft())
+        self.read_priority_replies()
         if self.learner.should_publish(before):
             self.publish(self.learner.publish())
         return True
+
+    def read_priority_replies(self) -> None:
+        """Reads the priority updates that have answered, oldest first: one that raised in the replay
+        raises here (the learner fails with its error instead of training on without its priorities)."""
+        while self.priority_pushes and self.t.done(self.priority_pushes[0]):
+            self.t.get(self.priority_pushes.popleft())
 
     def wait(self, timeout: float) -> None:
         """Waits up to ``timeout`` for the sample in flight."""

@@ -161,3 +161,29 @@ def test_a_retired_worker_that_still_runs_is_killed_and_the_run_ends_on_the_live
     assert seen.get("retired") == (0,)
     assert "gone_after_polls" in seen, f"the retired worker's process still ran after {seen.get('polls')} polls"
     assert summary["workers_alive"] == 1 and summary["worker_restarts"] == 0 and summary["env_steps"] >= 5000
+
+
+def test_a_restarted_dqn_worker_goes_on_with_the_run_s_epsilon_schedule(ray_cluster, tmp_path):
+    """Ray re-creates a killed worker with its first arguments (the segment's start, 0 here): it must take its
+    epsilon from the run's env steps, or a worker restarted late explores at random."""
+    ray = ray_cluster
+    cfg = config.load(None, ["run.algo=dqn", "run.total_env_steps=6000", "run.early_stop=false",
+                             "eval.every_env_steps=100000", "eval.episodes=2", "replay.min_size=500",
+                             "worker.num_workers=2", "checkpoint.every_seconds=0"])
+    seen: dict = {}
+
+    def kill_late(backend, snap):
+        if "pid" not in seen and sum(s.env_steps for s in snap.workers) > 3000:
+            seen["pid"] = ray.get(backend.workers[0].pid.remote(), timeout=30)
+            os.kill(seen["pid"], signal.SIGKILL)
+            seen.update(run_steps=sum(s.env_steps for s in snap.workers), worker0=snap.workers[0].env_steps)
+        elif "pid" in seen and "schedule" not in seen and snap.restarts[0] == 1 \
+                and snap.workers[0].env_steps > seen["worker0"]:  # the new incarnation has stepped
+            try:
+                seen["schedule"] = ray.get(backend.workers[0].schedule_env_steps.remote(), timeout=30)
+            except ray.exceptions.RayActorError:
+                pass
+
+    summary = Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lambda line: None, on_poll=kill_late).run()
+    assert summary["worker_restarts"] == 1 and "schedule" in seen, seen
+    assert seen["schedule"] >= seen["run_steps"], seen  # before: about 2 x its own few steps since the restart

@@ -173,3 +173,26 @@ def test_with_staleness_episode_a_worker_holds_new_weights_until_an_episode_ends
     first = versions.index(1)
     assert first > 0 and ended[first - 1]  # adopted at the step after an episode ended, not before
     assert not any(ended[:first - 1])
+
+
+def test_an_exception_in_the_replay_s_priority_update_fails_the_learner_loop():
+    cfg, info, store = _parts(["learner.batches_per_call=1", "learner.compile=eager"])
+    worker = EnvWorker(cfg, 0)
+    while store.inserted < 200:
+        worker.step()
+        for chunk in worker.take_chunks():
+            store.add(chunk)
+
+    class BrokenPriorities:
+        def sample(self, k):
+            return store.sample(k)
+
+        def update_priorities(self, *args):
+            raise ValueError("priorities of the wrong shape")
+
+    replay = LocalActor(BrokenPriorities(), {"sample": lambda k: store.limiter.can_sample(k)})
+    loop = LearnerLoop(Learner(cfg, info.encoder.dim, info.num_actions), replay, LocalTransport(), 1, True,
+                       lambda weights: None)
+    with pytest.raises(ValueError, match="priorities of the wrong shape"):
+        for _ in range(5):  # before: every update trained on, the error never read
+            loop.step()

@@ -75,7 +75,7 @@ def backend(workers: list[Actor], learner: Actor | None = None, clock: Clock | N
     b.supervisor = Supervisor(len(workers), 1_000, 5.0, clock or time.monotonic)
     b.workers, b.learner, b.replay = workers, learner or Actor(), Actor()
     b._stats_refs, b._stats_sent = [None] * len(workers), [None] * len(workers)
-    b._unhealthy_s, b._weights = 5.0, None
+    b._unhealthy_s, b._weights, b._start_env_steps = 5.0, None, 0
     return b
 
 
@@ -136,3 +136,17 @@ def test_ray_failures_in_the_getters_are_one_line_backend_errors(error: BaseExce
         b.placement()
     with pytest.raises(BackendError, match="cannot ask the actors where they run"):
         b.describe()
+
+
+def test_a_new_incarnation_s_budget_carries_the_run_s_env_steps() -> None:
+    """A re-created worker starts its schedules (DQN's epsilon) from the run's env steps, not its segment's start."""
+    workers = [Actor(stats=Method(lambda: Ref((stats(300), None, True, "a")))),
+               Actor(stats=Method(lambda: Ref((stats(200), None, True, "b"))))]
+    b = backend(workers)
+    b._start_env_steps = 10_000  # a resumed segment
+    b._poll_workers()
+    assert workers[0].set_budget.calls == [(500, 10_500)] and workers[1].set_budget.calls == [(500, 10_500)]
+    workers[0].stats = Method(lambda: Ref((stats(0), None, True, "a2")))  # Ray re-created worker 0
+    b._poll_workers()
+    b._poll_workers()
+    assert workers[0].set_budget.calls[-1] == (200, 10_500)  # what it left of its share; the run's steps so far
