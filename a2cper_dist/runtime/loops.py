@@ -186,7 +186,7 @@ class WorkerLoop:
         self.max_pushes, self.budget = max_pushes_in_flight, budget
         self.lock = lock if lock is not None else contextlib.nullcontext()
         self.at_episode_end = at_episode_end
-        """Hold new weights until one of the worker's episodes ends (``baselines.staleness=episode``)."""
+        """Each env adopts new weights at its own episode end (``baselines.staleness=episode``)."""
         self.held: Weights | None = None
         self.pushes: collections.deque = collections.deque()
         self.poll: Any = None
@@ -198,10 +198,12 @@ class WorkerLoop:
     def step(self) -> bool:
         """One step of every env and its chunks sent; False if the budget is spent or the replay has not
         answered ``max_pushes_in_flight`` pushes."""
-        if self.held is not None and self.worker.just_ended.any():
-            self._set(self.held)
+        if self.held is not None:
+            with self.lock:
+                if self.worker.offer_at_episode_ends(self.held):  # False while an env acts with older weights
+                    self.held = None
         if self.poll is None:
-            have = self.worker.weights_version if self.held is None else self.held.version
+            have = self.worker.newest_version if self.held is None else self.held.version
             self.poll = self.t.call(self.learner, "wait_newer_weights_ref", have)
         elif self.t.done(self.poll):
             refs = self.t.get(self.poll)

@@ -44,8 +44,15 @@ class EnvWorker:
         behaviour = algo.behaviour(cfg)
         self.start_env_steps = start_env_steps
         probs_fn = None if behaviour is softmax_behaviour else (lambda out: behaviour(out, self.run_env_steps()))
-        self.policy = ActingPolicy(algo.build_acting(cfg.network, info.encoder.dim, info.num_actions), self.seed,
-                                   probs_fn=probs_fn)
+
+        def make_policy(seed: int) -> ActingPolicy:
+            return ActingPolicy(algo.build_acting(cfg.network, info.encoder.dim, info.num_actions), seed,
+                                probs_fn=probs_fn)
+
+        self._make_policy = make_policy
+        self.policy = make_policy(self.seed)
+        self.old_policy: ActingPolicy | None = None
+        """``staleness=episode``: the weights the envs still in an episode begun before ``policy`` act with."""
         self.builder = NStepBuilder(e, info.encoder.dim, algo.n_step(cfg, info), cfg.learner.gamma, info.num_actions)
         raw, _ = self.envs.reset(seed=env_seeds)
         self.obs = self.encode(raw)
@@ -55,8 +62,13 @@ class EnvWorker:
         self.pending: list[TransitionBatch] = []
         self.pending_len = 0
         self.env_steps = 0
+        self.on_new = np.ones(e, bool)
+        """Which envs act with ``policy`` (the others, mid-episode, with ``old_policy``)."""
+        self.newest_version, self.newest_updates = -1, 0
+        self.old_version, self.old_updates = -1, 0
         self.weights_version = -1
         self.weights_updates = 0
+        """The oldest weights any env acts with (what the policy lag counts)."""
         self._returns: list[float] = []
         self._lengths: list[int] = []
         self._episodes = 0
@@ -68,18 +80,59 @@ class EnvWorker:
         return self.start_env_steps + self.env_steps * self.cfg.worker.num_workers
 
     def set_weights(self, weights: Weights) -> bool:
-        """Adopts ``weights`` if newer than the current ones; returns whether it did."""
-        if weights.version <= self.weights_version:
+        """Adopts ``weights`` for every env if newer than the current ones; returns whether it did."""
+        if weights.version <= self.newest_version:
             return False
         self.policy.load(weights.state)
-        self.weights_version, self.weights_updates = weights.version, weights.updates
+        self.newest_version, self.newest_updates = weights.version, weights.updates
+        self.on_new[:] = True
+        self._refresh_versions()
         return True
+
+    def offer_at_episode_ends(self, weights: Weights) -> bool:
+        """``staleness=episode``: each env adopts ``weights`` at its own episode end (at once if its
+        episode just ended), so no episode mixes two versions. Two versions act at most: while an env
+        still acts with the older one, newer weights wait (False: offer them again later)."""
+        if weights.version <= self.newest_version:
+            return True
+        if self.old_policy is not None and not self.on_new.all():
+            return False
+        spare = self.old_policy if self.old_policy is not None else self._make_policy(self.seed + 1)
+        self.old_policy, self.old_version, self.old_updates = self.policy, self.newest_version, self.newest_updates
+        self.policy = spare
+        self.policy.load(weights.state)
+        self.newest_version, self.newest_updates = weights.version, weights.updates
+        self.on_new = self.just_ended.copy()
+        self._refresh_versions()
+        return True
+
+    def env_versions(self) -> np.ndarray:
+        """[E] the weights version each env acts with."""
+        return np.where(self.on_new, self.newest_version, self.old_version)
+
+    def _refresh_versions(self) -> None:
+        if self.on_new.all():
+            self.weights_version, self.weights_updates = self.newest_version, self.newest_updates
+        else:
+            self.weights_version, self.weights_updates = self.old_version, self.old_updates
+
+    def _sample(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Actions [E] and mu [E, A], each env from the weights it acts with."""
+        if self.old_policy is None or self.on_new.all():
+            return self.policy.sample(obs)
+        new, old = np.flatnonzero(self.on_new), np.flatnonzero(~self.on_new)
+        a_new, mu_new = self.policy.sample(obs[new])
+        a_old, mu_old = self.old_policy.sample(obs[old])
+        actions = np.empty(len(obs), np.int64)
+        mu = np.empty((len(obs), mu_old.shape[1]), np.float32)
+        actions[new], mu[new], actions[old], mu[old] = a_new, mu_new, a_old, mu_old
+        return actions, mu
 
     def step(self) -> int:
         """One step of every env; returns the env steps that were transitions."""
         if not self.first_step_at:
             self.first_step_at = time.time()
-        actions, mu = self.policy.sample(self.obs)
+        actions, mu = self._sample(self.obs)
         raw, reward, terminated, truncated, _ = self.envs.step(actions + self.action_start)
         next_obs = self.encode(raw)
         valid = ~self.just_ended
@@ -98,6 +151,9 @@ class EnvWorker:
         self.episode_return[done] = 0.0
         self.episode_length[done] = 0
         self.just_ended = done
+        if not self.on_new.all():
+            self.on_new |= done  # the next episode of each env that ended acts with the newer weights
+            self._refresh_versions()
         self.obs = next_obs
         steps = int(valid.sum())
         self.env_steps += steps

@@ -152,10 +152,13 @@ def test_the_local_replay_gates_adds_on_the_rate_limiter_and_takes_the_worker_in
     assert t.done(pending) and store.inserted == len(chunks[0])
 
 
-def test_with_staleness_episode_a_worker_holds_new_weights_until_an_episode_ends():
+def test_with_staleness_episode_each_env_adopts_new_weights_at_its_own_episode_end():
+    """Before, all of a worker's envs switched when any one episode ended: three of four switched mid-episode."""
+    import numpy as np
+
     from a2cper_dist.runtime.loops import adopts_at_episode_end
 
-    cfg, _, store = _parts(["run.algo=reinforce", "baselines.staleness=episode", "worker.envs_per_worker=1",
+    cfg, _, store = _parts(["run.algo=reinforce", "baselines.staleness=episode", "worker.envs_per_worker=4",
                             "worker.chunk_size=1"])
     assert adopts_at_episode_end(cfg) and not adopts_at_episode_end(config.load(None, ["baselines.staleness=episode"]))
     board, t = WeightsBoard(), LocalTransport()
@@ -166,13 +169,44 @@ def test_with_staleness_episode_a_worker_holds_new_weights_until_an_episode_ends
     loop.step()  # opens the long-poll
     board.publish(Weights(1, 5, board.ref.state))
     versions, ended = [], []
-    for _ in range(300):
+    for _ in range(300):  # step 0 takes the answer in, step 1 offers it to the envs
         loop.step()
-        versions.append(loop.worker.weights_version)
-        ended.append(bool(loop.worker.just_ended.any()))
-    first = versions.index(1)
-    assert first > 0 and ended[first - 1]  # adopted at the step after an episode ended, not before
-    assert not any(ended[:first - 1])
+        versions.append(loop.worker.env_versions().copy())
+        ended.append(loop.worker.just_ended.copy())
+    v, e = np.array(versions), np.array(ended)
+    switched = []
+    for env in range(4):
+        k = int(np.argmax(v[:, env] == 1))
+        assert v[k, env] == 1 and (v[k:, env] == 1).all()  # switched once, for good
+        if e[0, env]:
+            assert k == 1  # its episode had just ended when the weights came: at once
+        else:
+            assert e[k, env] and not e[1:k, env].any()  # at the end of the episode it was in, not before
+        switched.append(k)
+    assert len(set(switched)) > 1  # each env at its own time
+    assert loop.worker.weights_version == 1 and loop.worker.stats().weights_version == 1
+
+
+def test_envs_acting_with_two_versions_sample_each_from_its_own():
+    import numpy as np
+
+    cfg, info, _ = _parts(["run.algo=reinforce", "baselines.staleness=episode", "worker.envs_per_worker=4"])
+    w = EnvWorker(cfg, 0)
+    first = Learner(cfg, info.encoder.dim, info.num_actions).publish()
+    assert w.set_weights(first)
+    rng = np.random.default_rng(7)
+    other = {k: (a + rng.normal(0, 0.5, a.shape)).astype(a.dtype) for k, a in first.state.items()}
+    w.just_ended[:] = [True, False, True, False]
+    assert w.offer_at_episode_ends(Weights(5, 50, other))
+    v = first.version
+    assert w.env_versions().tolist() == [5, v, 5, v] and w.weights_version == v  # the lag counts the oldest
+    assert not w.offer_at_episode_ends(Weights(6, 60, other))  # a third version waits
+    _, mu = w._sample(w.obs)
+
+    np.testing.assert_allclose(mu[[0, 2]], w.policy.probs(w.obs[[0, 2]]), rtol=1e-6)
+    np.testing.assert_allclose(mu[[1, 3]], w.old_policy.probs(w.obs[[1, 3]]), rtol=1e-6)
+    assert not np.allclose(w.policy.probs(w.obs), w.old_policy.probs(w.obs))  # the two really differ
+    w.close()
 
 
 def test_an_exception_in_the_replay_s_priority_update_fails_the_learner_loop():
