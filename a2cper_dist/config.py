@@ -153,8 +153,8 @@ class BaselinesConfig:
     staleness: str = "none"
     """reinforce, ac, on Ray, where an episode spans many weight versions: ``none`` (the data counts as
     on-policy), ``ratio`` (each term weighted by ``min(learner.ratio_clip, pi/mu)`` from the behaviour
-    probabilities each transition stores) or ``episode`` (a worker adopts new weights only when one of
-    its episodes ends)."""
+    probabilities each transition stores) or ``episode`` (each env of a worker adopts new weights at its
+    own episode end)."""
 
 
 @dataclass(frozen=True)
