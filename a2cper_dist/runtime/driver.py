@@ -1,7 +1,9 @@
-"""The driver: wiring, supervision, evaluation, progress and the run directory.
+"""The driver: it wires the backend, polls it, and decides when the run ends.
 
-It never touches transitions: it reads counters, fetches the newest weights
-for evaluation, and decides when the run ends.
+It never touches transitions: it reads counters, fetches the newest weights for evaluation, and
+hands the rest to small pieces of their own: when evaluations fall (``EvalSchedule``), the best
+agent (``BestKeeper``), the progress line (``progress_line``), the workers' supervision (the
+backend's ``Supervisor``) and the run directory (``RunDir``).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +47,67 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 RATE_WINDOW_S = 5.0
 ALL_BAD_AFTER_STEPS = 1_000
+
+
+@dataclass
+class EvalSchedule:
+    """When the greedy evaluations fall: every ``every`` env steps after the previous one, and at the
+    budget's end, so the run's last progress row is an evaluation at (or just past) ``total``."""
+
+    every: int
+    total: int
+    next: int
+    """The env steps at which the next evaluation is due."""
+
+    @classmethod
+    def after(cls, last_eval: int, every: int, total: int) -> EvalSchedule:
+        """The schedule of a run whose latest evaluation was at ``last_eval`` env steps (0: none yet)."""
+        return cls(every, total, min(last_eval + every, total))
+
+    def due(self, env_steps: int) -> bool:
+        return env_steps >= self.next
+
+    def evaluated(self, env_steps: int) -> None:
+        """An evaluation ran at ``env_steps``: the next one falls ``every`` steps later (or at the end)."""
+        self.next = min(env_steps + self.every, self.total)
+
+
+class BestKeeper:
+    """RUN_DIR/checkpoints/best: the acting network at the highest greedy evaluation so far (checkpoints
+    on). The best return lives in the driver's ``state`` (``best_eval_return``), so checkpoints carry it."""
+
+    def __init__(self, cfg: Config, info: EnvInfo, checkpoints: Path, state: dict[str, Any],
+                 echo: Callable[[str], None], elapsed: Callable[[], float]) -> None:
+        self.cfg, self.info, self.checkpoints, self.state = cfg, info, checkpoints, state
+        self.echo, self.elapsed = echo, elapsed
+
+    def offer(self, weights: Any, result: Any) -> bool:
+        """Writes ``weights`` as the best agent if ``result`` beats the best so far; returns whether it did."""
+        best = self.state.get("best_eval_return")
+        if self.cfg.checkpoint.every_seconds <= 0 or (best is not None and result.mean <= best):
+            return False
+        st, info = self.state, self.info
+        meta = {"env_id": self.cfg.run.env_id, "algo": self.cfg.run.algo, "config": self.cfg.to_dict(),
+                "obs_dim": info.encoder.dim, "num_actions": info.num_actions,
+                "eval_return_mean": result.mean, "eval_return_std": result.std, "eval_episodes": len(result.returns),
+                "env_steps": int(st["env_steps"]), "updates": int(weights.updates),
+                "weights_version": int(weights.version)}
+        try:
+            write_best(self.checkpoints, weights.state, meta)
+        except OSError as exc:
+            self.echo(f"[{self.elapsed():7.1f}s] best checkpoint FAILED ({exc.strerror or exc}); "
+                      "the previous one is kept")
+            return False
+        st["best_eval_return"] = result.mean
+        return True
+
+
+def progress_line(row: dict[str, Any], replay_size: int) -> str:
+    """The line printed at each evaluation, from its progress.csv row."""
+    return (f"[{row['wall_seconds']:7.1f}s] env_steps {row['env_steps']:>8,}  updates {row['updates']:>7,}  "
+            f"{row['env_steps_per_second']:>7.0f} steps/s  {row['updates_per_second']:>6.0f} upd/s  "
+            f"lag {row['policy_lag']:>5.1f}  eval {row['eval_return_mean']:8.2f} ± {row['eval_return_std']:6.2f}  "
+            f"train {row['train_return_mean']:8.2f}  replay {replay_size:,}")
 
 
 def policy_lag(snap: RunStatus) -> float:
@@ -92,6 +156,7 @@ class Driver:
         self._workers: dict[str, int] = {}  # restarts and workers alive at the latest poll
         self.worker_events: list[str] = []
         self._last_checkpoint = time.monotonic()
+        self.best = BestKeeper(cfg, info, self.run_dir.path / "checkpoints", self.state, echo, self.elapsed)
         self.tensorboard_dir = Path(tensorboard_dir) if tensorboard_dir is not None else None
         self.scalars: Any = None  # the TensorBoard writer (tensorboard.ScalarWriter), opened by run()
 
@@ -180,7 +245,7 @@ class Driver:
         total = cfg.run.total_env_steps
         st = self.state
         last_eval = self.run_dir.rows[-1]["env_steps"] if self.run_dir.rows else 0  # > 0 in a resumed run
-        next_eval = min(last_eval + cfg.eval.every_env_steps, total)
+        schedule = EvalSchedule.after(last_eval, cfg.eval.every_env_steps, total)
         train_t0 = time.time()
         snap = backend.poll()
         self._start_updates = snap.learner["updates"]
@@ -188,7 +253,7 @@ class Driver:
         solved_at = tuple(st["solved_at"]) if st["solved_at"] else None
         first_step_at: float | None = None
         while True:
-            backend.advance(next_eval - self._base_steps)
+            backend.advance(schedule.next - self._base_steps)
             snap = backend.poll()
             env_steps = self._base_steps + sum(s.env_steps for s in snap.workers)
             st.update(env_steps=env_steps, episodes=self._base_episodes + sum(s.episodes for s in snap.workers))
@@ -211,7 +276,7 @@ class Driver:
             every = cfg.checkpoint.every_seconds
             if every > 0 and time.monotonic() - self._last_checkpoint >= every:
                 self._checkpoint(backend)
-            if env_steps < next_eval:
+            if not schedule.due(env_steps):
                 continue
             weights = backend.latest_weights()
             self.eval_policy.load(weights.state)
@@ -236,17 +301,15 @@ class Driver:
                 self.run_dir.append_progress(row)
             except OSError as exc:
                 self.echo(f"could not append to {self.run_dir.path / 'progress.csv'}: {exc.strerror or exc}")
-            self.echo(self._progress_line(row, snap))
+            self.echo(progress_line(row, snap.replay["size"]))
             if self.scalars is not None:
                 self.scalars.write(row, snap.learner)
             self._keep_best(weights, result)
-            next_eval = min(env_steps + cfg.eval.every_env_steps, total)
+            schedule.evaluated(env_steps)
             if threshold is not None and result.mean >= threshold and solved_at is None:
                 solved_at = (env_steps, self.elapsed())
             st["solved_at"] = solved_at
-            if solved_at is not None and cfg.run.early_stop:
-                break
-            if env_steps >= total:
+            if self._run_ends(env_steps, solved_at is not None):
                 break
         train_seconds = max(time.time() - train_t0, 1e-9)
         final = self.run_dir.rows[-1]
@@ -292,24 +355,12 @@ class Driver:
             self.echo(f"[{self.elapsed():7.1f}s] checkpoint {path} ({size:.1f} MB, {time.perf_counter() - t:.2f} s); "
                       f"continue with: python -m a2cper_dist.launch --resume {self.run_dir.path}")
 
+    def _run_ends(self, env_steps: int, solved: bool) -> bool:
+        """After an evaluation: the run ends once solved (with ``run.early_stop``) or once its budget is spent."""
+        return (solved and self.cfg.run.early_stop) or env_steps >= self.cfg.run.total_env_steps
+
     def _keep_best(self, weights: Any, result: Any) -> None:
-        """RUN_DIR/checkpoints/best: the acting network at the highest greedy evaluation so far (checkpoints on)."""
-        best = self.state.get("best_eval_return")
-        if self.cfg.checkpoint.every_seconds <= 0 or (best is not None and result.mean <= best):
-            return
-        st, info = self.state, self.info
-        meta = {"env_id": self.cfg.run.env_id, "algo": self.cfg.run.algo, "config": self.cfg.to_dict(),
-                "obs_dim": info.encoder.dim, "num_actions": info.num_actions,
-                "eval_return_mean": result.mean, "eval_return_std": result.std, "eval_episodes": len(result.returns),
-                "env_steps": int(st["env_steps"]), "updates": int(weights.updates),
-                "weights_version": int(weights.version)}
-        try:
-            write_best(self.run_dir.path / "checkpoints", weights.state, meta)
-        except OSError as exc:
-            self.echo(f"[{self.elapsed():7.1f}s] best checkpoint FAILED ({exc.strerror or exc}); "
-                      "the previous one is kept")
-            return
-        st["best_eval_return"] = result.mean
+        self.best.offer(weights, result)
 
     def _report_health(self, snap: RunStatus) -> None:
         """One line for each worker event (a failed loop with its error, a restart, a retirement), and one
@@ -360,9 +411,3 @@ class Driver:
             a2cper_env_steps_per_second=(env_steps - window[0][1]) / dt,
             a2cper_updates_per_second=(updates - window[0][2]) / dt,
         )
-
-    def _progress_line(self, row: dict[str, Any], snap: RunStatus) -> str:
-        return (f"[{row['wall_seconds']:7.1f}s] env_steps {row['env_steps']:>8,}  updates {row['updates']:>7,}  "
-                f"{row['env_steps_per_second']:>7.0f} steps/s  {row['updates_per_second']:>6.0f} upd/s  "
-                f"lag {row['policy_lag']:>5.1f}  eval {row['eval_return_mean']:8.2f} ± {row['eval_return_std']:6.2f}  "
-                f"train {row['train_return_mean']:8.2f}  replay {snap.replay['size']:,}")
