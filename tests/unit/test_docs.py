@@ -70,3 +70,21 @@ def test_every_metric_the_driver_sets_is_described_and_every_described_one_is_se
     assert "update_seconds" in names
     plain = {n for n, (kind, _) in DESCRIPTIONS.items() if kind != "histogram"}
     assert plain - exported == set(), "described in metrics.DESCRIPTIONS but never set by the driver"
+
+
+def test_the_package_map_names_every_module_in_its_room():
+    text = (REPO / "docs" / "algorithms.md").read_text()
+    table = text[text.index("## Package map"):]
+    rows = [line.split("|") for line in table.splitlines() if line.startswith("| ")]
+    rooms: dict[str, set[str]] = {}
+    room = ""
+    for cells in rows:
+        room = cells[1].strip().strip("`").rstrip("/") or room
+        rooms.setdefault(room, set()).update(re.findall(r"`([\w.]+\.py)`", cells[2]))
+    package = REPO / "a2cper_dist"
+    for path in sorted(package.rglob("*.py")):
+        if path.name == "__init__.py":
+            continue
+        rel = path.relative_to(package)
+        where = "top" if len(rel.parts) == 1 else rel.parts[0]
+        assert path.name in rooms.get(where, set()), f"docs/algorithms.md's package map lacks {rel} (room {where})"
