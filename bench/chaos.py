@@ -95,7 +95,8 @@ def run_seed(seed: int, every: float, overrides: list[str], echo) -> dict[str, A
             summary = Driver(cfg, check_env(cfg.run.env_id), Path(tmp) / "run", echo=log, on_poll=killer).run()
             error = None
         except Exception as exc:  # a run that fails is a result too
-            summary, error = json.loads((Path(tmp) / "run" / "summary.json").read_text()), f"{type(exc).__name__}: {exc}"
+            summary, error = (json.loads((Path(tmp) / "run" / "summary.json").read_text()),
+                              f"{type(exc).__name__}: {exc}")
         wall = time.time() - t
     keys = ("status", "solved", "solved_at_env_steps", "solved_at_seconds", "env_steps", "updates", "wall_seconds",
             "eval_return_mean", "worker_restarts", "workers_alive", "env_steps_per_second", "updates_per_second")

@@ -278,7 +278,8 @@ def main(argv: list[str] | None = None) -> int:
            "wall_seconds": round(time.time() - t0, 1), "slowdown": slow, "slow_overrides": list(SLOW),
            "overrides": args.overrides,
            "tolerance": {"mb": TOLERANCE_MB, "fraction": TOLERANCE_FRACTION,
-                         "rule": "flat if M(end) - M(buffer full) <= max(50 MB, 10% of M(buffer full)), M = RSS, and again M = USS"},
+                         "rule": "flat if M(end) - M(buffer full) <= max(50 MB, 10% of M(buffer full)), "
+                                 "M = RSS, and again M = USS"},
            "environment": environment("cpu"), "config": cfg.to_dict(), "result": result, "samples": sampler.samples}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -287,11 +288,14 @@ def main(argv: list[str] | None = None) -> int:
           f"({slow['default_updates_per_second']:.0f} -> {slow['slow_updates_per_second']:.0f} updates/s standalone)")
     print(f"replay full (capacity {args.capacity:,}) at {result['buffer_full_at_s']} s; object store peak "
           f"{fmt_mb(result['object_store_peak_bytes'] / MB if result['object_store_peak_bytes'] is not None else None)}"
-          f" MB, at the end {fmt_mb(result['object_store_end_bytes'] / MB if result['object_store_end_bytes'] is not None else None)} MB\n")
+          f" MB, at the end "
+          f"{fmt_mb(result['object_store_end_bytes'] / MB if result['object_store_end_bytes'] is not None else None)}"
+          f" MB\n")
     print(table(result))
     h = result["learner_heap_mb"]
     if h and h["at_full"]:
-        print(f"\nlearner malloc heap (MB; in use / free but kept / arena): at buffer full {h['at_full']['in_use']:,.0f} / "
+        print(f"\nlearner malloc heap (MB; in use / free but kept / arena): at buffer full "
+              f"{h['at_full']['in_use']:,.0f} / "
               f"{h['at_full']['free']:,.0f} / {h['at_full']['arena']:,.0f}, at the end {h['end']['in_use']:,.0f} / "
               f"{h['end']['free']:,.0f} / {h['end']['arena']:,.0f}; peak free {h['peak_free']:,.0f}")
     none = "none (the buffer was not full before the last sample)"

@@ -65,12 +65,15 @@ def main(argv: list[str] | None = None) -> int:
         steps_target, seconds_target = TARGETS.get(env_id, (None, None))
         rows.append({
             "env_id": env_id, "seeds": len(env_runs), "solved": len(solved),
-            "median_steps": median([r["solved_at_env_steps"] for r in solved]) if len(solved) == len(env_runs) else None,
-            "median_seconds": median([r["solved_at_seconds"] for r in solved]) if len(solved) == len(env_runs) else None,
+            "median_steps": (median([r["solved_at_env_steps"] for r in solved])
+                             if len(solved) == len(env_runs) else None),
+            "median_seconds": (median([r["solved_at_seconds"] for r in solved])
+                               if len(solved) == len(env_runs) else None),
             "steps": [r.get("solved_at_env_steps") for r in env_runs],
             "seconds": [r.get("solved_at_seconds") for r in env_runs],
             "target_steps": steps_target, "target_seconds": seconds_target,
-            "env_steps_per_second": median([r["env_steps_per_second"] for r in env_runs if "env_steps_per_second" in r]),
+            "env_steps_per_second": median([r["env_steps_per_second"] for r in env_runs
+                                            if "env_steps_per_second" in r]),
             "updates_per_second": median([r["updates_per_second"] for r in env_runs if "updates_per_second" in r]),
         })
     print(f"{'env':16s} {'solved':>7s} {'median steps':>13s} {'median s':>9s} {'per seed (steps / s)':s}")

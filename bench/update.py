@@ -36,7 +36,8 @@ K, B, F, A = 4, 128, 4, 2
 def _sampled() -> SampledBatch:
     rng = np.random.default_rng(0)
     data = TransitionBatch(rng.standard_normal((K, B, F), dtype=np.float32), rng.integers(0, A, (K, B)),
-                           rng.standard_normal((K, B), dtype=np.float32), rng.standard_normal((K, B, F), dtype=np.float32),
+                           rng.standard_normal((K, B), dtype=np.float32),
+                           rng.standard_normal((K, B, F), dtype=np.float32),
                            np.full((K, B), 0.97, np.float32), np.zeros((K, B), np.float32),
                            np.full((K, B, A), 0.5, np.float32))
     return SampledBatch(data, np.zeros((K, B), np.int64), np.zeros((K, B), np.int64), np.ones((K, B), np.float32))

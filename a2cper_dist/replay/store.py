@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Union
-
 from a2cper_dist import algos
 from a2cper_dist.config import Config
 from a2cper_dist.replay import onpolicy
@@ -11,7 +9,7 @@ from a2cper_dist.replay import snapshot as replay_snapshot
 from a2cper_dist.replay.onpolicy import OnPolicyQueue
 from a2cper_dist.replay.prioritized import PrioritizedReplay
 
-Store = Union[PrioritizedReplay, OnPolicyQueue]
+Store = PrioritizedReplay | OnPolicyQueue
 
 
 def make_store(cfg: Config, obs_dim: int, num_actions: int) -> Store:

@@ -93,7 +93,8 @@ TABLES: dict[str, Callable[[], str]] = {
     "export-flags": _export_flags,
 }
 
-BLOCK = re.compile(r"(<!-- generated: (?P<name>[a-z-]+) -->\n)(?P<body>.*?)(<!-- end generated: (?P=name) -->)", re.DOTALL)
+BLOCK = re.compile(r"(<!-- generated: (?P<name>[a-z-]+) -->\n)(?P<body>.*?)"
+                   r"(<!-- end generated: (?P=name) -->)", re.DOTALL)
 
 
 def render(text: str, source: str = "<text>") -> str:

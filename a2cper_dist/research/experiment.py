@@ -130,7 +130,8 @@ def suite_from_dict(doc: dict[str, Any], origin: str) -> Suite:
         seeds = doc["seeds"]
         seeds = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
         suite = Suite(Path(doc.get("out", "runs/experiment")), envs, variants, seeds,
-                      int(doc.get("eval_every", 2500)), int(doc.get("eval_episodes", 20)), bool(doc.get("reference", False)))
+                      int(doc.get("eval_every", 2500)), int(doc.get("eval_episodes", 20)),
+                      bool(doc.get("reference", False)))
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         if isinstance(exc, ExperimentError):
             raise
@@ -237,14 +238,15 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog="\n\n".join(__doc__.split("\n\n")[1:]))
     p.add_argument("--preset", choices=sorted(PRESETS), help="a built-in suite (smoke: 2 seeds x 3k CartPole steps)")
-    p.add_argument("--suite", help="YAML suite: envs (id: budget), variants (name: {algo, set, budget, envs, ablation}), "
-                                   "seeds, eval_every, eval_episodes, reference, out")
+    p.add_argument("--suite", help="YAML suite: envs (id: budget), variants (name: {algo, set, budget, envs, "
+                                   "ablation}), seeds, eval_every, eval_episodes, reference, out")
     p.add_argument("--envs", help="comma-separated env ids (without --suite)")
     p.add_argument("--algos", help=f"comma-separated algorithms (without --suite): {', '.join(ALGOS)}")
     p.add_argument("--budget", type=int, help="env steps per run (without --suite)")
     p.add_argument("--seeds", type=int, help="seeds 0..N-1 (overrides the suite's)")
     p.add_argument("--out", help="output directory: runs under OUT/runs, the report under OUT/report")
-    p.add_argument("--jobs", type=int, default=1, help="runs side by side (in-process runs use one core each; default 1)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="runs side by side (in-process runs use one core each; default 1)")
     p.add_argument("--ray", action="store_true", help="run each job on Ray with 2 env workers (one job at a time)")
     p.add_argument("--reference", action="store_true",
                    help=f"add {SB3_VARIANT} (needs pip install stable-baselines3; skipped with a note otherwise)")
@@ -280,7 +282,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def run_grid(jobs: list[Job], workers: int) -> None:
     todo = [j for j in jobs if not is_done(j)]
-    print(f"{len(jobs)} runs, {len(jobs) - len(todo)} already done, {len(todo)} to run ({workers} at a time)", flush=True)
+    print(f"{len(jobs)} runs, {len(jobs) - len(todo)} already done, "
+          f"{len(todo)} to run ({workers} at a time)", flush=True)
     t0, finished = time.time(), 0
     with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
         futures = {pool.submit(run_job, j): j for j in todo}
@@ -298,7 +301,8 @@ def suite_to_dict(suite: Suite) -> dict[str, Any]:
             "eval_episodes": suite.eval_episodes, "reference": suite.reference,
             "variants": {v.name: {"algo": v.algo, "set": list(v.overrides), "budget": v.budgets, "ablation": v.ablation,
                                   "envs": list(v.envs), "seeds": suite.seeds_of(v)} for v in suite.all_variants()},
-            "command": " ".join(["python -m a2cper_dist.experiment", *(a for a in sys.argv[1:] if a != "--report-only")])}
+            "command": " ".join(["python -m a2cper_dist.experiment",
+                                 *(a for a in sys.argv[1:] if a != "--report-only")])}
 
 
 if __name__ == "__main__":

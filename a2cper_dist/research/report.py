@@ -25,7 +25,8 @@ COLOURS = ["#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#D55E00", "#0
 STYLES = ["-", "--", "-.", ":"]
 MAIN_ORDER = ["a2cper", "dqn", "reinforce", "ac", "acer", "sb3-dqn-zoo"]
 PAPER_CLAIMS = {
-    "CartPole-v1": ("A2CPER reaches its first peak around 100 iterations; the other algorithms take about 200-300.", 100),
+    "CartPole-v1": ("A2CPER reaches its first peak around 100 iterations; the other algorithms take about "
+                    "200-300.", 100),
     "Acrobot-v1": ("A2CPER converges within about 200 iterations, without the regressions the others show.", 200),
     "MountainCar-v0": ("A2CPER converges within about 20 iterations.", 20),
 }
@@ -144,8 +145,10 @@ def table_markdown(rows: list[dict[str, Any]]) -> str:
     for r in rows:
         ep = r["episodes_quantiles"][1] if r["episodes_quantiles"] else math.inf
         lines.append(
-            f"| {r['env']} | {r['variant']} | {r['solved']}/{r['seeds']}{' (' + str(r['failed']) + ' failed)' if r['failed'] else ''} "
-            f"| {fmt_steps(r['steps_quantiles'], r['solved'], r['seeds'])} | {fmt_num(ep, 0) if math.isfinite(ep) else 'not solved'} "
+            f"| {r['env']} | {r['variant']} | {r['solved']}/{r['seeds']}"
+            f"{' (' + str(r['failed']) + ' failed)' if r['failed'] else ''} "
+            f"| {fmt_steps(r['steps_quantiles'], r['solved'], r['seeds'])} "
+            f"| {fmt_num(ep, 0) if math.isfinite(ep) else 'not solved'} "
             f"| {fmt_num(r['final_return_mean'])} ± {fmt_num(r['final_return_std'])} | {fmt_num(r['auc'])} "
             f"| {fmt_num(r['fluctuation'])} | {fmt_num(r['wall_seconds'], 0)} |")
     return head + "\n".join(lines) + "\n"
@@ -253,7 +256,8 @@ def claims(rows: list[dict[str, Any]], envs: list[str]) -> list[str]:
             out.append(f"- **{env_id}**, area under the curve (learning early and staying there; not a claim of the "
                        f"paper): A2CPER {fmt_num(mine['auc'])}; "
                        + ("the highest of all." if not above else
-                          "not the highest: " + ", ".join(f"{r['variant']} ({fmt_num(r['auc'])})" for r in above) + "."))
+                          "not the highest: "
+                          + ", ".join(f"{r['variant']} ({fmt_num(r['auc'])})" for r in above) + "."))
             rivals = [r for r in others if math.isfinite(r["fluctuation"])]
             if math.isfinite(mine["fluctuation"]) and rivals:
                 steadier = [r for r in rivals if mine["fluctuation"] < r["fluctuation"]]
@@ -281,7 +285,8 @@ def ablation_lines(rows: list[dict[str, Any]], suite: dict[str, Any]) -> list[st
         steps = lambda x: _median_text(x["steps_quantiles"]) if not x["steps_quantiles"] or not math.isfinite(  # noqa: E731
             x["steps_quantiles"][1]) else f"{x['steps_quantiles'][1] / 1000:.1f}k"
         out.append(f"- **{r['variant']}** (`{change}`, {r['env']}): median env steps to the threshold "
-                   f"{steps(base)} -> {steps(r)}, solved {base['solved']}/{base['seeds']} -> {r['solved']}/{r['seeds']}, "
+                   f"{steps(base)} -> {steps(r)}, "
+                   f"solved {base['solved']}/{base['seeds']} -> {r['solved']}/{r['seeds']}, "
                    f"AUC {fmt_num(base['auc'])} -> {fmt_num(r['auc'])}, fluctuation {fmt_num(base['fluctuation'])} -> "
                    f"{fmt_num(r['fluctuation'])}, final {fmt_num(base['final_return_mean'])} -> "
                    f"{fmt_num(r['final_return_mean'])}, wall {fmt_num(base['wall_seconds'], 0)} -> "

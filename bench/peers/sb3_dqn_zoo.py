@@ -28,7 +28,8 @@ ZOO = {
 }
 env_id = sys.argv[1] if len(sys.argv) > 1 else "CartPole-v1"
 seed = int(sys.argv[2]) if len(sys.argv) > 2 else 0
-hp = dict(ZOO[env_id]); budget = hp.pop("n")
+hp = dict(ZOO[env_id])
+budget = hp.pop("n")
 torch.set_num_threads(1)
 threshold = gym.spec(env_id).reward_threshold
 
@@ -51,10 +52,15 @@ def evaluate(model, n=20):
 class Probe(BaseCallback):
     def __init__(self):
         super().__init__()
-        self.t0 = time.time(); self.eval_s = 0.0; self.hit = None; self.last = None
+        self.t0 = time.time()
+        self.eval_s = 0.0
+        self.hit = None
+        self.last = None
     def _on_step(self):
         if self.num_timesteps % 2500 == 0:
-            t = time.time(); self.last = evaluate(self.model); self.eval_s += time.time() - t
+            t = time.time()
+            self.last = evaluate(self.model)
+            self.eval_s += time.time() - t
             if self.last >= threshold and self.hit is None:
                 self.hit = (self.num_timesteps, time.time() - self.t0 - self.eval_s)
                 return False
@@ -63,7 +69,8 @@ class Probe(BaseCallback):
 
 model = DQN("MlpPolicy", gym.make(env_id), policy_kwargs=dict(net_arch=[256, 256]), seed=seed, device="cpu",
             verbose=0, **hp)
-p = Probe(); t0 = time.time()
+p = Probe()
+t0 = time.time()
 model.learn(budget, callback=p)
 print(json.dumps({"peer": "sb3-dqn-zoo", "env": env_id, "seed": seed, "solved": p.hit is not None,
                   "solved_at_env_steps": p.hit[0] if p.hit else None,

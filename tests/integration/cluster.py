@@ -63,9 +63,9 @@ class LocalCluster:
         return out.stdout
 
     def wait_for_nodes(self, count: int, timeout: float = 120) -> list[dict]:
-        code = ("import json, ray; ray.init(address=%r, logging_level='error');"
+        code = (f"import json, ray; ray.init(address={self.address!r}, logging_level='error');"
                 "print(json.dumps([{'id': n['NodeID'], 'resources': n['Resources']} for n in ray.nodes() "
-                "if n['Alive']]))") % self.address
+                "if n['Alive']]))")
         deadline = time.monotonic() + timeout
         last = ""
         while time.monotonic() < deadline:

@@ -161,7 +161,8 @@ def sampled_batch(k: int, b: int, seed: int = 0) -> SampledBatch:
     probs = rng.uniform(0.1, 0.9, (k, b, 1)).astype(np.float32)
     data = TransitionBatch(
         obs=rng.standard_normal((k, b, 4)).astype(np.float32), action=rng.integers(0, 2, (k, b)),
-        reward=rng.standard_normal((k, b)).astype(np.float32), next_obs=rng.standard_normal((k, b, 4)).astype(np.float32),
+        reward=rng.standard_normal((k, b)).astype(np.float32),
+        next_obs=rng.standard_normal((k, b, 4)).astype(np.float32),
         discount=np.full((k, b), 0.9, np.float32), terminated=(rng.random((k, b)) < 0.1).astype(np.float32),
         behaviour_probs=np.concatenate([probs, 1 - probs], axis=2))
     return SampledBatch(data, np.zeros((k, b), np.int64), np.zeros((k, b), np.int64), np.ones((k, b), np.float32))
@@ -186,7 +187,8 @@ def test_every_algorithm_trains_publishes_and_checkpoints_exactly(name: str) -> 
     load_learner(b, save_learner(a))
     assert b.updates == a.updates and set(b.algo.networks) == set(a.algo.networks)
     for net in a.algo.networks:
-        for (ka, va), (kb, vb) in zip(a.algo.networks[net].state_dict().items(), b.algo.networks[net].state_dict().items()):
+        for (ka, va), (kb, vb) in zip(a.algo.networks[net].state_dict().items(),
+                                      b.algo.networks[net].state_dict().items()):
             assert ka == kb and torch.equal(va, vb), (net, ka)
     # The same next update on both gives the same networks: the optimizer state came back too.
     a.update(sampled_batch(2, 16, seed=1))

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import FrozenInstanceError, fields
 from pathlib import Path
 
 import pytest
@@ -233,7 +233,7 @@ def test_range_edges_are_allowed(override: str) -> None:
 
 def test_config_is_frozen() -> None:
     cfg = C.load()
-    with pytest.raises(Exception):
+    with pytest.raises(FrozenInstanceError):
         cfg.learner.gamma = 0.5  # type: ignore[misc]
 
 

@@ -15,7 +15,8 @@ def make_batch(k: int, b: int, seed: int = 0, terminated: float = 0.0) -> Sample
     rng = np.random.default_rng(seed)
     data = TransitionBatch(
         obs=rng.standard_normal((k, b, 4)).astype(np.float32), action=rng.integers(0, 2, (k, b)),
-        reward=rng.standard_normal((k, b)).astype(np.float32), next_obs=rng.standard_normal((k, b, 4)).astype(np.float32),
+        reward=rng.standard_normal((k, b)).astype(np.float32),
+        next_obs=rng.standard_normal((k, b, 4)).astype(np.float32),
         discount=np.full((k, b), 0.9, np.float32), terminated=np.full((k, b), terminated, np.float32),
         behaviour_probs=np.full((k, b, 2), 0.5, np.float32))
     return SampledBatch(data, np.zeros((k, b), np.int64), np.zeros((k, b), np.int64), np.ones((k, b), np.float32))

@@ -25,7 +25,7 @@ def server():
 
 
 def test_names_follow_prometheus_conventions():
-    for name, (kind, doc) in DESCRIPTIONS.items():
+    for name, (_kind, doc) in DESCRIPTIONS.items():
         assert name.startswith("a2cper_") and doc
         assert not name.endswith("_total"), "counters are declared without _total; the client adds it"
         if "duration" in name:

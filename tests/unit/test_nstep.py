@@ -48,7 +48,8 @@ def test_two_envs_termination_truncation_and_autoreset() -> None:
         ([1, 101],   [1, 0], [2, 1],       [2, 777],       [F, F], [F, T], [T, T]),  # t=1 env1 truncates
         ([2, 777],   [2, 1], [4, 1000],    [3, 200],       [F, F], [F, F], [T, F]),  # t=2 env1 autoreset
         ([3, 200],   [0, 0], [8, 3],       [99, 201],      [T, F], [F, F], [T, T]),  # t=3 env0 terminates
-        ([99, 201],  [1, 1], [1000, 5],    [50, 999],      [F, T], [F, F], [F, T]),  # t=4 env0 autoreset, env1 terminates
+        ([99, 201],  [1, 1], [1000, 5],    [50, 999],      [F, T], [F, F], [F, T]),  # t=4 env0 autoreset,
+                                                                                     # env1 terminates
         ([50, 999],  [2, 0], [1, 1000],    [51, 300],      [F, F], [F, F], [T, F]),  # t=5 env1 autoreset
         ([51, 300],  [0, 1], [1, 2],       [52, 301],      [F, F], [F, F], [T, T]),  # t=6
         ([52, 301],  [1, 0], [1, 2],       [53, 302],      [F, F], [F, F], [T, T]),  # t=7
