@@ -1,4 +1,4 @@
-# Copied unchanged from shared/peers/sb3_dqn_zoo.py: the protocol the peer was measured with (bench.race runs it).
+# From shared/peers/sb3_dqn_zoo.py, with lint fixes only: the protocol the peer was measured with (bench.race runs it).
 # Reference measurement of a peer (not part of the project): pip install stable-baselines3, then
 # python sb3_dqn_zoo.py CartPole-v1 0
 """Peer anchor: Stable-Baselines3 DQN with rl-baselines3-zoo's tuned settings

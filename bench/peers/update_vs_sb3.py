@@ -1,4 +1,4 @@
-# Copied unchanged from shared/peers/update_vs_sb3.py: how one update is set against one SB3 gradient step
+# From shared/peers/update_vs_sb3.py (package paths and lint fixed only): how one update is set against one SB3 step
 # (bench.run's rows follow it).
 """How the speed issue's update target is measured: one default A2CPER learner update vs one SB3 DQN gradient
 step (zoo CartPole settings), same process, one torch thread, alternating windows so machine noise hits both.
