@@ -88,3 +88,7 @@ def test_the_package_map_names_every_module_in_its_room():
         rel = path.relative_to(package)
         where = "top" if len(rel.parts) == 1 else rel.parts[0]
         assert path.name in rooms.get(where, set()), f"docs/algorithms.md's package map lacks {rel} (room {where})"
+
+
+def test_the_command_rewrites_this_repository():
+    assert docs_tables.REPO == REPO
