@@ -69,6 +69,13 @@ def worker_budgets(cfg: Config, done: int = 0) -> list[int]:
     return split(cfg.run.total_env_steps - done, cfg.worker.num_workers)
 
 
+def startup_concurrency(cfg: Config) -> int:
+    """Worker processes the embedded Ray starts at once: ``worker.startup_concurrency``, or (0) one per actor up to
+    32. Ray's own default is the core count, so 16 workers on 2 cores started two at a time, each waiting for the
+    previous pair to import torch; all at once, the imports share the cores and the waits overlap."""
+    return cfg.worker.startup_concurrency or min(cfg.worker.num_workers + 2, 32)
+
+
 def segment(resume: Resume | None) -> int:
     """Which segment of the run this is (0, then one more each resume): its envs get other seeds."""
     return 0 if resume is None else resume.resumes
@@ -161,7 +168,8 @@ class RayBackend:
         elif address is None:
             need = res.learner_cpus + res.replay_cpus + cfg.worker.num_workers * res.worker_cpus
             ray.init(address="local", _node_ip_address=node_ip, num_cpus=max(os.cpu_count() or 1, math.ceil(need)),
-                     include_dashboard=False, logging_level="warning", log_to_driver=True)
+                     include_dashboard=False, logging_level="warning", log_to_driver=True,
+                     _system_config={"worker_maximum_startup_concurrency": startup_concurrency(cfg)})
         else:
             ray.init(address=address, logging_level="warning", log_to_driver=True)
         Replay, Learner_, Worker = remote_classes(cfg)

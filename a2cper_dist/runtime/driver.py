@@ -25,7 +25,7 @@ from a2cper_dist.runtime import seeding
 from a2cper_dist.runtime.backends import BackendError, InProcessBackend, RayBackend, Resume, Snapshot
 from a2cper_dist.runtime.envs import EnvInfo
 from a2cper_dist.telemetry.histogram import Histogram
-from a2cper_dist.telemetry.metrics import MetricsServer, RunMetrics
+from a2cper_dist.telemetry.metrics import MetricsServer, PerWorker, RunMetrics
 from a2cper_dist.use.episodes import Evaluator
 
 RECENT_EPISODES = 100
@@ -65,6 +65,7 @@ class Driver:
         self.evaluator = Evaluator(info, cfg.eval.episodes,
                                    seeds=seeding.eval_seeds(cfg.run.seed, cfg.eval.seed_offset, cfg.eval.episodes))
         self.metrics = RunMetrics()
+        self.per_worker = PerWorker()  # per-worker env steps/s and weights adoption lag, for /metrics and progress
         self.metrics_host, self.metrics_port, self.metrics_spare_ports = metrics_host, metrics_port, metrics_spare_ports
         self._rate_window: deque[tuple[float, int, int]] = deque()
         self._health: tuple | None = None
@@ -329,6 +330,7 @@ class Driver:
         dt = max(now - window[0][0], 1e-9)
         lr, rp = snap.learner, snap.replay
         workers = {str(i): s for i, s in enumerate(snap.workers)}
+        self.per_worker.observe(snap.workers, now)
         self.metrics.set(
             a2cper_env_steps=env_steps, a2cper_episodes=sum(s.episodes for s in snap.workers),
             a2cper_episode_return_recent_mean=float(np.mean(self.recent_returns)) if self.recent_returns else None,
@@ -346,10 +348,19 @@ class Driver:
             a2cper_learner_skipped_updates=lr.get("skipped_updates", 0),
             a2cper_env_steps_per_second=(env_steps - window[0][1]) / dt,
             a2cper_updates_per_second=(updates - window[0][2]) / dt,
+            a2cper_worker_env_steps_per_second=("worker", self.per_worker.env_steps_per_second()),
+            a2cper_worker_weights_adoption_lag_seconds=("worker", self.per_worker.adoption_lag()),
+            adoption_lags=Histogram.from_dict(self.per_worker.lags.to_dict()),
         )
 
     def _progress_line(self, row: dict[str, Any], snap: Snapshot) -> str:
         return (f"[{row['wall_seconds']:7.1f}s] env_steps {row['env_steps']:>8,}  updates {row['updates']:>7,}  "
                 f"{row['env_steps_per_second']:>7.0f} steps/s  {row['updates_per_second']:>6.0f} upd/s  "
                 f"lag {row['policy_lag']:>5.1f}  eval {row['eval_return_mean']:8.2f} ± {row['eval_return_std']:6.2f}  "
-                f"train {row['train_return_mean']:8.2f}  replay {snap.replay['size']:,}")
+                f"train {row['train_return_mean']:8.2f}  replay {snap.replay['size']:,}{self._per_worker_text()}")
+
+    def _per_worker_text(self) -> str:
+        """``  per worker 240-251 steps/s, adopt 3 ms``: slowest and fastest worker, latest adoptions' median."""
+        rates, lags = self.per_worker.env_steps_per_second().values(), self.per_worker.adoption_lag().values()
+        text = f"  per worker {min(rates):.0f}-{max(rates):.0f} steps/s" if rates else ""
+        return text + (f", adopt {1e3 * float(np.median(list(lags))):.0f} ms" if lags else "")

@@ -124,6 +124,8 @@ class WeightsBoard:
         self.closed = False
 
     def publish(self, weights: Weights) -> None:
+        """One ``put`` per version, whatever the number of workers: each long-poll answers with the same ref."""
+        weights = weights._replace(published_at=time.time())
         self.version, self.updates, self.ref = weights.version, weights.updates, self.put(weights)
 
     def newer_than(self, have_version: int) -> bool:

@@ -60,6 +60,8 @@ class Weights(NamedTuple):
     version: int
     updates: int
     state: dict[str, np.ndarray]
+    published_at: float = 0.0
+    """Wall-clock time (``time.time()``) of its publication (0.0: not published): workers measure adoption lag from it."""
 
 
 class EpisodeStats(NamedTuple):
@@ -75,3 +77,6 @@ class EpisodeStats(NamedTuple):
     """Transitions dropped because an observation or reward was NaN or infinite."""
     first_step_at: float = 0.0
     """Wall-clock time (``time.time()``) of this worker's first env step; 0.0 before it."""
+    adoptions: tuple[tuple[int, float], ...] = ()
+    """(weights version, seconds from its publication to this worker acting with it) of each adoption since the
+    previous stats call (a reader that may see one call's twice keeps only versions newer than it saw)."""

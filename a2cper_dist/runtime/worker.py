@@ -38,7 +38,7 @@ class EnvWorker:
         self.action_start = info.action_start
         e = cfg.worker.envs_per_worker
         self.seed, torch_seed, env_seeds = seeding.worker_seeds(cfg.run.seed, worker_index, segment, incarnation, e)
-        self.envs = make_vector_env(cfg.run.env_id, e)
+        self.envs = make_vector_env(cfg.run.env_id, e, cfg.worker.vector_env)
         torch.manual_seed(torch_seed)
         algo = algos.get(cfg.run.algo)
         behaviour = algo.behaviour(cfg)
@@ -62,6 +62,7 @@ class EnvWorker:
         self._episodes = 0
         self.rejected = 0
         self.first_step_at = 0.0
+        self._adoptions: list[tuple[int, float]] = []
 
     def run_env_steps(self) -> int:
         """The run's env steps so far, estimated from this worker's (workers step at about the same rate)."""
@@ -73,6 +74,8 @@ class EnvWorker:
             return False
         self.policy.load(weights.state)
         self.weights_version, self.weights_updates = weights.version, weights.updates
+        if weights.published_at:
+            self._adoptions.append((weights.version, time.time() - weights.published_at))
         return True
 
     def step(self) -> int:
@@ -127,8 +130,9 @@ class EnvWorker:
     def stats(self) -> EpisodeStats:
         """Counters and the episodes finished since the last call."""
         out = EpisodeStats(self.env_steps, self._episodes, self._returns, self._lengths,
-                           self.weights_version, self.weights_updates, self.rejected, self.first_step_at)
-        self._returns, self._lengths = [], []
+                           self.weights_version, self.weights_updates, self.rejected, self.first_step_at,
+                           tuple(self._adoptions))
+        self._returns, self._lengths, self._adoptions = [], [], []
         return out
 
     def close(self) -> None:

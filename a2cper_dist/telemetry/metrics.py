@@ -7,6 +7,7 @@ families at scrape time, so a scrape costs the run nothing between scrapes.
 
 from __future__ import annotations
 
+import collections
 import errno
 import threading
 from collections.abc import Iterable
@@ -46,7 +47,53 @@ DESCRIPTIONS: dict[str, tuple[str, str]] = {
     "a2cper_learner_skipped_updates": ("counter", "Updates skipped, never applied, for a non-finite loss or gradient."),
     "a2cper_env_steps_per_second": ("gauge", "Env steps per second over the last few seconds."),
     "a2cper_updates_per_second": ("gauge", "Learner updates per second over the last few seconds."),
+    "a2cper_worker_env_steps_per_second": ("gauge", "Env steps per second of each worker over the last few seconds."),
+    "a2cper_worker_weights_adoption_lag_seconds": (
+        "gauge", "Per worker: seconds from the publication of the weights it adopted last to its acting with them."),
+    "a2cper_weights_adoption_lag_seconds": (
+        "histogram", "Seconds from a weights publication to its adoption by a worker, over all workers."),
 }
+
+ADOPTION_LAG_BUCKETS = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0)
+RATE_WINDOW_S = 5.0
+
+
+class PerWorker:
+    """Each worker's env steps/s over the last ``window_s`` and its adoption lags, from the driver's polls.
+
+    ``observe`` takes the workers' stats of one poll (``EpisodeStats``: ``env_steps`` and ``adoptions``); an
+    adoption is counted once even when a poll shows a worker's previous answer again (versions only grow).
+    The first weights a worker adopts are left out: they were published before it started.
+    """
+
+    def __init__(self, window_s: float = RATE_WINDOW_S) -> None:
+        self.window_s = window_s
+        self.window: collections.deque[tuple[float, list[int]]] = collections.deque()
+        self.seen: dict[int, int] = {}
+        self.lag: dict[int, float] = {}
+        self.lags = Histogram(ADOPTION_LAG_BUCKETS)
+
+    def observe(self, workers: list[Any], now: float) -> None:
+        self.window.append((now, [int(s.env_steps) for s in workers]))
+        while len(self.window) > 2 and now - self.window[0][0] > self.window_s:
+            self.window.popleft()
+        for i, s in enumerate(workers):
+            for version, lag in s.adoptions:
+                if version > self.seen.get(i, -1):
+                    if i in self.seen:
+                        self.lag[i] = lag
+                        self.lags.observe(lag)
+                    self.seen[i] = version
+
+    def env_steps_per_second(self) -> dict[str, float]:
+        if len(self.window) < 2:
+            return {}
+        (t0, first), (t1, last) = self.window[0], self.window[-1]
+        dt = max(t1 - t0, 1e-9)
+        return {str(i): (b - a) / dt for i, (a, b) in enumerate(zip(first, last))}
+
+    def adoption_lag(self) -> dict[str, float]:
+        return {str(i): lag for i, lag in sorted(self.lag.items())}
 
 
 class RunMetrics(Collector):
@@ -72,7 +119,9 @@ class RunMetrics(Collector):
             returns = Histogram.from_dict(self.episode_returns.to_dict())
         for name, (kind, doc) in DESCRIPTIONS.items():
             if kind == "histogram":
-                hist = returns if name == "a2cper_episode_return" else v.get("update_seconds")
+                fed = {"a2cper_episode_return": returns,
+                       "a2cper_weights_adoption_lag_seconds": v.get("adoption_lags", Histogram(ADOPTION_LAG_BUCKETS))}
+                hist = fed[name] if name in fed else v.get("update_seconds")
                 if hist is None:
                     hist = Histogram(UPDATE_SECONDS_BUCKETS)
                 yield HistogramMetricFamily(name, doc, buckets=hist.cumulative(), sum_value=hist.sum)

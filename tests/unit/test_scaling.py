@@ -1,0 +1,141 @@
+"""What scaling needs of the plain classes: the latency-bound env, async env copies, the weights' adoption lag
+(one put per publication), the per-worker metrics, Ray's start-up concurrency."""
+
+from __future__ import annotations
+
+import time
+import urllib.request
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from prometheus_client.parser import text_string_to_metric_families
+
+from a2cper_dist import config
+from a2cper_dist.nn.policy import build_actor, state_to_numpy
+from a2cper_dist.research import latency_env
+from a2cper_dist.runtime.backends import startup_concurrency
+from a2cper_dist.runtime.loops import LocalTransport, WeightsBoard
+from a2cper_dist.runtime.types import EpisodeStats, TransitionBatch, Weights
+from a2cper_dist.runtime.worker import EnvWorker
+from a2cper_dist.telemetry.metrics import MetricsServer, PerWorker, RunMetrics
+
+torch.set_num_threads(1)
+ENV = f"a2cper_dist.research.latency_env:{latency_env.ENV_ID}"
+
+
+def test_the_latency_env_waits_without_using_the_cpu_and_keeps_cartpoles_dynamics():
+    env = gym.make(latency_env.ENV_ID, step_seconds=0.02)
+    ref = gym.make("CartPole-v1")
+    obs, _ = env.reset(seed=3)
+    ref_obs, _ = ref.reset(seed=3)
+    np.testing.assert_array_equal(obs, ref_obs)
+    wall, cpu = time.perf_counter(), time.process_time()
+    for a in (0, 1, 1, 0, 1):
+        obs, reward, terminated, truncated, _ = env.step(a)
+        ref_obs, ref_reward, *_ = ref.step(a)
+        np.testing.assert_array_equal(obs, ref_obs)
+        assert reward == ref_reward
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    assert wall >= 5 * 0.02
+    assert cpu < 0.5 * wall  # the wait is a sleep: the CPU stays free for the other workers
+    assert gym.spec(latency_env.ENV_ID).max_episode_steps == 500
+    with pytest.raises(ValueError, match="step_seconds"):
+        latency_env.LatencyCartPole(step_seconds=-1)
+
+
+def test_an_async_worker_steps_its_copies_at_once_and_makes_the_same_transitions():
+    base = [f"run.env_id={ENV}", "worker.envs_per_worker=4", "worker.chunk_size=8"]
+    sync = EnvWorker(config.load(None, base), worker_index=0)
+    wide = EnvWorker(config.load(None, [*base, "worker.vector_env=async"]), worker_index=0)
+    try:
+        assert isinstance(wide.envs, gym.vector.AsyncVectorEnv)
+        for w in (sync, wide):  # the first steps start the subprocesses; time the next ones
+            w.step()
+        times = {}
+        for name, w in (("sync", sync), ("async", wide)):
+            t = time.perf_counter()
+            for _ in range(10):
+                w.step()
+            times[name] = time.perf_counter() - t
+        assert times["sync"] >= 10 * 4 * latency_env.STEP_SECONDS  # four waits, one after another, per step
+        assert times["async"] < 0.6 * times["sync"]
+        a, b = TransitionBatch.concat(sync.take_chunks()), TransitionBatch.concat(wide.take_chunks())
+        np.testing.assert_array_equal(a.obs, b.obs)  # same seeds, same policy: the same data either way
+        np.testing.assert_array_equal(a.action, b.action)
+    finally:
+        sync.close()
+        wide.close()
+
+
+def test_config_checks_the_new_worker_fields():
+    with pytest.raises(config.ConfigError, match="worker.vector_env"):
+        config.load(None, ["worker.vector_env=threads"])
+    with pytest.raises(config.ConfigError, match="worker.startup_concurrency"):
+        config.load(None, ["worker.startup_concurrency=-1"])
+    assert startup_concurrency(config.load(None, ["worker.num_workers=16"])) == 18
+    assert startup_concurrency(config.load(None, ["worker.num_workers=64"])) == 32
+    assert startup_concurrency(config.load(None, ["worker.num_workers=16", "worker.startup_concurrency=2"])) == 2
+
+
+def test_a_publication_is_one_put_stamped_with_its_time_whatever_the_number_of_long_polls():
+    puts = []
+    board = WeightsBoard(put=lambda w: puts.append(w) or len(puts))
+    polls = [board.wait_weights for _ in range(32)]
+    before = time.time()
+    board.publish(Weights(1, 10, {}))
+    assert len(puts) == 1 and before <= puts[0].published_at <= time.time()
+    assert {tuple(p(0)) for p in polls} == {(1,)}  # every worker's poll answers with the one ref
+    assert len(puts) == 1
+
+
+def test_a_worker_reports_each_adoption_with_its_lag_once():
+    cfg = config.load(None, ["worker.envs_per_worker=2"])
+    w = EnvWorker(cfg, worker_index=0)
+    state = state_to_numpy(build_actor(cfg.network, 4, 2))
+    assert w.set_weights(Weights(1, 0, state))  # never published (published_at 0): no lag to report
+    board, t = WeightsBoard(), LocalTransport()
+    board.publish(Weights(2, 5, state))
+    time.sleep(0.05)
+    weights = t.get(t.call(board.local_actor(), "wait_weights", 1))[0]
+    assert w.set_weights(weights)
+    (version, lag), = w.stats().adoptions
+    assert version == 2 and 0.05 <= lag < 5.0
+    assert w.stats().adoptions == ()
+    w.close()
+
+
+def _stats(steps: int, adoptions=()) -> EpisodeStats:
+    return EpisodeStats(steps, 0, [], [], -1, 0, adoptions=tuple(adoptions))
+
+
+def test_per_worker_rates_and_lags_skip_first_weights_and_repeated_answers():
+    pw = PerWorker(window_s=10.0)
+    pw.observe([_stats(0, [(1, 30.0)]), _stats(0, [(1, 30.0)])], now=100.0)
+    pw.observe([_stats(500, [(2, 0.004)]), _stats(250, [(2, 0.010), (3, 0.002)])], now=102.0)
+    pw.observe([_stats(1000, [(2, 0.004)]), _stats(500)], now=104.0)  # worker 0's answer seen twice
+    assert pw.env_steps_per_second() == {"0": 250.0, "1": 125.0}
+    assert pw.adoption_lag() == {"0": 0.004, "1": 0.002}
+    assert pw.lags.count == 3 and pw.lags.sum == pytest.approx(0.016)  # not the 30 s of the start-up weights
+
+
+def test_the_endpoint_shows_per_worker_rates_and_the_adoption_lag_histogram():
+    metrics = RunMetrics()
+    srv = MetricsServer(metrics, "127.0.0.1", 0)
+    try:
+        pw = PerWorker()
+        pw.observe([_stats(0, [(1, 9.0)])], now=0.0)
+        pw.observe([_stats(400, [(2, 0.003), (3, 0.03)])], now=2.0)
+        metrics.set(a2cper_worker_env_steps_per_second=("worker", pw.env_steps_per_second()),
+                    a2cper_worker_weights_adoption_lag_seconds=("worker", pw.adoption_lag()), adoption_lags=pw.lags)
+        with urllib.request.urlopen(f"http://{srv.host}:{srv.port}/metrics", timeout=5) as r:
+            families = {f.name: f for f in text_string_to_metric_families(r.read().decode())}
+    finally:
+        srv.close()
+    rate = families["a2cper_worker_env_steps_per_second"].samples
+    assert [(s.labels["worker"], s.value) for s in rate] == [("0", 200.0)]
+    assert families["a2cper_worker_weights_adoption_lag_seconds"].samples[0].value == 0.03
+    buckets = {s.labels.get("le"): s.value for s in families["a2cper_weights_adoption_lag_seconds"].samples
+               if s.name.endswith("_bucket")}
+    assert buckets["0.002"] == 0 and buckets["0.005"] == 1 and buckets["0.05"] == 2 and buckets["+Inf"] == 2
