@@ -38,7 +38,7 @@ ENV = f"a2cper_dist.research.latency_env:{latency_env.ENV_ID}"
 TICK = os.sysconf("SC_CLK_TCK")
 PAGE = os.sysconf("SC_PAGE_SIZE")
 NODE_IP = "127.0.0.2"
-WARMUP_S = 3.0
+WARMUP_S = 4.0
 IDLE_S = 3.0
 
 BASE = ["run.total_env_steps=1000000000", "run.early_stop=false", "checkpoint.every_seconds=0",
@@ -236,34 +236,36 @@ def linear_refs(points: list[dict[str, Any]]) -> None:
     A sync worker steps its copies in turn (one 4 ms wait after another): it is one stream, whatever its width.
     An async worker's copies wait at the same time: each copy is a stream. Reference = streams x the 1-worker rate.
     """
-    one = next((p for p in points if p["workers"] == 1 and p["vector_env"] == "sync" and "env_steps_per_second" in p),
-               None)
-    if one is None:
+    ones = [p["env_steps_per_second"] for p in points
+            if p["workers"] == 1 and p["vector_env"] == "sync" and "env_steps_per_second" in p]
+    if not ones:
         return
+    one = float(np.mean(ones))  # the 1-worker point runs first and again last: the machine's drift shows between them
     for p in points:
         if "env_steps_per_second" in p:
             p["streams"] = p["workers"] if p["vector_env"] == "sync" else p["env_copies"]
-            p["linear_env_steps_per_second"] = round(one["env_steps_per_second"] * p["streams"], 1)
+            p["linear_env_steps_per_second"] = round(one * p["streams"], 1)
             p["share_of_linear"] = round(p["env_steps_per_second"] / p["linear_env_steps_per_second"], 3)
 
 
 def table(points: list[dict[str, Any]]) -> str:
     head = ("| workers x envs | vector env | start-up s | env steps/s | linear | share | worker µs/step | "
             "replay µs/step | learner µs/step | driver µs/step | raylet+gcs µs/step | env procs µs/step | "
-            "machine busy cores | adoption p50 / p99 / max ms | idle CPU/worker | PSS MB/worker |")
+            "learner busy | machine busy cores | adoption p50 / p99 / max ms | idle CPU/worker | PSS MB/worker |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for p in points:
         if "env_steps_per_second" not in p:
             lines.append(f"| {p['workers']} x {p['envs_per_worker']} | {p['vector_env']} | {p['startup_s']} "
-                         f"(concurrency {p['startup_concurrency']}) |" + " |" * 13)
+                         f"(concurrency {p['startup_concurrency']}) |" + " |" * 14)
             continue
         c, lag = p["cpu_us_per_env_step"], p["adoption_lag"]
         lines.append(
-            f"| {p['workers']} x {p['envs_per_worker']} | {p['vector_env']} | {p['startup_s']} | "
-            f"{p['env_steps_per_second']:,.0f} | {p.get('linear_env_steps_per_second', 0):,.0f} | "
+            f"| {p['workers']} x {p['envs_per_worker']}{' (again)' if p.get('repeat') else ''} | {p['vector_env']} | "
+            f"{p['startup_s']} | {p['env_steps_per_second']:,.0f} | {p.get('linear_env_steps_per_second', 0):,.0f} | "
             f"{100 * p.get('share_of_linear', 0):.0f}% | {c['worker']:.0f} | {c['replay']:.0f} | {c['learner']:.0f} | "
             f"{c['driver']:.0f} | {c.get('raylet', 0) + c.get('gcs', 0):.0f} | {c.get('env_subprocesses', 0):.0f} | "
-            f"{p['machine_cpu_busy_cores']:.2f} | {lag['p50_ms']} / {lag['p99_ms']} / {lag['max_ms']} | "
+            f"{100 * p['learner_busy_fraction']:.0f}% | {p['machine_cpu_busy_cores']:.2f} | "
+            f"{lag['p50_ms']} / {lag['p99_ms']} / {lag['max_ms']} | "
             f"{p['worker_idle_cpu_cores']:.3f} | {p['worker_pss_mb']:.0f} |")
     return "\n".join(lines)
 
@@ -274,7 +276,8 @@ def plot(points: list[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    narrow = [p for p in points if p["vector_env"] == "sync" and "linear_env_steps_per_second" in p]
+    narrow = [p for p in points if p["vector_env"] == "sync" and "linear_env_steps_per_second" in p
+              and not p.get("repeat")]
     wide = [p for p in points if p["vector_env"] == "async" and "linear_env_steps_per_second" in p]
     fig, ax = plt.subplots(figsize=(7, 4.5))
     ns = [p["streams"] for p in narrow]
@@ -313,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workers", default="1,2,4,8,16,32", help="worker counts of the narrow sweep (4 sync envs each)")
     ap.add_argument("--wide", default="1x8,1x32,4x8", help="WxE points: W workers of E async env copies")
-    ap.add_argument("--seconds", type=float, default=20.0, help="measured seconds per point (after 3 s of warm-up)")
+    ap.add_argument("--seconds", type=float, default=20.0, help="measured seconds per point (after 4 s of warm-up)")
     ap.add_argument("--startup", default="2,16", help="worker counts also started with Ray's own startup concurrency "
                     "(the core count) to compare start-up; empty: none")
     ap.add_argument("--no-startup", action="store_true", help="skip the start-up comparison")
@@ -338,6 +341,9 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(points[-1]), flush=True)
     for w, e in wide:
         points.append(run_point(w, e, "async", args.seconds, args.set))
+        print(json.dumps(points[-1]), flush=True)
+    if 1 in narrow:
+        points.append({**run_point(1, 4, "sync", args.seconds, args.set), "repeat": True})
         print(json.dumps(points[-1]), flush=True)
     ray_default = os.cpu_count() or 1
     for n in startup:

@@ -30,7 +30,7 @@ SERVICES = {"ray-head", "ray-worker", "trainer", "prometheus", "grafana"}
 RAY_SERVICES = ("ray-head", "ray-worker", "trainer")  # every container that runs a Ray process
 
 # The series the driver's endpoint exports (counters with _total; histograms as their series).
-HISTOGRAMS = ("a2cper_episode_return", "a2cper_learner_update_duration_seconds")
+HISTOGRAMS = ("a2cper_episode_return", "a2cper_learner_update_duration_seconds", "a2cper_weights_adoption_lag_seconds")
 EXPORTED_METRICS = {
     # Only _bucket: prometheus_client leaves out a histogram's _sum and _count when its lowest bucket
     # is negative, as the return buckets are (returns can be negative).
@@ -62,6 +62,11 @@ EXPORTED_METRICS = {
     "a2cper_learner_skipped_updates_total",
     "a2cper_env_steps_per_second",
     "a2cper_updates_per_second",
+    "a2cper_worker_env_steps_per_second",
+    "a2cper_worker_weights_adoption_lag_seconds",
+    "a2cper_weights_adoption_lag_seconds_bucket",
+    "a2cper_weights_adoption_lag_seconds_sum",
+    "a2cper_weights_adoption_lag_seconds_count",
 }
 
 METRIC_RE = re.compile(r"\ba2cper_[A-Za-z0-9_]+")
