@@ -143,9 +143,9 @@ class WorkerConfig:
     ``async`` (each in a subprocess, all at once: for an env whose step waits, a simulator or a server; see
     docs/scaling.md)."""
     startup_concurrency: int = 0
-    """Ray worker processes the embedded cluster starts at once (Ray's default is the machine's core count, two on a
-    2-core machine, which makes 32 workers start slowly); 0: one per worker and other actor, at most 32. A joined
-    cluster (``--address``) keeps its own setting."""
+    """Ray worker processes the embedded cluster starts at once; 0 keeps Ray's default (the core count). Each worker
+    imports torch (about 2 s of CPU), so on a machine without idle cores a higher value starts them no faster
+    (docs/scaling.md); a joined cluster (``--address``) keeps its own setting."""
 
 
 @dataclass(frozen=True)
@@ -421,7 +421,7 @@ def validate(cfg: Config) -> None:
     _check(w.max_pushes_in_flight >= 1, f"worker.max_pushes_in_flight must be >= 1, got {w.max_pushes_in_flight}")
     _check(w.vector_env in ("sync", "async"), f"worker.vector_env must be 'sync' or 'async', got {w.vector_env!r}")
     _check(w.startup_concurrency >= 0,
-           f"worker.startup_concurrency must be >= 0 (0: automatic), got {w.startup_concurrency}")
+           f"worker.startup_concurrency must be >= 0 (0: Ray's default), got {w.startup_concurrency}")
     b = cfg.baselines
     for name in ("epsilon_start", "epsilon_end"):
         _check(0.0 <= getattr(b, name) <= 1.0, f"baselines.{name} must be in [0, 1], got {getattr(b, name)}")

@@ -40,6 +40,8 @@ PAGE = os.sysconf("SC_PAGE_SIZE")
 NODE_IP = "127.0.0.2"
 WARMUP_S = 4.0
 IDLE_S = 3.0
+STARTUP_TIMEOUT_S = 600.0
+"""32 workers importing torch on a loaded 2-core machine may take minutes: the runtime's 180 s would fail them."""
 
 BASE = ["run.total_env_steps=1000000000", "run.early_stop=false", "checkpoint.every_seconds=0",
         "learner.compile=eager", "learner.replay_ratio=0.005", "learner.batches_per_call=1",
@@ -58,6 +60,13 @@ def cpu_seconds(pid: int) -> float:
     except OSError:
         return 0.0
     return (int(fields[11]) + int(fields[12])) / TICK
+
+
+def nice(pid: int) -> int | None:
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[16])
+    except OSError:
+        return None
 
 
 def memory_mb(pid: int) -> tuple[float, float]:
@@ -127,7 +136,10 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
     """One fresh cluster, ``workers`` x ``envs`` env copies; see the module docstring."""
     import ray
 
+    from a2cper_dist.runtime import backends
     from a2cper_dist.runtime.backends import RayBackend, startup_concurrency
+
+    backends.STARTUP_TIMEOUT_S = STARTUP_TIMEOUT_S
     from a2cper_dist.runtime.envs import check_env
 
     cfg = config_mod.load(None, [*BASE, f"run.env_id={ENV}", f"worker.num_workers={workers}",
@@ -136,13 +148,14 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
     t0 = time.time()
     backend = RayBackend(cfg, info, None, NODE_IP)
     point: dict[str, Any] = {"workers": workers, "envs_per_worker": envs, "vector_env": vector_env,
-                             "env_copies": workers * envs, "startup_concurrency": startup_concurrency(cfg),
+                             "env_copies": workers * envs,
+                             "startup_concurrency": startup_concurrency(cfg) or os.cpu_count(),
                              "actors_ready_s": round(time.time() - t0, 2)}
     try:
         snap = backend.poll()
         while not all(s.first_step_at for s in snap.workers):
-            if time.time() - t0 > 300:
-                raise RuntimeError("workers did not start within 300 s")
+            if time.time() - t0 > STARTUP_TIMEOUT_S:
+                raise RuntimeError(f"workers did not start within {STARTUP_TIMEOUT_S:.0f} s")
             backend.advance()
             snap = backend.poll()
         point["startup_s"] = round(max(s.first_step_at for s in snap.workers) - t0, 2)
@@ -152,6 +165,7 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
                 "replay": [ray.get(backend.replay.pid.remote())],
                 "worker": ray.get([w.pid.remote() for w in backend.workers]), **ray_processes()}
         pids["env_subprocesses"] = descendants(pids["worker"])
+        point["worker_nice"] = nice(pids["worker"][0])
         seen: dict[int, int] = {}
         lags: list[float] = []
 
@@ -254,6 +268,10 @@ def table(points: list[dict[str, Any]]) -> str:
             "learner busy | machine busy cores | adoption p50 / p99 / max ms | idle CPU/worker | PSS MB/worker |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for p in points:
+        if "error" in p:
+            lines.append(f"| {p['workers']} x {p['envs_per_worker']} | {p['vector_env']} | failed: {p['error']} |"
+                         + " |" * 14)
+            continue
         if "env_steps_per_second" not in p:
             lines.append(f"| {p['workers']} x {p['envs_per_worker']} | {p['vector_env']} | {p['startup_s']} "
                          f"(concurrency {p['startup_concurrency']}) |" + " |" * 14)
@@ -317,10 +335,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", default="1,2,4,8,16,32", help="worker counts of the narrow sweep (4 sync envs each)")
     ap.add_argument("--wide", default="1x8,1x32,4x8", help="WxE points: W workers of E async env copies")
     ap.add_argument("--seconds", type=float, default=20.0, help="measured seconds per point (after 4 s of warm-up)")
-    ap.add_argument("--startup", default="2,16", help="worker counts also started with Ray's own startup concurrency "
-                    "(the core count) to compare start-up; empty: none")
+    ap.add_argument("--startup", default="2,16", help="worker counts also started with every process at once "
+                    "(worker.startup_concurrency = N + 2) beside Ray's default (the core count); empty: none")
     ap.add_argument("--no-startup", action="store_true", help="skip the start-up comparison")
     ap.add_argument("--set", action="append", default=[], help="extra config overrides for every point")
+    ap.add_argument("--worker-niceness", type=int, default=None,
+                    help="nice value of Ray's worker processes (Ray's default: 15, so on a machine others load, the "
+                         "actors get CPU only after every nice-0 process; 0 competes evenly)")
+    ap.add_argument("--merge", type=Path, default=None,
+                    help="points already measured by an interrupted run of this sweep (its printed JSON lines) to "
+                         "put before this run's; the 1-worker reference then spans both runs")
     ap.add_argument("--out", type=Path, default=None, help="JSON (default bench/results/scaling-<timestamp>.json)")
     ap.add_argument("--plot", type=Path, default=None, help="PNG of the sweep (e.g. docs/img/scaling.png)")
     args = ap.parse_args(argv)
@@ -334,22 +358,26 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, config_mod.ConfigError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.worker_niceness is not None:
+        os.environ["RAY_worker_niceness"] = str(args.worker_niceness)  # read by the raylet that ray.init starts
     points: list[dict[str, Any]] = []
+    if args.merge:
+        points = [{**json.loads(line), "merged_from": args.merge.name} for line in args.merge.read_text().splitlines()
+                  if line.startswith("{")]
     started = time.time()
-    for n in narrow:
-        points.append(run_point(n, 4, "sync", args.seconds, args.set))
-        print(json.dumps(points[-1]), flush=True)
-    for w, e in wide:
-        points.append(run_point(w, e, "async", args.seconds, args.set))
-        print(json.dumps(points[-1]), flush=True)
-    if 1 in narrow:
-        points.append({**run_point(1, 4, "sync", args.seconds, args.set), "repeat": True})
-        print(json.dumps(points[-1]), flush=True)
-    ray_default = os.cpu_count() or 1
-    for n in startup:
-        points.append(run_point(n, 4, "sync", 0, [*args.set, f"worker.startup_concurrency={ray_default}"],
-                                measure=False))
-        print(json.dumps(points[-1]), flush=True)
+    plan = [(n, 4, "sync", args.seconds, args.set, True, {}) for n in narrow]
+    plan += [(w, e, "async", args.seconds, args.set, True, {}) for w, e in wide]
+    if 1 in narrow or any(p["workers"] == 1 and p["vector_env"] == "sync" for p in points):
+        plan.append((1, 4, "sync", args.seconds, args.set, True, {"repeat": True}))
+    plan += [(n, 4, "sync", 0, [*args.set, f"worker.startup_concurrency={n + 2}"], False, {}) for n in startup]
+    for workers, envs, mode, seconds, extra, measure, tags in plan:
+        try:
+            point = {**run_point(workers, envs, mode, seconds, extra, measure), **tags}
+        except Exception as exc:  # one point's failure (a start-up past the timeout) must not lose the others
+            point = {"workers": workers, "envs_per_worker": envs, "vector_env": mode, "error": f"{type(exc).__name__}: "
+                     f"{str(exc)[:300]}", **tags}
+        points.append(point)
+        print(json.dumps(point), flush=True)
     linear_refs(points)
     print(table(points))
     out = args.out or BENCH_DIR / "results" / f"scaling-{time.strftime('%Y%m%d-%H%M%S')}.json"
@@ -357,6 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"env": ENV, "step_seconds": latency_env.STEP_SECONDS, "base_overrides": BASE, "extra": args.set,
             "cpu_count": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
             "ray": __import__("ray").__version__, "wall_seconds": round(time.time() - started, 1),
+            "worker_niceness": os.environ.get("RAY_worker_niceness", "15 (Ray's default)"),
             "note": "shared 2-core machine: other users' load shows in machine_cpu_busy_cores; compare ratios"}
     out.write_text(json.dumps({"meta": meta, "points": points}, indent=1) + "\n")
     print(f"wrote {out}")

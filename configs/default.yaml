@@ -56,7 +56,7 @@ worker:
   unhealthy_after_s: 30.0  # A worker that has not answered the driver for this long is reported unhealthy (and not waited for).
   max_pushes_in_flight: 2  # Pushes a worker may have unacknowledged before it waits.
   vector_env: sync  # How a worker steps its copies: sync (one after another) or async (each in a subprocess, all at once: for an env whose step waits).
-  startup_concurrency: 0  # Ray worker processes the embedded cluster starts at once; 0: one per actor, at most 32 (Ray's default: the core count).
+  startup_concurrency: 0  # Ray worker processes the embedded cluster starts at once; 0 keeps Ray's default (the core count).
 
 baselines:
   epsilon_start: 1.0  # dqn: exploration rate at the first env step, in [0, 1].

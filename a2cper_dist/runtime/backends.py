@@ -69,11 +69,10 @@ def worker_budgets(cfg: Config, done: int = 0) -> list[int]:
     return split(cfg.run.total_env_steps - done, cfg.worker.num_workers)
 
 
-def startup_concurrency(cfg: Config) -> int:
-    """Worker processes the embedded Ray starts at once: ``worker.startup_concurrency``, or (0) one per actor up to
-    32. Ray's own default is the core count, so 16 workers on 2 cores started two at a time, each waiting for the
-    previous pair to import torch; all at once, the imports share the cores and the waits overlap."""
-    return cfg.worker.startup_concurrency or min(cfg.worker.num_workers + 2, 32)
+def startup_concurrency(cfg: Config) -> int | None:
+    """``worker.startup_concurrency`` for the embedded Ray, or None for Ray's default (the core count). On the
+    2-core machine, starting all at once was no faster: each worker's start is CPU (its imports), not waiting."""
+    return cfg.worker.startup_concurrency or None
 
 
 def segment(resume: Resume | None) -> int:
@@ -169,7 +168,8 @@ class RayBackend:
             need = res.learner_cpus + res.replay_cpus + cfg.worker.num_workers * res.worker_cpus
             ray.init(address="local", _node_ip_address=node_ip, num_cpus=max(os.cpu_count() or 1, math.ceil(need)),
                      include_dashboard=False, logging_level="warning", log_to_driver=True,
-                     _system_config={"worker_maximum_startup_concurrency": startup_concurrency(cfg)})
+                     _system_config=None if startup_concurrency(cfg) is None else
+                     {"worker_maximum_startup_concurrency": startup_concurrency(cfg)})
         else:
             ray.init(address=address, logging_level="warning", log_to_driver=True)
         Replay, Learner_, Worker = remote_classes(cfg)

@@ -74,9 +74,8 @@ def test_config_checks_the_new_worker_fields():
         config.load(None, ["worker.vector_env=threads"])
     with pytest.raises(config.ConfigError, match="worker.startup_concurrency"):
         config.load(None, ["worker.startup_concurrency=-1"])
-    assert startup_concurrency(config.load(None, ["worker.num_workers=16"])) == 18
-    assert startup_concurrency(config.load(None, ["worker.num_workers=64"])) == 32
-    assert startup_concurrency(config.load(None, ["worker.num_workers=16", "worker.startup_concurrency=2"])) == 2
+    assert startup_concurrency(config.load(None, ["worker.num_workers=16"])) is None  # Ray's own default
+    assert startup_concurrency(config.load(None, ["worker.num_workers=16", "worker.startup_concurrency=18"])) == 18
 
 
 def test_a_publication_is_one_put_stamped_with_its_time_whatever_the_number_of_long_polls():
