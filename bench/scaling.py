@@ -113,6 +113,7 @@ def ray_processes() -> dict[str, list[int]]:
     import ray
 
     node = ray._private.worker._global_node
+    assert node is not None, "ray.init has not run in this process"
     out: dict[str, list[int]] = {}
     for kind, infos in node.all_processes.items():
         name = "raylet" if kind == "raylet" else "gcs" if kind == "gcs_server" else "ray_other"
@@ -365,6 +366,7 @@ def main(argv: list[str] | None = None) -> int:
         points = [{**json.loads(line), "merged_from": args.merge.name} for line in args.merge.read_text().splitlines()
                   if line.startswith("{")]
     started = time.time()
+    plan: list[tuple[int, int, str, float, list[str], bool, dict[str, Any]]]
     plan = [(n, 4, "sync", args.seconds, args.set, True, {}) for n in narrow]
     plan += [(w, e, "async", args.seconds, args.set, True, {}) for w, e in wide]
     if 1 in narrow or any(p["workers"] == 1 and p["vector_env"] == "sync" for p in points):

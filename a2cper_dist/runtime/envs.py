@@ -106,7 +106,8 @@ class _ImportingMaker:
         return gym.make(resolve_env_id(self.env_id))
 
 
-def make_vector_env(env_id: str, num_envs: int, mode: str = "sync") -> gym.vector.VectorEnv:
+def make_vector_env(env_id: str, num_envs: int,
+                    mode: str = "sync") -> gym.vector.SyncVectorEnv | gym.vector.AsyncVectorEnv:
     """``sync``: the copies step one after another in this process; ``async``: each copy in its own
     subprocess (forkserver: no fork of a threaded Ray worker), stepped together, which pays where the
     env waits (a simulator, a server) rather than computes. Gymnasium >= 1.0 autoresets on the step
