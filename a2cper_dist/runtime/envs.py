@@ -99,19 +99,20 @@ def check_env(env_id: str) -> EnvInfo:
 class _ImportingMaker:
     """``make_env_fn`` for a subprocess: imports ``module`` of ``module:EnvId`` there first (it registers the env)."""
 
-    def __init__(self, env_id: str) -> None:
-        self.env_id = env_id
+    def __init__(self, env_id: str, **kwargs: Any) -> None:
+        self.env_id, self.kwargs = env_id, kwargs
 
     def __call__(self) -> gym.Env:
-        return gym.make(resolve_env_id(self.env_id))
+        return gym.make(resolve_env_id(self.env_id), **self.kwargs)
 
 
-def make_vector_env(env_id: str, num_envs: int,
-                    mode: str = "sync") -> gym.vector.SyncVectorEnv | gym.vector.AsyncVectorEnv:
+def make_vector_env(env_id: str, num_envs: int, mode: str = "sync",
+                    **kwargs: Any) -> gym.vector.SyncVectorEnv | gym.vector.AsyncVectorEnv:
     """``sync``: the copies step one after another in this process; ``async``: each copy in its own
     subprocess (forkserver: no fork of a threaded Ray worker), stepped together, which pays where the
     env waits (a simulator, a server) rather than computes. Gymnasium >= 1.0 autoresets on the step
-    after an episode ends, in both."""
+    after an episode ends, in both. ``kwargs`` go to ``gym.make``."""
     if mode == "async":
-        return gym.vector.AsyncVectorEnv([_ImportingMaker(env_id) for _ in range(num_envs)], context="forkserver")
-    return gym.vector.SyncVectorEnv([make_env_fn(env_id) for _ in range(num_envs)])
+        return gym.vector.AsyncVectorEnv([_ImportingMaker(env_id, **kwargs) for _ in range(num_envs)],
+                                         context="forkserver")
+    return gym.vector.SyncVectorEnv([make_env_fn(env_id, **kwargs) for _ in range(num_envs)])

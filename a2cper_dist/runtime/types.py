@@ -61,7 +61,7 @@ class Weights(NamedTuple):
     updates: int
     state: dict[str, np.ndarray]
     published_at: float = 0.0
-    """Wall-clock time (``time.time()``) of its publication (0.0: not published): workers measure adoption lag from it."""
+    """Wall-clock time (``time.time()``) it was published (0.0: never): the workers' adoption lag counts from it."""
 
 
 class EpisodeStats(NamedTuple):

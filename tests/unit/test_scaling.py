@@ -16,6 +16,7 @@ from a2cper_dist import config
 from a2cper_dist.nn.policy import build_actor, state_to_numpy
 from a2cper_dist.research import latency_env
 from a2cper_dist.runtime.backends import startup_concurrency
+from a2cper_dist.runtime.envs import make_vector_env
 from a2cper_dist.runtime.loops import LocalTransport, WeightsBoard
 from a2cper_dist.runtime.types import EpisodeStats, TransitionBatch, Weights
 from a2cper_dist.runtime.worker import EnvWorker
@@ -45,23 +46,34 @@ def test_the_latency_env_waits_without_using_the_cpu_and_keeps_cartpoles_dynamic
         latency_env.LatencyCartPole(step_seconds=-1)
 
 
-def test_an_async_worker_steps_its_copies_at_once_and_makes_the_same_transitions():
+def test_async_copies_wait_at_the_same_time_and_sync_ones_in_turn():
+    times = {}
+    for mode in ("sync", "async"):
+        envs = make_vector_env(ENV, 4, mode, step_seconds=0.05)
+        try:
+            envs.reset(seed=0)
+            envs.step(np.zeros(4, np.int64))  # the async copies' subprocesses have started
+            t = time.perf_counter()
+            for _ in range(5):
+                envs.step(np.zeros(4, np.int64))
+            times[mode] = time.perf_counter() - t
+        finally:
+            envs.close()
+    assert times["sync"] >= 5 * 4 * 0.05  # four waits, one after another, per step
+    assert times["async"] < 0.6 * times["sync"]  # about 5 x 0.05 s: the four waits overlap
+
+
+def test_an_async_worker_makes_the_same_transitions_as_a_sync_one():
     base = [f"run.env_id={ENV}", "worker.envs_per_worker=4", "worker.chunk_size=8"]
     sync = EnvWorker(config.load(None, base), worker_index=0)
     wide = EnvWorker(config.load(None, [*base, "worker.vector_env=async"]), worker_index=0)
     try:
-        assert isinstance(wide.envs, gym.vector.AsyncVectorEnv)
-        for w in (sync, wide):  # the first steps start the subprocesses; time the next ones
-            w.step()
-        times = {}
-        for name, w in (("sync", sync), ("async", wide)):
-            t = time.perf_counter()
-            for _ in range(10):
-                w.step()
-            times[name] = time.perf_counter() - t
-        assert times["sync"] >= 10 * 4 * latency_env.STEP_SECONDS  # four waits, one after another, per step
-        assert times["async"] < 0.6 * times["sync"]
+        assert isinstance(wide.envs, gym.vector.AsyncVectorEnv) and isinstance(sync.envs, gym.vector.SyncVectorEnv)
+        for _ in range(12):
+            sync.step()
+            wide.step()
         a, b = TransitionBatch.concat(sync.take_chunks()), TransitionBatch.concat(wide.take_chunks())
+        assert len(a) == len(b) > 0
         np.testing.assert_array_equal(a.obs, b.obs)  # same seeds, same policy: the same data either way
         np.testing.assert_array_equal(a.action, b.action)
     finally:
