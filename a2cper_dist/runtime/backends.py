@@ -68,6 +68,12 @@ class Resume(NamedTuple):
     resumes: int
 
 
+def startup_concurrency(cfg: Config) -> int | None:
+    """``worker.startup_concurrency`` for the embedded Ray, or None for Ray's default (the core count). On the
+    2-core machine, starting all at once was no faster: each worker's start is CPU (its imports), not waiting."""
+    return cfg.worker.startup_concurrency or None
+
+
 def segment(resume: Resume | None) -> int:
     """Which segment of the run this is (0, then one more each resume): its envs get other seeds."""
     return 0 if resume is None else resume.resumes
@@ -164,7 +170,9 @@ class RayBackend:
         elif address is None:
             need = res.learner_cpus + res.replay_cpus + cfg.worker.num_workers * res.worker_cpus
             ray.init(address="local", _node_ip_address=node_ip, num_cpus=max(os.cpu_count() or 1, math.ceil(need)),
-                     include_dashboard=False, logging_level="warning", log_to_driver=True)
+                     include_dashboard=False, logging_level="warning", log_to_driver=True,
+                     _system_config=None if startup_concurrency(cfg) is None else
+                     {"worker_maximum_startup_concurrency": startup_concurrency(cfg)})
         else:
             ray.init(address=address, logging_level="warning", log_to_driver=True)
         Replay, Learner_, Worker = remote_classes(cfg)

@@ -38,7 +38,7 @@ class EnvWorker:
         self.action_start = info.action_start
         e = cfg.worker.envs_per_worker
         self.seed, torch_seed, env_seeds = seeding.worker_seeds(cfg.run.seed, worker_index, segment, incarnation, e)
-        self.envs = make_vector_env(cfg.run.env_id, e)
+        self.envs = make_vector_env(cfg.run.env_id, e, cfg.worker.vector_env)
         torch.manual_seed(torch_seed)
         algo = algos.get(cfg.run.algo)
         behaviour = algo.behaviour(cfg)
@@ -74,6 +74,7 @@ class EnvWorker:
         self._episodes = 0
         self.rejected = 0
         self.first_step_at = 0.0
+        self._adoptions: list[tuple[int, float]] = []
 
     def run_env_steps(self) -> int:
         """The run's env steps so far, estimated from this worker's (workers step at about the same rate)."""
@@ -87,6 +88,7 @@ class EnvWorker:
         self.newest_version, self.newest_updates = weights.version, weights.updates
         self.on_new[:] = True
         self._refresh_versions()
+        self._adopted(weights)
         return True
 
     def offer_at_episode_ends(self, weights: Weights) -> bool:
@@ -104,7 +106,13 @@ class EnvWorker:
         self.newest_version, self.newest_updates = weights.version, weights.updates
         self.on_new = self.just_ended.copy()
         self._refresh_versions()
+        self._adopted(weights)
         return True
+
+    def _adopted(self, weights: Weights) -> None:
+        """Records how long ``weights`` took from publication to this worker (the adoption lag)."""
+        if weights.published_at:
+            self._adoptions.append((weights.version, time.time() - weights.published_at))
 
     def env_versions(self) -> np.ndarray:
         """[E] the weights version each env acts with."""
@@ -183,8 +191,9 @@ class EnvWorker:
     def stats(self) -> EpisodeStats:
         """Counters and the episodes finished since the last call."""
         out = EpisodeStats(self.env_steps, self._episodes, self._returns, self._lengths,
-                           self.weights_version, self.weights_updates, self.rejected, self.first_step_at)
-        self._returns, self._lengths = [], []
+                           self.weights_version, self.weights_updates, self.rejected, self.first_step_at,
+                           tuple(self._adoptions))
+        self._returns, self._lengths, self._adoptions = [], [], []
         return out
 
     def close(self) -> None:
