@@ -29,7 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m a2cper_dist.launch",
         description="Train A2CPER (attention actor-critic with prioritized replay), or a baseline (--algo), with "
-                    "Ray env workers, a replay actor and a learner actor. Stops when the greedy evaluation reaches the env's "
+                    "Ray env workers, a replay actor and a learner actor. Stops when the greedy evaluation reaches the "
+                    "env's "
                     "reward threshold, or when the env-step budget is spent.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="config fields for --set (section.field = default: meaning):\n" + config_mod.describe(),
@@ -41,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(python -m a2cper_dist.config --algo NAME shows them)")
     p.add_argument("--workers", type=int, default=None, help=f"env-worker actors (default: {d.worker.num_workers})")
     p.add_argument("--envs-per-worker", type=int, default=None,
-                   help=f"env copies per worker, stepped with one batched inference (default: {d.worker.envs_per_worker})")
+                   help="env copies per worker, stepped with one batched inference "
+                        f"(default: {d.worker.envs_per_worker})")
     p.add_argument("--config", default=None, help="YAML config file (default: configs/<env>.yaml when it exists)")
     p.add_argument("--seed", type=int, default=None, help=f"base seed (default: {d.run.seed})")
     p.add_argument("--total-env-steps", type=int, default=None,
@@ -57,13 +59,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override any config field (repeatable), e.g. --set learner.gamma=0.98")
     p.add_argument("--metrics-port", type=int, default=None,
-                   help=f"port of the run's Prometheus endpoint /metrics; 0 turns it off (default: {DEFAULT_METRICS_PORT}, "
+                   help="port of the run's Prometheus endpoint /metrics; 0 turns it off "
+                        f"(default: {DEFAULT_METRICS_PORT}, "
                         f"or the next free one of the {METRICS_SPARE_PORTS} after it when taken)")
     p.add_argument("--metrics-host", default="127.0.0.1",
                    help="address the metrics endpoint binds to (default: 127.0.0.1, this machine only)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR",
                    help="continue the run in RUN_DIR from its latest complete checkpoint, with its saved config "
                         "(--set still applies, e.g. to raise run.total_env_steps)")
+    p.add_argument("--trust-env-module", action="store_true",
+                   help="with --resume: import the module that the run directory's env id (module:EnvId) names; "
+                        "a run directory is data, and without this nothing it names is imported")
     p.add_argument("--no-early-stop", action="store_true", help="run the whole budget even once solved")
     p.add_argument("--in-process", action="store_true", help="run the same wiring without Ray, in this process")
     p.add_argument("--tensorboard", action="store_true",
@@ -126,7 +132,8 @@ def resolve_config(args: argparse.Namespace) -> tuple[Config, Path | None]:
     env_id = args.env or Config().run.env_id
     path = Path(args.config) if args.config else default_config_file(env_id)
     flags = [f"run.env_id={env_id}"] if args.env or path is None else []
-    for flag, key in (("algo", "run.algo"), ("workers", "worker.num_workers"), ("envs_per_worker", "worker.envs_per_worker"),
+    for flag, key in (("algo", "run.algo"), ("workers", "worker.num_workers"),
+                      ("envs_per_worker", "worker.envs_per_worker"),
                       ("seed", "run.seed"), ("total_env_steps", "run.total_env_steps")):
         value = getattr(args, flag)
         if value is not None:
@@ -160,34 +167,41 @@ def check_address(address: str, timeout_s: float = 5.0) -> None:
                               "there?") from None
 
 
+def check_run(cfg: Config, info, *, address: str | None = None, tensorboard: bool = False,
+              mlp_hint: str = "use --set network.encoder=mlp") -> None:
+    """What ``launch`` and ``api.train`` check before anything starts: the encoder fits the env, the cluster
+    answers, TensorBoard is installed when asked for.
+
+    Raises:
+        ConfigError: attention on a single feature, or TensorBoard asked for and not installed.
+        ConnectionError: nothing answers at ``address``.
+    """
+    if cfg.network.encoder == "attention" and info.encoder.dim < 2:
+        raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more "
+                          f"tokens: {mlp_hint}")
+    if address:
+        check_address(address)
+    if tensorboard:
+        from a2cper_dist.telemetry import tensorboard as tb
+
+        if not tb.available():
+            raise ConfigError(tb.INSTALL_HINT)
+
+
 def check_checkpoint(checkpoint, cfg: Config, info) -> None:
     """Decodes the checkpoint's learner and replay once here: a bad part is a one-line error before any actor starts."""
-    import dataclasses
-    import warnings
-
-    import torch
-
-    from a2cper_dist.persist.checkpoint import load_learner
+    from a2cper_dist.persist.learner_codec import learner_on_cpu
     from a2cper_dist.replay import store
-    from a2cper_dist.runtime.learner import Learner
 
     store.from_bytes(checkpoint.replay, cfg, info.encoder.dim, info.num_actions,
                      source=str(checkpoint.path / "replay.msgpack"))
-    on_cpu = dataclasses.replace(cfg, learner=dataclasses.replace(cfg.learner, device="cpu"))  # the driver may lack a GPU
-    rng, threads = torch.get_rng_state(), torch.get_num_threads()
-    try:
-        with warnings.catch_warnings():  # torch warns about the pickle protocol of a file it then refuses
-            warnings.simplefilter("ignore")
-            load_learner(Learner(on_cpu, info.encoder.dim, info.num_actions), checkpoint.learner,
-                         source=str(checkpoint.path / "learner.pt"))
-    finally:
-        torch.set_rng_state(rng)
-        torch.set_num_threads(threads)
+    learner_on_cpu(cfg, info.encoder.dim, info.num_actions, checkpoint.learner, str(checkpoint.path / "learner.pt"))
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from a2cper_dist.persist.checkpoint import CheckpointError, complete_checkpoints, latest_checkpoint
+    from a2cper_dist.persist.checkpoint_dir import complete_checkpoints, latest_checkpoint
+    from a2cper_dist.persist.errors import CheckpointError
     from a2cper_dist.persist.serialization import SerializationError
     from a2cper_dist.runtime.envs import EnvError, check_env
 
@@ -196,19 +210,14 @@ def main(argv: list[str] | None = None) -> int:
         cfg, path, changes = resume_config(args) if args.resume else (*resolve_config(args), [])
         if args.resume:
             checkpoint = latest_checkpoint(Path(args.resume) / "checkpoints", cfg.checkpoint.max_bytes)
+        if args.resume:
+            from a2cper_dist.use.trained import env_to_import
+
+            env_to_import(cfg.run.env_id, None, args.trust_env_module, str(path))
         info = check_env(cfg.run.env_id)
         if args.metrics_port is not None and not 0 <= args.metrics_port <= 65535:
             raise ConfigError(f"--metrics-port must be in [0, 65535], got {args.metrics_port}")
-        if cfg.network.encoder == "attention" and info.encoder.dim < 2:
-            raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more "
-                              "tokens: use --set network.encoder=mlp")
-        if args.address:
-            check_address(args.address)
-        if args.tensorboard:
-            from a2cper_dist.telemetry import tensorboard
-
-            if not tensorboard.available():
-                raise ConfigError(tensorboard.INSTALL_HINT)
+        check_run(cfg, info, address=args.address, tensorboard=args.tensorboard)
         if checkpoint is not None:
             check_checkpoint(checkpoint, cfg, info)
             newest = complete_checkpoints(Path(args.resume, "checkpoints"))[0]

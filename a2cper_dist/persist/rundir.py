@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import platform
 import sys
@@ -36,6 +37,14 @@ def atomic_write(path: Path, text: str) -> None:
     write_atomic(path, text.encode())
 
 
+def _csv_text(fields: list[str], rows: list[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
 class RunDir:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -62,13 +71,36 @@ class RunDir:
         with open(path, newline="") as f:
             return next(csv.reader(f), None) or PROGRESS_FIELDS
 
-    def load_progress(self) -> None:
-        """Reads an existing progress.csv back (a resumed run continues its curve)."""
+    def load_progress(self, upto_env_steps: int | None = None) -> Path | None:
+        """Reads an existing progress.csv back (a resumed run continues its curve) up to its checkpoint.
+
+        Rows past ``upto_env_steps`` (the checkpoint's env steps: a run killed without a final
+        checkpoint wrote them after its last one) belong to a timeline the resumed run does not
+        continue: they are moved, verbatim, to ``progress.after-<env_steps>.csv`` and progress.csv
+        keeps the rest, so its curve, its next evaluation and its summary follow one timeline.
+
+        Returns:
+            The file the later rows were set aside in, or None when there were none.
+        """
         path = self.path / "progress.csv"
-        if path.exists():
-            with open(path, newline="") as f:
-                self.rows = [{k: int(float(v)) if k in ("env_steps", "updates", "episodes") else float(v)
-                              for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
+        if not path.exists():
+            return None
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            raw = list(reader)
+            fields = list(reader.fieldnames or PROGRESS_FIELDS)
+        kept, later = [], []
+        for r in raw:
+            past = upto_env_steps is not None and bool(r.get("env_steps")) and float(r["env_steps"]) > upto_env_steps
+            (later if past else kept).append(r)
+        aside = None
+        if later:
+            aside = self.path / f"progress.after-{upto_env_steps:012d}.csv"
+            write_atomic(aside, _csv_text(fields, later).encode())
+            write_atomic(path, _csv_text(fields, kept).encode())
+        self.rows = [{k: int(float(v)) if k in ("env_steps", "updates", "episodes") else float(v)
+                      for k, v in row.items() if v != "" and k is not None} for row in kept]
+        return aside
 
     def write_summary(self, summary: dict[str, Any]) -> None:
         atomic_write(self.path / "summary.json", json.dumps(summary, indent=2) + "\n")

@@ -2,7 +2,7 @@
 
 A file is one msgpack map::
 
-    {"magic": "a2cper", "kind": <str>, "schema": SCHEMA_VERSION, "crc32": <int>, "payload": <map>}
+    {"magic": "a2cper", "kind": <str>, "schema": FILE_FORMAT_VERSION, "crc32": <int>, "payload": <map>}
 
 ``crc32`` is ``zlib.crc32`` of the payload's msgpack bytes. The envelope is read first with the
 payload skipped (``msgpack.Unpacker`` with ``max_buffer_size=max_bytes`` and every ``max_*_len``
@@ -42,7 +42,7 @@ import msgpack
 import numpy as np
 
 MAGIC = "a2cper"
-SCHEMA_VERSION = 1
+FILE_FORMAT_VERSION = 1
 """Bump when the envelope or the ext encodings change; files of another version are refused."""
 
 EXT_NDARRAY = 1
@@ -125,7 +125,8 @@ def pack(kind: str, payload: dict) -> bytes:
     body = msgpack.packb(_to_wire(payload), use_bin_type=True)
     packer = msgpack.Packer(use_bin_type=True)
     head = [packer.pack_map_header(len(ENVELOPE_KEYS))]
-    for key, value in (("magic", MAGIC), ("kind", kind), ("schema", SCHEMA_VERSION), ("crc32", zlib.crc32(body))):
+    envelope = (("magic", MAGIC), ("kind", kind), ("schema", FILE_FORMAT_VERSION), ("crc32", zlib.crc32(body)))
+    for key, value in envelope:
         head += [packer.pack(key), packer.pack(value)]
     head.append(packer.pack("payload"))
     return b"".join(head) + body
@@ -260,8 +261,9 @@ def unpack(data: bytes, kind: str, *, max_bytes: int, source: str = "<bytes>") -
     if fields.get("kind") != kind:
         raise SerializationError(f"{source}: wrong kind {fields.get('kind')!r}, expected {kind!r}")
     schema = fields.get("schema")
-    if type(schema) is not int or schema != SCHEMA_VERSION:
-        raise SerializationError(f"{source}: unsupported schema version {schema!r}, this build reads {SCHEMA_VERSION}")
+    if type(schema) is not int or schema != FILE_FORMAT_VERSION:
+        raise SerializationError(f"{source}: unsupported schema version {schema!r}, this build reads "
+                                 f"{FILE_FORMAT_VERSION}")
     if set(fields) | {"payload"} != set(ENVELOPE_KEYS) or span is None:
         missing = sorted(set(ENVELOPE_KEYS) - set(fields) - ({"payload"} if span is not None else set()))
         raise SerializationError(f"{source}: bad envelope: missing {missing}, "
@@ -297,7 +299,8 @@ def unpack(data: bytes, kind: str, *, max_bytes: int, source: str = "<bytes>") -
 # --- files ----------------------------------------------------------------------------------
 
 
-def _fsync_dir(directory: Path) -> None:
+def fsync_dir(directory: Path) -> None:
+    """Flushes ``directory``'s entries (a rename into it) to disk; a no-op where directories cannot be opened."""
     flags = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0)
     try:
         fd = os.open(directory, flags)
@@ -334,7 +337,7 @@ def write_atomic(path: str | os.PathLike, data: bytes) -> None:
         except FileNotFoundError:
             pass
         raise
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 def read_file(path: str | os.PathLike, kind: str, *, max_bytes: int) -> dict:

@@ -78,7 +78,8 @@ class Driver:
             self.state["resumes"] += 1
             self.t0 = time.time() - float(self.state["wall_seconds"])
             self.recent_returns.extend(self.state["recent_returns"])
-            self.run_dir.load_progress()
+            if (aside := self.run_dir.load_progress(int(self.state["env_steps"]))) is not None:
+                self.echo(f"progress.csv rows past {resume.path.name} set aside in {aside.name}")
         self._base_steps, self._base_episodes = int(self.state["env_steps"]), int(self.state["episodes"])
         self._updates: int | None = None  # the learner's count at the latest poll
         self._workers: dict[str, int] = {}  # restarts and workers alive at the latest poll
@@ -270,7 +271,7 @@ class Driver:
             state = {**self.state, "wall_seconds": self.elapsed(), "recent_returns": list(self.recent_returns),
                      "resumes": self.state["resumes"]}
             path = write_checkpoint(self.run_dir.path / "checkpoints", int(state["env_steps"]), learner, replay, state,
-                                    self.cfg.checkpoint.keep)
+                                    self.cfg.checkpoint.keep, max_bytes=self.cfg.checkpoint.max_bytes)
         except Exception as exc:  # a full disk, a dead actor: the previous checkpoint stays the latest
             self.echo(f"[{self.elapsed():7.1f}s] checkpoint FAILED ({type(exc).__name__}: {exc}); "
                       "the previous checkpoint is kept")

@@ -20,7 +20,7 @@ import yaml
 
 from a2cper_dist import config as config_mod
 from a2cper_dist.config import ConfigError, RunConfig
-from a2cper_dist.use.trained import Policy
+from a2cper_dist.use.trained import TrainedPolicy
 
 RUN_FIELDS = tuple(f.name for f in fields(RunConfig))
 """Keyword arguments of ``train`` that set a ``run`` field directly (``seed=1``, ``algo="dqn"``, ...)."""
@@ -95,16 +95,7 @@ def train(env_id: str = "CartPole-v1", workers: int = 2, *, run_dir: str | Path 
     args = launch.build_parser().parse_args(argv)
     cfg, _ = launch.resolve_config(args)
     info = check_env(cfg.run.env_id)
-    if cfg.network.encoder == "attention" and info.encoder.dim < 2:
-        raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more tokens: "
-                          "pass network={'encoder': 'mlp'}")
-    if tensorboard:
-        from a2cper_dist.telemetry import tensorboard as tb
-
-        if not tb.available():
-            raise ConfigError(tb.INSTALL_HINT)
-    if address:
-        launch.check_address(address)
+    launch.check_run(cfg, info, address=address, tensorboard=tensorboard, mlp_hint="pass network={'encoder': 'mlp'}")
     path = Path(run_dir) if run_dir is not None else launch.default_run_dir(cfg.run.env_id)
     node_ip = netaddr.node_ip(None, embedded=address is None and not cfg.run.in_process, echo=echo)
     summary = Driver(cfg, info, path, address=address, node_ip=node_ip, launched_at=time.time(),
@@ -113,8 +104,9 @@ def train(env_id: str = "CartPole-v1", workers: int = 2, *, run_dir: str | Path 
     return {**summary, "run_dir": str(path)}
 
 
-def load_policy(run_dir_or_checkpoint: str | Path, checkpoint: str = "latest", seed: int = 0) -> Policy:
-    """Loads a trained acting network as a ``Policy`` (``policy.act(obs, deterministic=True)``).
+def load_policy(run_dir_or_checkpoint: str | Path, checkpoint: str = "latest", seed: int = 0, *,
+                env_id: str | None = None, trust_env_module: bool = False) -> TrainedPolicy:
+    """Loads a trained acting network as a ``TrainedPolicy`` (``policy.act(obs, deterministic=True)``).
 
     Args:
         run_dir_or_checkpoint: a run directory, or a checkpoint in one (a ``ckpt-*`` directory,
@@ -122,10 +114,15 @@ def load_policy(run_dir_or_checkpoint: str | Path, checkpoint: str = "latest", s
         checkpoint: for a run directory, ``latest`` (the newest rolling checkpoint) or ``best`` (the
             acting network at the run's highest greedy evaluation).
         seed: seed of ``act(..., deterministic=False)``'s sampling.
+        env_id: the env as you name it (``module:EnvId`` imports ``module``); default: the run's.
+        trust_env_module: import the module that the run's env id (``module:EnvId``) names. Without it
+            (or ``env_id``) such a module is imported only if it already is: a run directory is data.
 
     Raises:
-        CheckpointError: no checkpoint there, a damaged one, or one that does not fit its config.
+        CheckpointError: no checkpoint there, a damaged one, one that does not fit its config, or an
+            env module neither named nor trusted.
     """
     from a2cper_dist.use import trained
 
-    return Policy(trained.load(run_dir_or_checkpoint, checkpoint), seed=seed)
+    return TrainedPolicy(trained.load(run_dir_or_checkpoint, checkpoint, env_id=env_id,
+                                      trust_env_module=trust_env_module), seed=seed)

@@ -38,13 +38,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="latest: the newest rolling checkpoint; best: the acting network at the run's highest greedy "
                         "evaluation; or the path of a checkpoint (a ckpt-* directory or an acting.pt) of this run's "
                         "env and algorithm (default: latest)")
+    p.add_argument("--env", default=None, metavar="ENV_ID",
+                   help="the env as you name it (module:EnvId imports module): needed, or --trust-env-module, when "
+                        "the run's env id names a module (default: the run's env id)")
+    p.add_argument("--trust-env-module", action="store_true",
+                   help="import the module that the run directory's env id (module:EnvId) names; a run directory "
+                        "is data, and without this nothing it names is imported")
     p.add_argument("--episodes", type=int, default=10, metavar="N", help="episodes, run side by side (default: 10)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="episode i is reset with seed SEED + i (default: 0)")
+    p.add_argument("--seed", type=int, default=0, metavar="S",
+                   help="episode i is reset with seed SEED + i (default: 0)")
     p.add_argument("--stochastic", action="store_true",
                    help="sample actions from the policy instead of taking the greedy one (DQN: epsilon-greedy)")
     p.add_argument("--video", metavar="PATH", help="record episodes to PATH (.gif or .mp4; needs the video extra)")
-    p.add_argument("--video-episodes", type=int, default=1, metavar="N", help="episodes recorded, one after another (default: 1)")
-    p.add_argument("--fps", type=float, default=None, help="video frames per second (default: the env's render_fps, or 30)")
+    p.add_argument("--video-episodes", type=int, default=1, metavar="N",
+                   help="episodes recorded, one after another (default: 1)")
+    p.add_argument("--fps", type=float, default=None,
+                   help="video frames per second (default: the env's render_fps, or 30)")
     p.add_argument("--attention", metavar="PNG",
                    help="draw the actor's attention (one feature x feature heatmap per head) averaged over the visited "
                         "states to PNG")
@@ -70,12 +79,11 @@ def load_for(args: argparse.Namespace) -> trained.Loaded:
     """The checkpoint that ``--checkpoint`` names, refused when it is of another env or algorithm than RUN_DIR."""
     run_dir = Path(args.run_dir)
     run_cfg = trained.run_config(run_dir)
-    if args.checkpoint in trained.CHECKPOINTS:
-        return trained.load(run_dir, args.checkpoint, expect=run_cfg)
-    return trained.load(args.checkpoint, expect=run_cfg)
+    where = (run_dir, args.checkpoint) if args.checkpoint in trained.CHECKPOINTS else (args.checkpoint, "latest")
+    return trained.load(*where, expect=run_cfg, env_id=args.env, trust_env_module=args.trust_env_module)
 
 
-def parse_state(text: str, policy: trained.Policy) -> np.ndarray:
+def parse_state(text: str, policy: trained.TrainedPolicy) -> np.ndarray:
     """``"0.1,0,-0.2,0"`` -> one observation of the env's observation space."""
     try:
         values = np.array([float(v) for v in text.split(",")], dtype=np.float64)
@@ -86,7 +94,8 @@ def parse_state(text: str, policy: trained.Policy) -> np.ndarray:
     if values.size == 1 and shape == ():
         return values.reshape(()).astype(np.int64)
     if values.size != int(np.prod(shape)):
-        raise ConfigError(f"--attention-state has {values.size} values; {policy.env_id} observations have shape {shape}")
+        raise ConfigError(f"--attention-state has {values.size} values; {policy.env_id} observations have shape "
+                          f"{shape}")
     return values.reshape(shape).astype(np.float32)
 
 
@@ -109,7 +118,7 @@ def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
     """Runs the evaluation that ``args`` describes; returns what it writes to the eval JSON."""
     _check_args(args)
     loaded = load_for(args)
-    policy = trained.Policy(loaded, seed=args.seed)
+    policy = trained.TrainedPolicy(loaded, seed=args.seed)
     info = loaded.info
     state = parse_state(args.attention_state, policy) if args.attention_state else None
     if args.attention:  # an mlp encoder has none: say so before running any episode

@@ -86,13 +86,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", metavar="OUT.onnx", help="the file to write")
     p.add_argument("--checkpoint", default="latest", choices=trained.CHECKPOINTS,
                    help="for a run directory: the latest or the best checkpoint (default: latest)")
+    p.add_argument("--env", default=None, metavar="ENV_ID",
+                   help="the env as you name it (module:EnvId imports module): needed, or --trust-env-module, when "
+                        "the run's env id names a module (default: the run's env id)")
+    p.add_argument("--trust-env-module", action="store_true",
+                   help="import the module that the run directory's env id (module:EnvId) names")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        loaded = trained.load(args.source, args.checkpoint)
+        loaded = trained.load(args.source, args.checkpoint, env_id=args.env, trust_env_module=args.trust_env_module)
         path = export_onnx(loaded, args.out)
     except (CheckpointError, EnvError, ExportError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -3,14 +3,17 @@
 A run directory holds two kinds of checkpoint (``checkpoint.py``): the rolling
 ``checkpoints/ckpt-<env_steps>/`` (the whole learner, replay and driver state) and
 ``checkpoints/best/acting.pt`` (the acting network alone, at the highest greedy evaluation
-so far). Both are read with ``torch.load(weights_only=True)``; either gives a ``Policy``.
+so far). Both are read with ``torch.load(weights_only=True)``; either gives a ``TrainedPolicy``.
+
+A run directory is data, not code: the env id it names (``module:EnvId``) is imported only when
+the caller names that module itself (``env_id=``, the commands' ``--env``), allows it
+(``trust_env_module``, ``--trust-env-module``), or has already imported it.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import warnings
+import sys
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -23,16 +26,10 @@ from a2cper_dist import algos
 from a2cper_dist import config as config_mod
 from a2cper_dist.config import Config, ConfigError
 from a2cper_dist.nn.policy import ActingPolicy
-from a2cper_dist.persist.checkpoint import (
-    ACTING_FILE,
-    BEST,
-    MANIFEST,
-    CheckpointError,
-    _read_checked,
-    latest_checkpoint,
-    load_learner,
-    read_acting,
-)
+from a2cper_dist.persist.best import ACTING_FILE, ACTING_MAX_BYTES, BEST, best_dir, read_acting
+from a2cper_dist.persist.checkpoint_dir import MANIFEST, latest_checkpoint, read_checked
+from a2cper_dist.persist.errors import CheckpointError
+from a2cper_dist.persist.learner_codec import learner_on_cpu
 from a2cper_dist.runtime.envs import EnvInfo, check_env, make_env_fn
 
 CHECKPOINTS = ("latest", "best")
@@ -100,55 +97,86 @@ def locate(path: str | Path, which: str = "latest") -> Path:
         what = "run directory" if (p / "config.yaml").is_file() else "directory"
         raise CheckpointError(f"{p}: no checkpoints in this {what} (runs with checkpoint.every_seconds=0 write none)")
     if which == "best":
-        best = root / BEST / ACTING_FILE
-        if not best.is_file():
+        best = best_dir(root)
+        if best is None:
             raise CheckpointError(f"{root}: no best checkpoint (written at a run's first evaluation, checkpoints on)")
-        return best
-    return latest_checkpoint(root, Config().checkpoint.max_bytes).path
+        return best / ACTING_FILE
+    return latest_checkpoint(root, run_max_bytes(root) or Config().checkpoint.max_bytes).path
 
 
-def _acting_from_learner(cfg: Config, info: EnvInfo, learner_bytes: bytes, source: Path) -> torch.nn.Module:
-    """Decodes a learner checkpoint on the CPU (as ``--resume`` checks it) and returns its acting network."""
-    from a2cper_dist.runtime.learner import Learner
-
-    on_cpu = dataclasses.replace(cfg, learner=dataclasses.replace(cfg.learner, device="cpu"))
-    rng, threads = torch.get_rng_state(), torch.get_num_threads()
-    try:
-        with warnings.catch_warnings():  # torch warns about the pickle protocol of a file it then refuses
-            warnings.simplefilter("ignore")
-            learner = Learner(on_cpu, info.encoder.dim, info.num_actions)
-            load_learner(learner, learner_bytes, source=str(source / "learner.pt"))
-    finally:
-        torch.set_rng_state(rng)
-        torch.set_num_threads(threads)
-    return learner.algo.acting
+def _run_dir_of(source: Path) -> Path | None:
+    """The run directory a checkpoint path lies in (``RUN_DIR/checkpoints/...``), if it is in one."""
+    for parent in source.parents:
+        if parent.name == "checkpoints" and (parent.parent / "config.yaml").is_file():
+            return parent.parent
+    return None
 
 
-def load(path: str | Path, which: str = "latest", expect: Config | None = None) -> Loaded:
+def run_max_bytes(path: Path) -> int | None:
+    """The ``checkpoint.max_bytes`` of the run that ``path`` (a run directory or a path in one) belongs to."""
+    run_dir = path if (path / "config.yaml").is_file() else _run_dir_of(path / "x")
+    return run_config(run_dir).checkpoint.max_bytes if run_dir is not None else None
+
+
+def _env_name(env_id: str) -> str:
+    """``EnvId`` of ``module:EnvId`` (or of ``EnvId``)."""
+    return env_id.partition(":")[2] if ":" in env_id else env_id
+
+
+def env_to_import(saved: str, env_id: str | None = None, trust_env_module: bool = False, origin: str = "") -> str:
+    """The env id to make for a checkpoint trained on ``saved``, importing no module the caller did not name.
+
+    Args:
+        saved: the env id that the run directory or checkpoint names (``EnvId`` or ``module:EnvId``).
+        env_id: the caller's own env id (``--env``): it must name the same env, and its module is imported.
+        trust_env_module: import the module ``saved`` names.
+        origin: the checkpoint, for the message.
+
+    Raises:
+        CheckpointError: ``env_id`` names another env, or ``saved`` names a module that is neither
+            trusted nor already imported (importing it would run its code).
+    """
+    if env_id is not None:
+        if _env_name(env_id) != _env_name(saved):
+            raise CheckpointError(f"--env {env_id}: {origin or 'the checkpoint'} was trained on {saved}")
+        return env_id
+    module = saved.partition(":")[0]
+    if ":" not in saved or module in sys.modules or trust_env_module:
+        return saved
+    raise CheckpointError(f"{origin or 'the checkpoint'} names env {saved}: using it imports module {module!r}, which "
+                          f"runs its code; name it yourself (--env {saved}) or pass --trust-env-module "
+                          "(load_policy(..., trust_env_module=True)) if you trust this run directory")
+
+
+def load(path: str | Path, which: str = "latest", expect: Config | None = None, *, env_id: str | None = None,
+         trust_env_module: bool = False) -> Loaded:
     """Loads the acting network of a run directory (``which``: latest or best) or of a checkpoint path.
 
     Args:
         path: a run directory, its ``checkpoints/``, a ``ckpt-*`` directory, a ``best`` directory or an ``acting.pt``.
         which: for a run directory, ``latest`` or ``best``.
         expect: the config of the run it must belong to: another env or algorithm is refused.
+        env_id: the env, as the caller names it (``module:EnvId`` imports ``module``); None: the checkpoint's.
+        trust_env_module: import the module that the checkpoint's env id names (see ``env_to_import``).
 
     Raises:
-        CheckpointError: no checkpoint, a damaged one, or one that does not fit (env, algorithm, networks).
+        CheckpointError: no checkpoint, a damaged one, one that does not fit (env, algorithm, networks),
+            or an env module neither named nor trusted.
         EnvError: the env it was trained on cannot be made here.
     """
     source = locate(path, which)
     if source.is_file():
-        acting = read_acting(source)
+        acting = read_acting(source, run_max_bytes(source) or ACTING_MAX_BYTES)
         meta = dict(acting.meta)
         cfg = _config_from(meta.get("config"), str(source))
     else:
         cfg = run_config(source.parent.parent)
-        learner_bytes, _, driver = _read_checked(source, cfg.checkpoint.max_bytes)
+        learner_bytes, _, driver = read_checked(source, cfg.checkpoint.max_bytes)
         meta = {"env_id": cfg.run.env_id, "algo": cfg.run.algo, "env_steps": driver.get("env_steps")}
     if expect is not None and (cfg.run.env_id, cfg.run.algo) != (expect.run.env_id, expect.run.algo):
         raise CheckpointError(f"{source}: a checkpoint of {cfg.run.env_id} / {cfg.run.algo}, but the run is "
                               f"{expect.run.env_id} / {expect.run.algo}")
-    info = check_env(cfg.run.env_id)
+    info = check_env(env_to_import(cfg.run.env_id, env_id, trust_env_module, str(source)))
     if source.is_file():
         dims = (meta.get("obs_dim"), meta.get("num_actions"))
         if dims != (info.encoder.dim, info.num_actions):
@@ -161,7 +189,8 @@ def load(path: str | Path, which: str = "latest", expect: Config | None = None) 
             raise CheckpointError(f"{source}: does not fit its config's network ({type(exc).__name__}: "
                                   f"{str(exc).splitlines()[0][:200]})") from None
     else:
-        network = _acting_from_learner(cfg, info, learner_bytes, source)
+        network = learner_on_cpu(cfg, info.encoder.dim, info.num_actions, learner_bytes,
+                                 str(source / "learner.pt")).algo.acting
     return Loaded(network.eval(), cfg, info, source, meta)
 
 
@@ -172,7 +201,7 @@ def checkpoint_name(source: Path) -> str:
     return source.name
 
 
-class Policy:
+class TrainedPolicy:
     """A trained acting network that takes observations in the env's own spaces.
 
     ``act`` accepts one observation (the observation space's shape, or an int for a
@@ -258,7 +287,8 @@ def attention_weights(network: torch.nn.Module, x: np.ndarray) -> np.ndarray:
     """[B, F] encoded features -> [B, H, F, F] attention weights of the acting network's encoder."""
     encoder = getattr(network, "encoder", None)
     if encoder is None or not hasattr(encoder, "attention_weights"):
-        raise ValueError("this network has no attention encoder (network.encoder is mlp): there is no attention to show")
+        raise ValueError("this network has no attention encoder (network.encoder is mlp): there is no attention "
+                         "to show")
     with torch.inference_mode():
         return encoder.attention_weights(torch.as_tensor(x, dtype=torch.float32)).numpy()
 

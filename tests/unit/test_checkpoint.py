@@ -69,3 +69,32 @@ def _torch_bytes(obj) -> bytes:
     buf = io.BytesIO()
     torch.save(obj, buf)
     return buf.getvalue()
+
+
+def _before_stacked_state(a: Learner, schema: int = 2) -> dict:
+    """What a version before the stacked learner wrote for ``a``: the same networks, one torch Adam for both."""
+    from a2cper_dist.persist.checkpoint import learner_state
+
+    state = learner_state(a)
+    adam = torch.optim.Adam([{"params": a.algo.actor.parameters(), "lr": 3e-4},
+                             {"params": a.algo.critic.parameters(), "lr": 1e-3}])
+    return {**state, "schema": schema, "optimizer": adam.state_dict()}
+
+
+def test_a_checkpoint_from_before_the_stacked_learner_is_refused_naming_its_version():
+    data = _torch_bytes(_before_stacked_state(learner()))
+    with pytest.raises(CheckpointError, match="schema version 2 written before the stacked learner") as info:
+        load_learner(learner(), data, source="old/learner.pt")
+    assert "this code reads 3" in str(info.value) and "does not fit" not in str(info.value)
+
+
+def test_the_version_is_3_and_a_version_2_file_of_the_stacked_learner_still_loads():
+    from a2cper_dist.persist.checkpoint import LEARNER_STATE_VERSION, learner_state
+
+    a = learner()
+    a.update(make_batch(4, 16, seed=0))
+    assert LEARNER_STATE_VERSION == 3 and torch.load(io.BytesIO(save_learner(a)), weights_only=True)["schema"] == 3
+    b = learner("run.seed=5")
+    load_learner(b, _torch_bytes({**learner_state(a), "schema": 2}), source="x")  # written after the stacked learner
+    assert b.updates == a.updates == 4
+    assert torch.equal(b.algo.optimizer.state_dict()["exp_avg"], a.algo.optimizer.state_dict()["exp_avg"])

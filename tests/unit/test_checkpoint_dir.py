@@ -73,7 +73,7 @@ def test_a_part_over_the_limit_is_refused_before_it_is_read(tmp_path):
 DYING_WRITER = """
 import os, signal, sys
 from pathlib import Path
-from a2cper_dist.persist import checkpoint
+from a2cper_dist.persist import checkpoint_dir as checkpoint
 
 root, point, n, learner, replay = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5]
 calls = {"write": 0, "rename": 0}
@@ -156,3 +156,13 @@ def test_leftover_temporary_and_aside_directories_are_never_chosen_over_a_checkp
     (tmp_path / ".old-ckpt-000000000200-y" / "driver.json").write_text('{"aside": true}')
     ck = latest_checkpoint(tmp_path, max_bytes=10_000)
     assert ck.path.name == "ckpt-000000000200" and ck.driver == {"env_steps": 200}
+
+
+def test_a_part_over_the_runs_limit_is_refused_when_writing_and_nothing_is_written(tmp_path):
+    write(tmp_path, 100)
+    with pytest.raises(CheckpointError, match=r"replay.msgpack would be 2,000 bytes, more than "
+                                              r"checkpoint.max_bytes=1,000.*--set checkpoint.max_bytes"):
+        write_checkpoint(tmp_path, 200, b"L", b"R" * 2000, {"env_steps": 200}, 3, max_bytes=1000)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt-000000000100"]
+    assert write_checkpoint(tmp_path, 200, b"L", b"R" * 1000, {"env_steps": 200}, 3, max_bytes=1000).is_dir()
+    assert latest_checkpoint(tmp_path, max_bytes=1000).driver == {"env_steps": 200}  # what is written reads back

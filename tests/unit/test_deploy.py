@@ -380,7 +380,8 @@ def test_grafana_provisioning_files():
 
 
 def test_metric_list_matches_the_exporter():
-    metrics = pytest.importorskip("a2cper_dist.telemetry.metrics", reason="a2cper_dist.telemetry.metrics is not there yet")
+    metrics = pytest.importorskip("a2cper_dist.telemetry.metrics",
+                                  reason="a2cper_dist.telemetry.metrics is not there yet")
     # Histograms are always collected, so their series come from the collector itself; gauges and
     # counters appear only once the driver sets them, so they come from the declared names.
     families = {family.name: family for family in metrics.RunMetrics().collect()}

@@ -140,3 +140,37 @@ def test_a_resume_with_a_setting_the_checkpoint_cannot_take_is_a_one_line_error(
     assert launch.main(["--resume", str(run_dir), "--metrics-port", "0", "--set", "replay.alpha=0.5"]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "alpha: stored 0.6, config 0.5" in lines[0], lines
+
+
+def test_progress_rows_past_the_checkpoint_are_set_aside_on_resume(tmp_path):
+    """A run SIGKILLed after evaluating at 1,500 and 2,000 env steps with its last checkpoint at 1,000."""
+    import csv
+
+    from a2cper_dist.persist.checkpoint import Checkpoint
+    from a2cper_dist.persist.rundir import RunDir
+
+    cfg = config.load(None, ["eval.episodes=1", "eval.every_env_steps=500"])
+    run = RunDir(tmp_path)
+    for steps in (500, 1000, 1500, 2000):
+        run.append_progress({"env_steps": steps, "updates": steps // 2, "wall_seconds": steps / 100,
+                             "eval_return_mean": steps / 10, "eval_return_std": 1.0, "episodes": steps // 20})
+    before = (tmp_path / "progress.csv").read_text().splitlines()
+    driver = {"env_steps": 1000, "episodes": 50, "solved_at": None, "wall_seconds": 10.0, "resumes": 0,
+              "recent_returns": [], "best_eval_return": 100.0}
+    lines = []
+    resumed = Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lines.append,
+                     resume=Checkpoint(tmp_path / "checkpoints" / "ckpt-000000001000", b"", b"", driver))
+    assert [r["env_steps"] for r in resumed.run_dir.rows] == [500, 1000]
+    with open(tmp_path / "progress.csv", newline="") as f:
+        assert [int(r["env_steps"]) for r in csv.DictReader(f)] == [500, 1000]
+    aside = tmp_path / "progress.after-000000001000.csv"
+    assert aside.read_text().splitlines() == [before[0], *before[3:]]  # the header and the two later rows, verbatim
+    assert lines == ["progress.csv rows past ckpt-000000001000 set aside in progress.after-000000001000.csv"]
+    resumed.run_dir.append_progress({"env_steps": 1500, "eval_return_mean": 7.0, "eval_return_std": 0.0})
+    with open(tmp_path / "progress.csv", newline="") as f:  # the resumed timeline continues the file
+        assert [(int(r["env_steps"]), r["eval_return_mean"]) for r in csv.DictReader(f)][-2:] == \
+            [(1000, "100.0"), (1500, "7.0")]
+    again = Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lines.append,  # nothing past it: nothing moved
+                   resume=Checkpoint(tmp_path / "checkpoints" / "ckpt-000000001500", b"", b"",
+                                     {**driver, "env_steps": 1500}))
+    assert [r["env_steps"] for r in again.run_dir.rows] == [500, 1000, 1500] and len(lines) == 1

@@ -18,7 +18,7 @@ from a2cper_dist.persist import serialization
 from a2cper_dist.persist.serialization import (
     EXT_BIGINT,
     EXT_NDARRAY,
-    SCHEMA_VERSION,
+    FILE_FORMAT_VERSION,
     SerializationError,
     pack,
     read_file,
@@ -68,7 +68,7 @@ def used_replay(fill: int, chunk: int = 5, prioritized: bool = True) -> Prioriti
     return replay
 
 
-def envelope(payload: bytes, *, magic: object = "a2cper", kind: object = "replay", schema: object = SCHEMA_VERSION,
+def envelope(payload: bytes, *, magic: object = "a2cper", kind: object = "replay", schema: object = FILE_FORMAT_VERSION,
              crc: object = None) -> bytes:
     """An envelope around already-packed payload bytes, built with msgpack alone (for hostile files)."""
     head = msgpack.packb({"magic": magic, "kind": kind, "schema": schema,
@@ -254,8 +254,8 @@ def test_refuses_trailing_bytes(saved: Path) -> None:
 
 
 def test_refuses_other_schema_version(saved: Path) -> None:
-    saved.write_bytes(envelope(msgpack.packb({}), schema=SCHEMA_VERSION + 1))
-    assert_refused(saved, "schema", str(SCHEMA_VERSION + 1))
+    saved.write_bytes(envelope(msgpack.packb({}), schema=FILE_FORMAT_VERSION + 1))
+    assert_refused(saved, "schema", str(FILE_FORMAT_VERSION + 1))
 
 
 def test_refuses_wrong_kind(tmp_path: Path) -> None:

@@ -3,6 +3,7 @@
 import io
 import json
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,8 @@ from a2cper_dist.persist.checkpoint import CheckpointError, read_acting
 from a2cper_dist.use import trained
 from a2cper_dist.use.api import load_policy
 from tests.trained_runs import make_run
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -148,3 +151,148 @@ def test_the_driver_keeps_the_best_evaluation(tmp_path):
                  echo=lambda s: None)
     off._keep_best(weights, EvalResult(1.0, 0.0, [1.0], [1]))
     assert not (tmp_path / "off" / "checkpoints").exists()
+
+
+# --- the best agent: kept unless beaten, and whole at every moment of a write -------------------------------------
+
+def acting_weights(seed: int, version: int):
+    from a2cper_dist import config as config_mod
+    from a2cper_dist.nn.policy import build_actor, state_to_numpy
+    from a2cper_dist.runtime.types import Weights
+
+    torch.manual_seed(seed)
+    return Weights(version, 10 * version, state_to_numpy(build_actor(config_mod.Config().network, 4, 2)))
+
+
+def test_a_resumed_run_keeps_a_newer_better_best_on_disk(tmp_path):
+    """A run killed after writing a best at 50 resumes from a checkpoint that knew only 10: 30 must not replace 50."""
+    from a2cper_dist import config as config_mod
+    from a2cper_dist.persist.checkpoint import Checkpoint
+    from a2cper_dist.runtime.driver import Driver
+    from a2cper_dist.runtime.envs import check_env
+    from a2cper_dist.use.episodes import EvalResult
+
+    cfg = config_mod.load(None, ["eval.episodes=1"])
+    first = Driver(cfg, check_env("CartPole-v1"), tmp_path, echo=lambda s: None)
+    first._keep_best(acting_weights(0, 1), EvalResult(10.0, 0.0, [10.0], [1]))  # the checkpoint is taken here
+    first._keep_best(acting_weights(1, 2), EvalResult(50.0, 0.0, [50.0], [1]))  # then SIGKILL, no checkpoint
+    driver = {"env_steps": 100, "episodes": 5, "solved_at": None, "wall_seconds": 1.0, "resumes": 0,
+              "recent_returns": [], "best_eval_return": 10.0}
+    resumed = Driver(cfg, check_env("CartPole-v1"), tmp_path, echo=lambda s: None,
+                     resume=Checkpoint(tmp_path / "checkpoints" / "ckpt-000000000100", b"", b"", driver))
+    resumed._keep_best(acting_weights(2, 3), EvalResult(30.0, 0.0, [30.0], [1]))
+    best = trained.load(tmp_path, "best")
+    assert best.meta["eval_return_mean"] == 50.0 and best.meta["weights_version"] == 2
+    resumed._keep_best(acting_weights(3, 4), EvalResult(60.0, 0.0, [60.0], [1]))  # a better one does replace it
+    assert trained.load(tmp_path, "best").meta["eval_return_mean"] == 60.0
+
+
+DYING_BEST_WRITER = """
+import os, signal, sys
+from pathlib import Path
+import torch
+from a2cper_dist.persist import checkpoint
+
+where = sys.modules[checkpoint.write_best.__module__]  # the module that writes it
+root, point, n = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+calls = {"write": 0, "rename": 0}
+
+def dying(kind, real):
+    def wrapper(*args, **kwargs):
+        real(*args, **kwargs)
+        calls[kind] += 1
+        if kind == point and calls[kind] == n:
+            os.kill(os.getpid(), signal.SIGKILL)
+    return wrapper
+
+state = {k: v * 2 for k, v in checkpoint.read_acting(root / "best").state.items()}
+meta = {**checkpoint.read_acting(root / "best").meta, "eval_return_mean": 99.0}
+where.write_atomic = dying("write", where.write_atomic)
+os.rename = dying("rename", os.rename)
+os.replace = dying("rename", os.replace)
+checkpoint.write_best(root, state, meta)
+"""
+
+
+@pytest.mark.parametrize("point, n", [("write", 1), ("write", 2), ("rename", 1), ("rename", 2)])
+def test_a_writer_killed_writing_best_leaves_a_best_that_matches_its_checksum(tmp_path, point, n):
+    import os
+    import subprocess
+    import sys
+
+    path, _ = make_run(tmp_path / "run")
+    proc = subprocess.run([sys.executable, "-c", DYING_BEST_WRITER, str(path / "checkpoints"), point, str(n)],
+                          cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert proc.returncode == -9, proc.stderr[-2000:]  # killed where asked, not finished
+    loaded = trained.load(path, "best")  # never "sha256 does not match best.json"
+    assert loaded.meta["eval_return_mean"] in (42.0, 99.0)
+    # The next write cleans up what the killed one left and replaces the best it finds on disk.
+    meta = {**loaded.meta, "eval_return_mean": 100.0}
+    from a2cper_dist.persist.checkpoint import write_best
+
+    write_best(path / "checkpoints", loaded.network.state_dict(), meta)
+    assert sorted(p.name for p in (path / "checkpoints").iterdir()) == ["best", "ckpt-000000001234"]
+    assert trained.load(path, "best").meta["eval_return_mean"] == 100.0
+
+
+# --- the run's own checkpoint.max_bytes -------------------------------------------------------------------------
+
+def test_load_policy_reads_with_the_runs_own_checkpoint_max_bytes(tmp_path):
+    path, _ = make_run(tmp_path / "small", extra=("checkpoint.max_bytes=2048",))  # its parts are larger
+    for which in ("latest", "best"):
+        with pytest.raises(CheckpointError, match="2048"):
+            load_policy(path, which)
+    roomy, _ = make_run(tmp_path / "roomy", extra=("checkpoint.max_bytes=10000000",))
+    assert load_policy(roomy, "latest").act(np.zeros(4, np.float32)) in (0, 1)
+
+
+# --- a run directory is data, not code ---------------------------------------------------------------------------
+
+IMPORTS_MARKER = "import pathlib, os; pathlib.Path(os.environ['MARKER']).write_text('imported')\n"
+
+
+@pytest.fixture()
+def foreign_run(tmp_path):
+    """A CartPole run whose config.yaml names ``evil_mod:CartPole-v1``; importing ``evil_mod`` writes MARKER."""
+    path, _ = make_run(tmp_path / "run", best=False)
+    config = path / "config.yaml"
+    config.write_text(config.read_text().replace("env_id: CartPole-v1", "env_id: evil_mod:CartPole-v1"))
+    (tmp_path / "mods").mkdir()
+    (tmp_path / "mods" / "evil_mod.py").write_text(IMPORTS_MARKER)
+    return path, tmp_path / "mods", tmp_path / "MARKER"
+
+
+def _load_in_a_subprocess(path, mods, marker, *kwargs: str):
+    import os
+    import subprocess
+    import sys
+
+    code = (f"from a2cper_dist import load_policy\np = load_policy({str(path)!r}{''.join(', ' + k for k in kwargs)})\n"
+            "print('action', p.act([0.0, 0.0, 0.0, 0.0]))")
+    env = {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{mods}", "MARKER": str(marker)}
+    return subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True,
+                          timeout=120, check=False)
+
+
+def test_a_module_named_by_a_run_directory_is_never_imported_unless_asked(foreign_run):
+    path, mods, marker = foreign_run
+    proc = _load_in_a_subprocess(path, mods, marker)
+    assert proc.returncode != 0 and not marker.exists(), proc.stdout
+    assert "imports module 'evil_mod', which runs its code" in proc.stderr and "--trust-env-module" in proc.stderr
+    for allowed in ("trust_env_module=True", "env_id='evil_mod:CartPole-v1'"):
+        proc = _load_in_a_subprocess(path, mods, marker, allowed)
+        assert proc.returncode == 0 and "action " in proc.stdout, proc.stderr[-2000:]
+        assert marker.read_text() == "imported"
+        marker.unlink()
+    proc = _load_in_a_subprocess(path, mods, marker, "env_id='Acrobot-v1'")
+    assert proc.returncode != 0 and "was trained on evil_mod:CartPole-v1" in proc.stderr and not marker.exists()
+
+
+def test_a_module_already_imported_runs_nothing_new_and_is_used(foreign_run, monkeypatch):
+    import sys
+
+    path, mods, marker = foreign_run
+    monkeypatch.setitem(sys.modules, "evil_mod", type(sys)("evil_mod"))
+    assert trained.env_to_import("evil_mod:CartPole-v1") == "evil_mod:CartPole-v1"
+    assert load_policy(path).env_id == "CartPole-v1" and not marker.exists()
