@@ -167,10 +167,22 @@ services:
 
   grafana:
     image: ${GRAFANA_IMAGE:-grafana/grafana:11.6.0}
+    # No admin/admin: the admin gets GRAFANA_ADMIN_PASSWORD or, where it is unset, a random password
+    # generated here (set one later with `grafana cli admin reset-admin-password`); everyone else
+    # views the dashboards anonymously, read-only (the Viewer role). See deploy/README.md.
+    entrypoint:
+      - /bin/sh
+      - -c
+      - >-
+        if [ -z "$$GF_SECURITY_ADMIN_PASSWORD" ]; then
+        GF_SECURITY_ADMIN_PASSWORD="$$(head -c 24 /dev/urandom | base64 | tr -d '/+=\n')";
+        export GF_SECURITY_ADMIN_PASSWORD; fi; exec /run.sh "$$@"
+      - grafana
     environment:
       GF_SECURITY_ADMIN_USER: ${GRAFANA_ADMIN_USER:-admin}
-      # The default is for a local, loopback-only stack; set GRAFANA_ADMIN_PASSWORD anywhere else.
-      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:-admin}
+      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:-}
+      GF_AUTH_ANONYMOUS_ENABLED: "true"
+      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
       GF_USERS_ALLOW_SIGN_UP: "false"
       GF_ANALYTICS_REPORTING_ENABLED: "false"
       GF_ANALYTICS_CHECK_FOR_UPDATES: "false"

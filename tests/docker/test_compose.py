@@ -181,8 +181,9 @@ class Stack:
         if new:  # the build stages' intermediate images
             self.docker("rmi", "-f", *sorted(new), check=False, timeout=300)
         left = [f"container {c}" for c in self.docker("ps", "-aq", "--filter", label, check=False).stdout.split()]
-        left += [f"network {n}" for n in self.docker("network", "ls", "-q", "--filter", label, check=False).stdout.split()]
-        left += [f"volume {v}" for v in self.docker("volume", "ls", "-q", "--filter", label, check=False).stdout.split()]
+        networks = self.docker("network", "ls", "-q", "--filter", label, check=False).stdout.split()
+        volumes = self.docker("volume", "ls", "-q", "--filter", label, check=False).stdout.split()
+        left += [f"network {n}" for n in networks] + [f"volume {v}" for v in volumes]
         still = set(self.docker("images", "-aq", "--no-trunc", check=False).stdout.split()) - self.images_before
         left += [f"image {i}" for i in sorted(still)]
         return left
@@ -256,15 +257,19 @@ def test_compose_stack(stack: Stack, tmp_path: Path):
     head_ip = s.ip(s.containers("ray-head")[0])
     placed = {ip_of.get(n) for n in summary["placement"]["workers"]}
     assert placed == worker_ips, f"env workers on {placed}, worker containers are {worker_ips}"
-    assert ip_of.get(summary["placement"]["learner"]) == head_ip and ip_of.get(summary["placement"]["replay"]) == head_ip
+    assert ip_of.get(summary["placement"]["learner"]) == head_ip
+    assert ip_of.get(summary["placement"]["replay"]) == head_ip
 
     # ---- 3. Prometheus has the run's metrics and the Ray nodes'
     steps = s.prom("max_over_time(a2cper_env_steps_total[30m])")
     assert steps and float(steps[0]["value"][1]) > 0, steps
-    ray_jobs = wait_for("Ray node metrics from the head and both workers", lambda: (lambda r: r if {
-        (x["metric"]["job"], x["metric"]["instance"]) for x in r} >= {("ray-head", "ray-head:8080")} | {
-        ("ray-worker", f"{ip}:8080") for ip in worker_ips} else None)(s.prom('count by (job, instance) ({__name__=~"ray_node_.*", job=~"ray-.*"})')),
-        60, 3)
+    wanted = {("ray-head", "ray-head:8080")} | {("ray-worker", f"{ip}:8080") for ip in worker_ips}
+
+    def ray_node_series():
+        r = s.prom('count by (job, instance) ({__name__=~"ray_node_.*", job=~"ray-.*"})')
+        return r if {(x["metric"]["job"], x["metric"]["instance"]) for x in r} >= wanted else None
+
+    ray_jobs = wait_for("Ray node metrics from the head and both workers", ray_node_series, 60, 3)
     assert len(ray_jobs) >= 3
 
     # ---- 4. published ports on 127.0.0.1 only; a Ray client without the token refused
@@ -278,7 +283,8 @@ def test_compose_stack(stack: Stack, tmp_path: Path):
     head = s.containers("ray-head")[0]
     ok = s.docker("exec", head, "ray", "status", "--address", "ray-head:6379", timeout=60, check=False)
     assert ok.returncode == 0, ok.stderr[-2000:]
-    for env in (["-e", f"RAY_AUTH_TOKEN={secrets.token_hex(32)}"], ["-e", "RAY_AUTH_MODE=disabled", "-e", "RAY_AUTH_TOKEN="]):
+    for env in (["-e", f"RAY_AUTH_TOKEN={secrets.token_hex(32)}"],
+                ["-e", "RAY_AUTH_MODE=disabled", "-e", "RAY_AUTH_TOKEN="]):
         bad = s.docker("exec", *env, head, "ray", "status", "--address", "ray-head:6379", timeout=60, check=False)
         assert bad.returncode != 0 and "InvalidAuthToken" in bad.stdout + bad.stderr, (env, bad.stdout, bad.stderr)
 
@@ -294,7 +300,7 @@ def test_compose_stack(stack: Stack, tmp_path: Path):
     victim = next(c for c in workers if s.ip(c) in hosts)  # a worker container with env workers on it
     survivor = next(c for c in workers if c != victim)
     lost = sum(state["nodes"].get(n) == s.ip(victim) for cls, n in state["actors"] if cls == "EnvWorkerShell")
-    victim_ip, survivor_ip = s.ip(victim), s.ip(survivor)
+    survivor_ip = s.ip(survivor)
     s.docker("kill", victim)
     t_kill = time.monotonic()
     wait_for(f"{lost} worker restarts", lambda: s.metric("a2cper_worker_restarts_total") >= lost, 180, 1)
@@ -322,6 +328,9 @@ def test_compose_stack(stack: Stack, tmp_path: Path):
                     lambda: s.trainer_logs().count("not answering") > reported, 30, 2)
     wait_for("env steps after the partition", lambda: s.metric("a2cper_env_steps_total") > during + 500, 180, 1)
     s.timings["partition_restarts"] = s.metric("a2cper_worker_restarts_total") - restarts_after_kill
+    # Silent for longer than worker.unhealthy_after_s (and than Ray's ~30 s node-death timeout): restarted, and
+    # the new incarnations counted once they answer.
+    assert s.timings["partition_restarts"] >= 1, (s.timings, s.trainer_logs()[-3000:])
     assert s.inspect(trainer)["State"]["Status"] == "running", s.trainer_logs()[-3000:]
 
     # ---- 7. docker compose stop trainer: exit 143 and a checkpoint; --resume continues

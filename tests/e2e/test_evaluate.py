@@ -94,8 +94,15 @@ def test_attention_figure(run_dir, tmp_path):
     assert sum(att["key_share"]) == pytest.approx(1.0, abs=1e-3)
     assert np.allclose(np.array(att["mean"]).sum(-1), 1.0, atol=1e-3)  # each query's weights sum to 1
     one = tmp_path / "one.png"
-    proc = cli("evaluate", str(run_dir), "--episodes", "1", "--attention", str(one), "--attention-state", "0,0.1,0.02,0")
-    assert proc.returncode == 0 and one.exists() and "attention at one state" not in proc.stderr
+    proc = cli("evaluate", str(run_dir), "--episodes", "1", "--attention", str(one),
+               "--attention-state", "0,0.1,0.02,0")
+    assert proc.returncode == 0 and one.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", proc.stderr
+    drawn = json.loads(max(run_dir.glob("eval-*.json"), key=lambda p: p.stat().st_mtime).read_text())["attention"]
+    from a2cper_dist import load_policy
+
+    at_state = load_policy(run_dir).attention(np.array([0, 0.1, 0.02, 0], np.float32))  # [H, F, F]
+    assert drawn["states"] == 1 and np.allclose(drawn["mean"], np.round(at_state, 4), atol=1e-4)  # that one state
+    assert not np.allclose(drawn["mean"], att["mean"], atol=1e-3)  # not the mean over the visited states
 
 
 def test_tensorboard_has_the_progress_and_the_losses(run_dir):
@@ -137,7 +144,8 @@ def bad(tmp_path_factory, run_dir):
     (["{root}/damaged", "--checkpoint", "best"], "sha256 does not match best.json"),
     (["{run}", "--checkpoint", "{root}/acrobot/checkpoints/best"], "a checkpoint of Acrobot-v1 / a2cper, but the run"),
     (["{run}", "--checkpoint", "{root}/dqn/checkpoints/ckpt-000000001234"], "CartPole-v1 / dqn, but the run is"),
-    (["{root}/xor", "--video", "{root}/x.gif"], "has no rgb_array rendering"),
+    (["{root}/xor", "--video", "{root}/x.gif", "--trust-env-module"], "has no rgb_array rendering"),
+    (["{root}/xor", "--video", "{root}/x.gif"], "imports module 'tests.synthetic_envs', which runs its code"),
     (["{run}", "--video", "{root}/x.avi"], "must end in .gif or .mp4"),
     (["{root}/mlp", "--attention", "{root}/a.png"], "no attention encoder"),
     (["{run}", "--attention", "{root}/a.png", "--attention-state", "1,2"], "has 2 values"),

@@ -438,3 +438,57 @@ def test_promtool_check_config(tmp_path):
     proc = subprocess.run([promtool, "check", "config", str(config)], capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 0, f"promtool check config failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}"
+
+
+def test_grafana_has_no_default_admin_password_and_anonymous_viewers_only_view():
+    grafana = services()["grafana"]
+    env = grafana["environment"]
+    assert env["GF_AUTH_ANONYMOUS_ENABLED"] == "true" and env["GF_AUTH_ANONYMOUS_ORG_ROLE"] == "Viewer"
+    password = str(env["GF_SECURITY_ADMIN_PASSWORD"])
+    assert password == "${GRAFANA_ADMIN_PASSWORD:-}", f"the admin password must not default to a known one: {password}"
+    script = " ".join(str(x) for x in grafana["entrypoint"])
+    assert 'if [ -z "$$GF_SECURITY_ADMIN_PASSWORD" ]' in script and "/dev/urandom" in script
+    assert "export GF_SECURITY_ADMIN_PASSWORD" in script and "exec /run.sh" in script  # the image's own entrypoint
+    offline = yaml.safe_load((ROOT / "docker-compose.offline.yml").read_text())["services"].get("grafana", {})
+    assert "environment" not in offline and "entrypoint" not in offline, "the offline override must not undo it"
+
+
+def test_deploy_readme_says_how_grafana_and_the_trainers_endpoint_are_protected():
+    text = " ".join((ROOT / "deploy" / "README.md").read_text().split())
+    assert "Anonymous read-only viewing" in text and "no `admin`/`admin` login" in text
+    assert "That endpoint is unauthenticated" in text and "trainer:9095/metrics" in text
+
+
+# ---------------------------------------------------------------- .ci/run
+
+def test_ci_ends_only_what_it_started():
+    """No broad kill (every prometheus, all of Ray): pytest runs in a session of its own, ended by its id."""
+    ci = ROOT / ".ci" / "run"
+    text = ci.read_text()
+    code = "\n".join(line.split("#", 1)[0] for line in text.splitlines())  # the commands, not the comments
+    assert subprocess.run(["bash", "-n", str(ci)], capture_output=True).returncode == 0
+    for broad in ("pkill", "killall", "ray stop", "kill 0", "kill -- -"):
+        assert broad not in code, f".ci/run must not {broad!r}: it would end processes it did not start"
+    assert "setsid --wait pytest -ra &" in code and 'TEST_SID=$!' in code and 'wait "$TEST_SID"' in code
+    assert "$2 == sid" in code and 'kill -TERM "$DOCKERD_PID"' in code  # the session's processes; dockerd by pid
+    assert 'pip install -e ".[test]"' in code and 'exit "$rc"' in code  # installs itself, exits with pytest's code
+    assert "policy-rc.d" in code  # the packaged Prometheus is never started, so nothing needs stopping
+
+
+def test_ci_session_cleanup_ends_what_the_session_left_and_nothing_else(tmp_path):
+    """The cleanup's own lines, run against a session with a process left behind and one outside it."""
+    ci = (ROOT / ".ci" / "run").read_text()
+    helper = ci[ci.index("session_pids() {"):ci.index("cleanup() {")]
+    script = tmp_path / "t.sh"
+    script.write_text(helper + """
+setsid --wait bash -c 'sleep 300 & exit 3' &
+TEST_SID=$!
+wait "$TEST_SID"; echo "rc=$?"
+sleep 301 & OUTSIDE=$!
+echo "left=$(session_pids "$TEST_SID" | wc -l)"
+kill -TERM $(session_pids "$TEST_SID"); sleep 1
+echo "after=$(session_pids "$TEST_SID" | wc -l)"
+kill -0 "$OUTSIDE" && echo outside=alive; kill "$OUTSIDE"
+""")
+    out = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=30).stdout.split()
+    assert out == ["rc=3", "left=1", "after=0", "outside=alive"], out

@@ -8,9 +8,30 @@ from a2cper_dist import launch
 from a2cper_dist.runtime import netaddr
 
 
-def test_can_bind_the_loopback_and_not_a_foreign_address():
+def test_can_bind_the_loopback():
     assert netaddr.can_bind("127.0.0.1")
-    assert not netaddr.can_bind("192.0.2.1")  # TEST-NET-1: on no interface of this machine
+
+
+def test_an_address_the_kernel_refuses_to_bind_is_not_bindable(monkeypatch):
+    """Whatever the machine (``ip_nonlocal_bind`` lets any address bind): a refused bind is False."""
+    import errno
+    import socket
+
+    class Refusing(socket.socket):
+        def bind(self, address):
+            raise OSError(errno.EADDRNOTAVAIL, "Cannot assign requested address")
+
+    monkeypatch.setattr(netaddr.socket, "socket", Refusing)
+    assert not netaddr.can_bind("127.0.0.2")
+
+
+def test_a_foreign_address_does_not_bind_where_the_kernel_binds_only_local_ones():
+    from pathlib import Path
+
+    sysctl = Path("/proc/sys/net/ipv4/ip_nonlocal_bind")
+    if not sysctl.is_file() or sysctl.read_text().strip() != "0":
+        pytest.skip("ip_nonlocal_bind is on (or not Linux): any address binds here")
+    assert not netaddr.can_bind("192.0.2.1")  # TEST-NET-1: routed to no interface of a test machine
 
 
 def test_the_default_is_127_0_0_2_when_it_binds(monkeypatch):

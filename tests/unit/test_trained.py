@@ -289,6 +289,22 @@ def test_a_module_named_by_a_run_directory_is_never_imported_unless_asked(foreig
     assert proc.returncode != 0 and "was trained on evil_mod:CartPole-v1" in proc.stderr and not marker.exists()
 
 
+@pytest.mark.parametrize("command", ["evaluate", "export"])
+def test_the_commands_refuse_such_a_module_in_one_line(foreign_run, tmp_path, command):
+    import os
+    import subprocess
+    import sys
+
+    path, mods, marker = foreign_run
+    args = [str(path), "--episodes", "1"] if command == "evaluate" else [str(path), str(tmp_path / "out.onnx")]
+    env = {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{mods}", "MARKER": str(marker)}
+    proc = subprocess.run([sys.executable, "-m", f"a2cper_dist.{command}", *args], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=120, check=False)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    assert "'evil_mod'" in lines[0] and "--trust-env-module" in lines[0] and not marker.exists()
+
+
 def test_a_module_already_imported_runs_nothing_new_and_is_used(foreign_run, monkeypatch):
     import sys
 

@@ -9,19 +9,19 @@ pytest.importorskip("imageio")
 from a2cper_dist.use import video
 
 
-def frames(n=6, h=40, w=60):
+def frames(n=6, h=40, w=60, colours=64):
+    """Distinct frames (a pattern rolled sideways) of ``colours`` random colours: within a GIF's 256."""
     rng = np.random.default_rng(0)
-    base = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+    palette = rng.integers(0, 256, (colours, 3), dtype=np.uint8)
+    base = palette[rng.integers(0, colours, (h, w))]
     return [np.roll(base, 5 * i, axis=1) for i in range(n)]
 
 
 def test_a_gif_holds_the_frames_exactly(tmp_path):
+    """Frames of at most 256 colours (CartPole's are a handful) come back bit for bit, in order."""
     fs = frames()
-    path = video.write(tmp_path / "v.gif", fs, fps=10)
-    back = video.read(path)
-    assert back.shape == (6, 40, 60, 3)
-    assert np.abs(back.astype(int) - np.stack(fs)).mean() < 40  # a 256-colour palette, same frames in order
-    assert np.abs(back[1].astype(int) - fs[1]).mean() < np.abs(back[1].astype(int) - fs[4]).mean()
+    back = video.read(video.write(tmp_path / "v.gif", fs, fps=10))
+    np.testing.assert_array_equal(back, np.stack(fs))
 
 
 def test_an_mp4_holds_the_frames(tmp_path):
