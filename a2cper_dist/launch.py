@@ -205,7 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     from a2cper_dist.persist.serialization import SerializationError
     from a2cper_dist.runtime.envs import EnvError, check_env
 
-    checkpoint, changes = None, []
+    checkpoint = None
+    changes: list[str] = []
     try:
         cfg, path, changes = resume_config(args) if args.resume else (*resolve_config(args), [])
         if args.resume:

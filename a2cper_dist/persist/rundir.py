@@ -89,7 +89,8 @@ class RunDir:
             reader = csv.DictReader(f)
             raw = list(reader)
             fields = list(reader.fieldnames or PROGRESS_FIELDS)
-        kept, later = [], []
+        kept: list[dict[str, str]] = []
+        later: list[dict[str, str]] = []
         for r in raw:
             past = upto_env_steps is not None and bool(r.get("env_steps")) and float(r["env_steps"]) > upto_env_steps
             (later if past else kept).append(r)

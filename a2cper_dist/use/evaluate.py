@@ -79,8 +79,9 @@ def load_for(args: argparse.Namespace) -> trained.Loaded:
     """The checkpoint that ``--checkpoint`` names, refused when it is of another env or algorithm than RUN_DIR."""
     run_dir = Path(args.run_dir)
     run_cfg = trained.run_config(run_dir)
-    where = (run_dir, args.checkpoint) if args.checkpoint in trained.CHECKPOINTS else (args.checkpoint, "latest")
-    return trained.load(*where, expect=run_cfg, env_id=args.env, trust_env_module=args.trust_env_module)
+    named = args.checkpoint in trained.CHECKPOINTS
+    return trained.load(run_dir if named else args.checkpoint, args.checkpoint if named else "latest", expect=run_cfg,
+                        env_id=args.env, trust_env_module=args.trust_env_module)
 
 
 def parse_state(text: str, policy: trained.TrainedPolicy) -> np.ndarray:

@@ -174,3 +174,49 @@ def test_progress_rows_past_the_checkpoint_are_set_aside_on_resume(tmp_path):
                    resume=Checkpoint(tmp_path / "checkpoints" / "ckpt-000000001500", b"", b"",
                                      {**driver, "env_steps": 1500}))
     assert [r["env_steps"] for r in again.run_dir.rows] == [500, 1000, 1500] and len(lines) == 1
+
+
+def test_resume_imports_no_env_module_the_run_directory_names_unless_trusted(tmp_path, capsys, monkeypatch):
+    run_dir = tmp_path / "run"
+    build_run(run_dir, (640,))
+    saved = run_dir / "config.yaml"
+    saved.write_text(saved.read_text().replace("env_id: CartPole-v1", "env_id: resume_evil_mod:CartPole-v1"))
+    (tmp_path / "mods").mkdir()
+    (tmp_path / "mods" / "resume_evil_mod.py").write_text("IMPORTED = True\n")
+    monkeypatch.syspath_prepend(str(tmp_path / "mods"))
+    import sys
+
+    assert launch.main(["--resume", str(run_dir), "--metrics-port", "0"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "imports module 'resume_evil_mod'" in lines[0] and "--trust-env-module" in lines[0]
+    assert "resume_evil_mod" not in sys.modules
+    seen = {}
+
+    class NoRun:
+        def __init__(self, cfg, info, run_dir, **kwargs):
+            seen.update(env_id=cfg.run.env_id, resume=kwargs["resume"].path.name)
+
+        def run(self):
+            return {"solved": False, "env_steps": 640, "wall_seconds": 0.0, "eval_return_mean": None}
+
+    from a2cper_dist.runtime import driver
+
+    monkeypatch.setattr(driver, "Driver", NoRun)
+    monkeypatch.delitem(sys.modules, "resume_evil_mod", raising=False)
+    assert launch.main(["--resume", str(run_dir), "--metrics-port", "0", "--trust-env-module",
+                        "--set", "run.in_process=true"]) == 0, capsys.readouterr().err
+    assert sys.modules["resume_evil_mod"].IMPORTED and seen == {"env_id": "resume_evil_mod:CartPole-v1",
+                                                                "resume": "ckpt-000000000640"}
+
+
+def test_a_checkpoint_larger_than_the_runs_max_bytes_is_refused_when_written_with_a_line(tmp_path):
+    """The replay outgrows checkpoint.max_bytes: the run says so and writes nothing --resume could not read."""
+    cfg = config.load(None, ["run.in_process=true", "run.total_env_steps=1000", "run.early_stop=false",
+                             "eval.every_env_steps=1000", "eval.episodes=1", "replay.min_size=200",
+                             "checkpoint.max_bytes=4096"])
+    lines = []
+    Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lines.append).run()
+    failed = [line for line in lines if "checkpoint FAILED" in line]
+    assert failed and "more than checkpoint.max_bytes=4,096" in failed[-1], lines
+    assert "--set checkpoint.max_bytes=N" in failed[-1]
+    assert not list((tmp_path / "checkpoints").glob("ckpt-*"))  # none that a resume would refuse
