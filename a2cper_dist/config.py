@@ -53,6 +53,10 @@ class NetworkConfig:
     """Attention heads; must divide ``d_model``."""
     hidden: int = 64
     """Width of the MLP head after pooling (and of the ``mlp`` encoder)."""
+    max_tokens: int = 16
+    """Most tokens of the attention encoder (>= 2): an observation of more features gets one token per group of
+    ``ceil(F / max_tokens)`` neighbouring features (a linear projection of each group), so the cost stays bounded
+    in F (see docs/algorithms.md)."""
 
 
 @dataclass(frozen=True)
@@ -368,6 +372,7 @@ def validate(cfg: Config) -> None:
     _check(n.encoder in ("attention", "mlp"), f"network.encoder must be 'attention' or 'mlp', got {n.encoder!r}")
     for name in ("d_model", "num_heads", "hidden"):
         _check(getattr(n, name) >= 1, f"network.{name} must be >= 1, got {getattr(n, name)}")
+    _check(n.max_tokens >= 2, f"network.max_tokens must be >= 2 (attention needs two tokens), got {n.max_tokens}")
     _check(n.d_model % n.num_heads == 0, f"network.num_heads ({n.num_heads}) must divide network.d_model ({n.d_model})")
     _check(0.0 <= lr.gamma <= 1.0, f"learner.gamma must be in [0, 1], got {lr.gamma}")
     _check(lr.actor_lr > 0, f"learner.actor_lr must be > 0, got {lr.actor_lr}")

@@ -70,8 +70,7 @@ class A2CPER(Algorithm):
 
     def compile(self, mode: str) -> None:
         lc = self.cfg.learner
-        if self.cfg.network.encoder == "attention":  # built here, so a compile finds it made (a constant)
-            stacked.score_index(self.obs_dim, self.cfg.network.num_heads)
+        stacked.warm_up(self.obs_dim, self.cfg.network)  # built here, so a compile finds it made (a constant)
         self._loss = Compiled(self.loss_fn, mode, self.device, "loss")
         self._targets = Compiled(self.targets_fn, mode, self.device, "targets")
         b, m = lc.batch_size, lc.batch_size * lc.batches_per_call

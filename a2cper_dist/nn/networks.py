@@ -31,12 +31,42 @@ class FeatureTokenizer(nn.Module):
         return x.unsqueeze(-1) * self.weight + self.bias
 
 
+class GroupTokenizer(nn.Module):
+    """Turns a wide flat observation into one token per group of ``group_size`` neighbouring features.
+
+    ``token_t = x[t S : (t + 1) S] W_t + b_t`` (a linear projection of each group, the last one padded
+    with zeros), so the token count stays ``ceil(F / S)`` however wide the observation is, and
+    ``b_t`` doubles as the token's positional embedding.
+    """
+
+    def __init__(self, num_features: int, group_size: int, d_model: int) -> None:
+        super().__init__()
+        self.group_size = group_size
+        self.num_tokens = -(-num_features // group_size)
+        self.proj = nn.Parameter(torch.empty(self.num_tokens, group_size, d_model))
+        self.bias = nn.Parameter(torch.empty(self.num_tokens, d_model))
+        nn.init.normal_(self.proj, std=1.0 / math.sqrt(d_model * group_size))
+        nn.init.normal_(self.bias, std=1.0 / math.sqrt(d_model))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """[B, F] -> [B, T, d_model]."""
+        b, f = x.shape
+        groups = nn.functional.pad(x, (0, self.num_tokens * self.group_size - f)).view(b, self.num_tokens, -1)
+        return torch.einsum("bts,tsd->btd", groups, self.proj) + self.bias
+
+
+def group_size(num_features: int, max_tokens: int) -> int:
+    """Features per token: 1 up to ``max_tokens`` features, else the fewest that keep at most ``max_tokens`` tokens."""
+    return 1 if num_features <= max_tokens else -(-num_features // max_tokens)
+
+
 class SelfAttention(nn.Module):
     """Multi-head scaled dot-product self-attention, Xavier-initialised (paper eq. 2-3).
 
-    ``softmax((X Wq)(X Wk)^T / sqrt(d_k)) (X Wv)`` per head, then an output
-    projection. The products are broadcast multiply-and-sum rather than
-    batched matmuls: with a handful of tokens that is faster on a CPU.
+    ``softmax((X Wq)(X Wk)^T / sqrt(d_k)) (X Wv)`` per head, then an output projection. This
+    module is the definition of the maths: the learner's and the workers' fast forms
+    (``nn/forms.py``) are derived from its parameters and checked against it
+    (``tests/unit/test_attention_forms.py``).
     """
 
     def __init__(self, d_model: int, num_heads: int) -> None:
@@ -55,26 +85,31 @@ class SelfAttention(nn.Module):
             nn.init.zeros_(layer.bias)
 
     def forward(self, x: torch.Tensor, return_weights: bool = False):
-        """[B, T, D] -> [B, T, D] (and the weights [B, H, T, T] if asked)."""
+        """[B, T, D] -> [B, T, D] (and the weights [B, H, T_query, T_key] if asked)."""
         b, t, d = x.shape
         h, dh = self.num_heads, self.head_dim
-        q = self.query(x).view(b, t, 1, h, dh)
-        k = self.key(x).view(b, 1, t, h, dh)
-        v = self.value(x).view(b, 1, t, h, dh)
-        weights = ((q * k).sum(-1) * self.scale).softmax(dim=2)  # [B, T_query, T_key, H]
-        y = (weights.unsqueeze(-1) * v).sum(2).reshape(b, t, d)
-        y = self.out(y)
-        return (y, weights.permute(0, 3, 1, 2)) if return_weights else y
+        q, k, v = (proj(x).view(b, t, h, dh).transpose(1, 2) for proj in (self.query, self.key, self.value))
+        weights = (q @ k.transpose(-1, -2) * self.scale).softmax(dim=-1)  # [B, H, T_query, T_key]
+        y = self.out((weights @ v).transpose(1, 2).reshape(b, t, d))
+        return (y, weights) if return_weights else y
 
 
 class AttentionEncoder(nn.Module):
-    """Tokens -> self-attention -> residual + LayerNorm -> mean pool -> MLP."""
+    """Tokens -> self-attention -> residual + LayerNorm -> mean pool -> MLP.
 
-    def __init__(self, num_features: int, d_model: int, num_heads: int, hidden: int) -> None:
+    One token per feature up to ``max_tokens`` features (``FeatureTokenizer``); beyond, one token
+    per group of neighbouring features (``GroupTokenizer``), so the cost stays bounded in F.
+    """
+
+    def __init__(self, num_features: int, d_model: int, num_heads: int, hidden: int, max_tokens: int = 16) -> None:
         super().__init__()
         if num_features < 2:
             raise ValueError("attention needs at least two tokens; use encoder 'mlp' for 1-d observations")
-        self.tokens = FeatureTokenizer(num_features, d_model)
+        if max_tokens < 2:
+            raise ValueError(f"max_tokens={max_tokens}: attention needs at least two tokens")
+        size = group_size(num_features, max_tokens)
+        self.tokens: nn.Module = (FeatureTokenizer(num_features, d_model) if size == 1
+                                  else GroupTokenizer(num_features, size, d_model))
         self.attention = SelfAttention(d_model, num_heads)
         self.norm = nn.LayerNorm(d_model)
         self.head = nn.Sequential(nn.Linear(d_model, hidden), nn.ReLU())
@@ -87,7 +122,7 @@ class AttentionEncoder(nn.Module):
         return self.head(t.mean(dim=1))
 
     def attention_weights(self, x: torch.Tensor) -> torch.Tensor:
-        """[B, F] -> [B, H, F, F], for inspection and tests."""
+        """[B, F] -> [B, H, T, T] (T tokens: F, or the groups), the reference for the fast forms' maps."""
         _, w = self.attention(self.tokens(x), return_weights=True)
         return w
 
@@ -104,9 +139,10 @@ class MLPEncoder(nn.Module):
         return self.net(x)
 
 
-def make_encoder(kind: str, num_features: int, d_model: int, num_heads: int, hidden: int) -> nn.Module:
+def make_encoder(kind: str, num_features: int, d_model: int, num_heads: int, hidden: int,
+                 max_tokens: int = 16) -> nn.Module:
     if kind == "attention":
-        return AttentionEncoder(num_features, d_model, num_heads, hidden)
+        return AttentionEncoder(num_features, d_model, num_heads, hidden, max_tokens)
     if kind == "mlp":
         return MLPEncoder(num_features, hidden)
     raise ValueError(f"unknown encoder {kind!r}; expected 'attention' or 'mlp'")

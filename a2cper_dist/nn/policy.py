@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from a2cper_dist.config import NetworkConfig
-from a2cper_dist.nn import stacked
+from a2cper_dist.nn import forms
 from a2cper_dist.nn.networks import (
     Actor,
     AttentionEncoder,
@@ -38,7 +38,7 @@ def _encoder(cfg: NetworkConfig, obs_dim: int) -> torch.nn.Module:
     kind = cfg.encoder
     if kind == "attention" and obs_dim < 2:
         raise ValueError("the attention encoder needs at least 2 observation features; set network.encoder=mlp")
-    return make_encoder(kind, obs_dim, cfg.d_model, cfg.num_heads, cfg.hidden)
+    return make_encoder(kind, obs_dim, cfg.d_model, cfg.num_heads, cfg.hidden, cfg.max_tokens)
 
 
 def state_to_numpy(module: torch.nn.Module) -> dict[str, np.ndarray]:
@@ -57,21 +57,67 @@ def softmax_probs(outputs: torch.Tensor) -> torch.Tensor:
     return outputs.softmax(dim=-1)
 
 
+def acting_params(module: DiscreteHead) -> dict[str, torch.Tensor]:
+    """The module's parameters as ``forms`` takes them: a leading N = 1, each ``FUSED`` group as one tensor."""
+    params = {k: v.detach().unsqueeze(0) for k, v in module.named_parameters()}
+    groups = {g: names for g, names in forms.FUSED.items() if all(n in params for n in names)}
+    members = {n for names in groups.values() for n in names}
+    fused = {g: torch.cat([params[n] for n in names], 1) for g, names in groups.items()}
+    return {**{k: v for k, v in params.items() if k not in members}, **fused}
+
+
+def has_fast_form(module: torch.nn.Module) -> bool:
+    """An actor or Q-network whose encoder ``forms`` knows (so its acting runs ``forms``'s code)."""
+    return isinstance(module, DiscreteHead) and isinstance(module.encoder, (AttentionEncoder, MLPEncoder))
+
+
+def encoder_kind(module: DiscreteHead) -> tuple[str, int]:
+    """(``attention`` or ``mlp``, heads) of a ``has_fast_form`` module."""
+    if isinstance(module.encoder, AttentionEncoder):
+        return "attention", module.encoder.attention.num_heads
+    return "mlp", 1
+
+
+def prepared_params(module: DiscreteHead, num_features: int, form: str | None = None) -> dict[str, torch.Tensor]:
+    """``forms.prepare`` of the module's weights (torch, N = 1): the constants of the form that acts."""
+    encoder, heads = encoder_kind(module)
+    with torch.inference_mode():
+        return forms.prepare(acting_params(module), encoder, heads, num_features, form)
+
+
+class ActingForm(torch.nn.Module):
+    """The acting network as a torch module that runs ``forms``'s code from fixed constants: what the workers
+    compute, traced for the ONNX export. [B, F] -> [B, A]."""
+
+    def __init__(self, module: DiscreteHead, num_features: int) -> None:
+        super().__init__()
+        self.encoder, self.num_heads = encoder_kind(module)
+        self.names = []
+        for name, t in prepared_params(module, num_features).items():
+            self.register_buffer(name.replace(".", "__"), t.clone())
+            self.names.append(name)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        p = {name: getattr(self, name.replace(".", "__")) for name in self.names}
+        return forms.forward(forms.TORCH, obs, p, self.encoder, self.num_heads)[0]
+
+
 class ActingPolicy:
     """A copy of the acting network for batched inference: samples actions or acts greedily.
 
     ``probs_fn`` turns the network's outputs into the behaviour policy: by default (None) a
     softmax over an actor's logits, or for example epsilon-greedy over a Q-network's values
     (DQN). Greedy acting takes the argmax of the outputs either way. An actor or Q-network
-    (``DiscreteHead``) runs as numpy (``numpy_net``) from ``stacked``'s constants, computed once
-    per weights version (``load``); any other module runs through torch.
+    (``DiscreteHead``) runs as numpy (``numpy_net``) from ``forms``'s constants, computed once
+    per weights version (``load``): the form the learner trains and the export writes. Any other
+    module runs through torch.
     """
 
     def __init__(self, actor: torch.nn.Module, seed: int, probs_fn: ProbsFn | None = None) -> None:
         self.actor = actor.eval()
         self.rng = np.random.default_rng(seed)
         self.probs_fn = probs_fn
-        self._fast = isinstance(actor, DiscreteHead) and isinstance(actor.encoder, (AttentionEncoder, MLPEncoder))
+        self._fast = has_fast_form(actor)
         self._net: NumpyNetwork | None = None
 
     def load(self, state: dict[str, np.ndarray]) -> None:
@@ -84,16 +130,25 @@ class ActingPolicy:
         if not self._fast:
             with torch.inference_mode():
                 return self.actor(torch.from_numpy(obs)).numpy()
+        return self._network(obs.shape[1])(obs)
+
+    def _network(self, num_features: int) -> NumpyNetwork:
         if self._net is None:
-            encoder = "attention" if isinstance(self.actor.encoder, AttentionEncoder) else "mlp"
-            heads = self.actor.encoder.attention.num_heads if encoder == "attention" else 1
-            with torch.inference_mode():
-                params = {k: v.detach().unsqueeze(0) for k, v in self.actor.named_parameters()}
-                fused = {g: torch.cat([params[n] for n in names], 1) for g, names in stacked.FUSED.items()
-                         if all(n in params for n in names)}
-                prepared = stacked.prepare({**params, **fused}, encoder, heads)
-            self._net = NumpyNetwork({k: v[0].numpy() for k, v in prepared.items()}, encoder)
-        return self._net(obs)
+            encoder, heads = encoder_kind(self.actor)
+            prepared = prepared_params(self.actor, num_features)
+            self._net = NumpyNetwork({k: v.numpy() for k, v in prepared.items()}, encoder, heads)
+        return self._net
+
+    def attention(self, obs: np.ndarray) -> np.ndarray:
+        """[E, F] -> [E, H, T, T]: the attention weights of the form that acts (query x key).
+
+        Raises:
+            ValueError: the network has no attention encoder.
+        """
+        if not self._fast or encoder_kind(self.actor)[0] != "attention":
+            raise ValueError("this network has no attention encoder (network.encoder is mlp): there is no attention "
+                             "to show")
+        return self._network(obs.shape[1]).attention(obs)
 
     def probs(self, obs: np.ndarray) -> np.ndarray:
         """[E, F] -> [E, A] float64 action probabilities."""

@@ -1,7 +1,10 @@
-"""What the attention looks at: per-head feature x feature heatmaps of the actor's attention weights.
+"""What the attention looks at: per-head token x token heatmaps of the actor's attention weights.
 
-Row i of a head's map is where token (feature) i looks: its weights over the keys sum to 1.
-``key_share`` sums the columns, the share of all attention that lands on each feature.
+The weights are those of the form that acts (``attention_weights``: the workers' forward, the
+graph the ONNX export writes), not a second computation of them. A token is a feature, or a
+group of neighbouring features beyond ``network.max_tokens`` (``token_names`` names the group).
+Row i of a head's map is where token i looks: its weights over the keys sum to 1.
+``key_share`` sums the columns, the share of all attention that lands on each token.
 """
 
 from __future__ import annotations
@@ -9,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -31,6 +35,28 @@ def feature_names(env_id: str, num_features: int) -> list[str]:
     return [f"x{i}" for i in range(num_features)]
 
 
+def attention_weights(network: Any, x: np.ndarray) -> np.ndarray:
+    """[B, F] encoded features -> [B, H, T, T] attention weights (query x key) of the acting network's form.
+
+    Raises:
+        ValueError: the network has no attention encoder (``network.encoder: mlp``).
+    """
+    from a2cper_dist.nn.policy import ActingPolicy
+
+    return ActingPolicy(network, seed=0).attention(np.asarray(x, np.float32))
+
+
+def token_names(names: Sequence[str], num_tokens: int) -> list[str]:
+    """The names of ``num_tokens`` tokens over the features ``names``: the features themselves, or for
+    groups of neighbouring features ``first..last`` of each group (as ``networks.GroupTokenizer`` groups)."""
+    f = len(names)
+    if num_tokens == f:
+        return list(names)
+    size = -(-f // num_tokens)
+    groups = [names[i:i + size] for i in range(0, f, size)]
+    return [g[0] if len(g) == 1 else f"{g[0]}..{g[-1]}" for g in groups]
+
+
 def mean_attention(weights: np.ndarray) -> np.ndarray:
     """[N, H, F, F] weights of N states -> [H, F, F], their mean."""
     if weights.ndim != 4 or weights.shape[0] == 0:
@@ -49,7 +75,7 @@ def plot(mean: np.ndarray, names: Sequence[str], path: str | Path, title: str) -
 
     Args:
         mean: [H, F, F] attention weights (a mean over states, or one state's).
-        names: the F feature names.
+        names: the T token names, or the F feature names (named by groups when the tokens are groups).
         path: the PNG to write.
         title: the figure's title (env, checkpoint, how many states).
     """
@@ -59,6 +85,7 @@ def plot(mean: np.ndarray, names: Sequence[str], path: str | Path, title: str) -
     import matplotlib.pyplot as plt
 
     heads, f, _ = mean.shape
+    names = token_names(names, f)
     cols = min(heads, 4)
     rows = math.ceil(heads / cols)
     size = max(2.6, 0.45 * f + 1.4)

@@ -1,6 +1,8 @@
 """``python -m a2cper_dist.export RUN_DIR OUT.onnx``: the acting network alone, as an ONNX file.
 
-The file runs without this package (``onnxruntime`` is enough). Its input ``obs`` is
+The graph is the one that acts: the workers' form of the network (``nn/forms.py``, the
+bilinear or the textbook attention from the same constants), traced from torch; any other
+network is traced as its module. The file runs without this package (``onnxruntime`` is enough). Its input ``obs`` is
 [B, F] float32, the encoded observation (a Box observation flattened; a Discrete one
 one-hot); its output [B, A] is the actor's logits (``logits``) or, for DQN, the Q-values
 (``q_values``). The greedy action is ``argmax + action_start``. The file's metadata
@@ -19,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from a2cper_dist.nn.policy import ActingForm, has_fast_form
 from a2cper_dist.persist.checkpoint import CheckpointError
 from a2cper_dist.runtime.envs import EnvError
 from a2cper_dist.use import trained
@@ -52,6 +55,8 @@ def export_onnx(loaded: trained.Loaded, path: str | Path) -> Path:
         raise ExportError(f"{out}: the file name must end in .onnx")
     out.parent.mkdir(parents=True, exist_ok=True)
     info, network = loaded.info, loaded.network.eval()
+    if has_fast_form(network):
+        network = ActingForm(network, info.encoder.dim)
     example = torch.zeros(EXAMPLE_BATCH, info.encoder.dim)
     logging.getLogger("torch.onnx").setLevel(logging.ERROR)
     with warnings.catch_warnings():

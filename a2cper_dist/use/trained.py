@@ -34,6 +34,7 @@ from a2cper_dist.persist.checkpoint import (
     read_acting,
 )
 from a2cper_dist.runtime.envs import EnvInfo, check_env, make_env_fn
+from a2cper_dist.use import attention_map
 
 CHECKPOINTS = ("latest", "best")
 """What ``--checkpoint`` names besides a path: the newest rolling checkpoint, or the best one."""
@@ -256,11 +257,7 @@ class Policy:
 
 def attention_weights(network: torch.nn.Module, x: np.ndarray) -> np.ndarray:
     """[B, F] encoded features -> [B, H, F, F] attention weights of the acting network's encoder."""
-    encoder = getattr(network, "encoder", None)
-    if encoder is None or not hasattr(encoder, "attention_weights"):
-        raise ValueError("this network has no attention encoder (network.encoder is mlp): there is no attention to show")
-    with torch.inference_mode():
-        return encoder.attention_weights(torch.as_tensor(x, dtype=torch.float32)).numpy()
+    return attention_map.attention_weights(network, x)
 
 
 def describe(loaded: Loaded) -> str:

@@ -1,29 +1,15 @@
-"""The acting path (numpy, from the stack's constants) against the torch modules it stands for."""
+"""The acting policy around the numpy form: cached constants, probabilities, custom probs_fn.
+
+Its outputs against the modules, form by form, are checked in test_attention_forms.py.
+"""
 
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
 
 from a2cper_dist.config import NetworkConfig
 from a2cper_dist.nn.policy import ActingPolicy, build_actor, build_critic, state_to_numpy
-
-
-@pytest.mark.parametrize("encoder", ["attention", "mlp"])
-@pytest.mark.parametrize("features, actions, heads", [(4, 2, 4), (6, 3, 2)])
-def test_numpy_outputs_equal_the_module(encoder: str, features: int, actions: int, heads: int) -> None:
-    torch.manual_seed(features)
-    net = NetworkConfig(encoder=encoder, d_model=16, num_heads=heads, hidden=24)
-    for build in (build_actor, build_critic):
-        module = build(net, features, actions)
-        x = (np.random.default_rng(0).standard_normal((9, features)) * 2).astype(np.float32)
-        with torch.no_grad():
-            want = module(torch.from_numpy(x)).numpy()
-        policy = ActingPolicy(module, seed=0)
-        np.testing.assert_allclose(policy.outputs(x), want, rtol=1e-4, atol=1e-5)
-        np.testing.assert_allclose(policy.probs(x), torch.from_numpy(want).double().softmax(-1).numpy(), atol=1e-5)
-        assert (policy.greedy(x) == want.argmax(-1)).all()
 
 
 def test_load_replaces_the_cached_constants() -> None:

@@ -1,4 +1,6 @@
-"""The stacked actor-critic against the modules it replaces: outputs, losses, gradients, Adam, targets.
+"""The stacked actor-critic against the modules it replaces: losses, gradients, Adam, targets.
+
+The forward itself (each attention form against the modules) is checked in test_attention_forms.py.
 
 The reference is the update as it was written before the stack: each network's own module
 forward (the textbook attention of ``networks.SelfAttention``), ``torch.optim.Adam``,
@@ -26,24 +28,6 @@ NO_GRADIENT = {"encoder.attention.key.bias"}
 gradient is 0 up to rounding, and Adam (which divides by the gradient's size) turns that rounding
 into steps of the full learning rate. Its gradients are compared (near 0 on both sides); its
 values after Adam are not."""
-
-
-@pytest.mark.parametrize("encoder", ["attention", "mlp"])
-@pytest.mark.parametrize("features, actions, heads", [(4, 2, 4), (6, 3, 2), (2, 5, 1)])
-def test_forward_equals_each_module(encoder: str, features: int, actions: int, heads: int) -> None:
-    torch.manual_seed(features)
-    net = NetworkConfig(encoder=encoder, d_model=16, num_heads=heads, hidden=24)
-    actor, critic = build_actor(net, features, actions), build_critic(net, features, actions)
-    x = torch.randn(33, features) * 2.0
-    with torch.no_grad():
-        want = torch.stack([actor(x), critic(x)])
-        weights = actor.encoder.attention_weights(x) if encoder == "attention" else None
-    stack = stacked.FlatStack([actor, critic], CPU, requires_grad=True)
-    got = stacked.forward(x, stack.params(), encoder, heads)
-    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
-    if weights is not None:
-        enc = {k[len("encoder."):]: v for k, v in stack.params().items() if k.startswith("encoder.")}
-        torch.testing.assert_close(stacked.attention_probs(x, enc, heads)[0], weights, rtol=1e-5, atol=1e-6)
 
 
 def test_modules_are_views_of_the_stack() -> None:

@@ -1,0 +1,146 @@
+"""Each fast form of the encoder against the one definition of its maths (``networks``' modules), in one place.
+
+The forms (``nn/forms.py``): the bilinear attention and the textbook one, each in torch (the
+learner, stacked over N networks; the ONNX export's ``ActingForm``) and in numpy (the workers'
+``NumpyNetwork``), over feature tokens and grouped tokens. Each gives the module's outputs and
+attention weights; the torch form also its gradients.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from a2cper_dist.config import NetworkConfig
+from a2cper_dist.nn import forms, stacked
+from a2cper_dist.nn.networks import FeatureTokenizer, GroupTokenizer
+from a2cper_dist.nn.policy import ActingForm, ActingPolicy, acting_params, build_actor, build_critic, prepared_params
+
+CPU = torch.device("cpu")
+
+# (features, max_tokens, form): feature tokens in both forms, and grouped tokens (textbook only).
+SHAPES = [(4, 16, "bilinear"), (4, 16, "textbook"), (6, 16, "bilinear"), (6, 16, "textbook"), (2, 16, "bilinear"),
+          (12, 16, "textbook"), (40, 8, "textbook"), (13, 4, "textbook")]
+WAYS = ["learner", "numpy", "export"]
+"""learner: ``stacked.forward`` over the actor and the critic at once (torch); numpy: what a worker runs;
+export: ``ActingForm``, the module the ONNX export traces (torch, from the acting constants)."""
+
+
+def _nets(features: int, max_tokens: int, heads: int = 2, actions: int = 3):
+    torch.manual_seed(features * 10 + max_tokens)
+    net = NetworkConfig(d_model=16, num_heads=heads, hidden=24, max_tokens=max_tokens)
+    actor, critic = build_actor(net, features, actions), build_critic(net, features, actions)
+    with torch.no_grad():  # away from the initial values, so every parameter shows in the outputs
+        for m in (actor, critic):
+            for p in m.parameters():
+                p.add_(torch.randn_like(p) * 0.3)
+    return actor, critic
+
+
+def _outputs(way: str, form: str, actor, critic, x: torch.Tensor) -> np.ndarray:
+    """[2, B, A]: the actor's logits and the critic's Q of one way of running a form."""
+    f = x.shape[1]
+    heads = actor.encoder.attention.num_heads
+    if way == "learner":
+        stack = stacked.FlatStack([actor, critic], CPU, requires_grad=False)
+        with torch.no_grad():
+            return stacked.forward(x, stack.params(), "attention", heads, form).numpy()
+    if way == "numpy":
+        from a2cper_dist.nn.numpy_net import NumpyNetwork
+
+        nets = [NumpyNetwork({k: v.numpy() for k, v in prepared_params(m, f, form).items()}, "attention", heads, form)
+                for m in (actor, critic)]
+        return np.stack([net(x.numpy()) for net in nets])
+    assert form == forms.choose_form(forms.encoder_params(acting_params(actor)), f)  # the export runs the acting form
+    with torch.no_grad():
+        return np.stack([ActingForm(m, f)(x).numpy() for m in (actor, critic)])
+
+
+def _acting_form(features: int, max_tokens: int) -> str:
+    return "bilinear" if features <= min(max_tokens, forms.BILINEAR_MAX_TOKENS) else "textbook"
+
+
+@pytest.mark.parametrize("way, features, max_tokens, form",
+                         [(w, *s) for w in WAYS for s in SHAPES if w != "export" or s[2] == _acting_form(*s[:2])])
+def test_each_form_gives_the_modules_outputs(way: str, features: int, max_tokens: int, form: str) -> None:
+    actor, critic = _nets(features, max_tokens)
+    x = torch.randn(17, features) * 2.0
+    with torch.no_grad():
+        want = torch.stack([actor(x), critic(x)]).numpy()
+    np.testing.assert_allclose(_outputs(way, form, actor, critic, x), want, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("way", WAYS)
+def test_the_mlp_encoder_in_each_way_gives_the_modules_outputs(way: str) -> None:
+    torch.manual_seed(3)
+    net = NetworkConfig(encoder="mlp", hidden=24)
+    actor, critic = build_actor(net, 5, 3), build_critic(net, 5, 3)
+    x = torch.randn(13, 5) * 2.0
+    with torch.no_grad():
+        want = torch.stack([actor(x), critic(x)]).numpy()
+        if way == "learner":
+            got = stacked.forward(x, stacked.FlatStack([actor, critic], CPU, requires_grad=False).params(), "mlp", 1)
+        elif way == "export":
+            got = torch.stack([ActingForm(m, 5)(x) for m in (actor, critic)])
+        else:
+            got = np.stack([ActingPolicy(m, seed=0).outputs(x.numpy()) for m in (actor, critic)])
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("xp", ["torch", "numpy"])
+@pytest.mark.parametrize("features, max_tokens, form", SHAPES)
+def test_each_form_gives_the_modules_attention_weights(xp: str, features: int, max_tokens: int, form: str) -> None:
+    actor, _ = _nets(features, max_tokens)
+    x = torch.randn(9, features) * 2.0
+    with torch.no_grad():
+        want = actor.encoder.attention_weights(x).numpy()  # [B, H, T, T]
+        p = forms.encoder_params(prepared_params(actor, features, form))
+    if xp == "numpy":
+        p = {k: v.numpy() for k, v in p.items()}
+    with torch.no_grad():
+        _, probs = forms.attention_encoder(forms.NUMPY if xp == "numpy" else forms.TORCH,
+                                           x.numpy() if xp == "numpy" else x, p, 2, form, want_probs=True)
+    got = probs[0] if xp == "numpy" else probs[0].numpy()
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(got.sum(-1), 1.0, atol=1e-5)
+
+
+@pytest.mark.parametrize("features, max_tokens, form", SHAPES)
+def test_the_learner_form_gives_the_modules_gradients(features: int, max_tokens: int, form: str) -> None:
+    actor, critic = _nets(features, max_tokens)
+    x = torch.randn(11, features)
+    (actor(x).pow(2).sum() + critic(x).sum()).backward()
+    want = torch.stack([torch.cat([p.grad.reshape(-1) for p in m.parameters()]) for m in (actor, critic)])
+    names = [n for n, _ in actor.named_parameters()]
+    stack = stacked.FlatStack([actor, critic], CPU, requires_grad=True)
+    out = stacked.forward(x, stack.params(), "attention", 2, form)
+    (out[0].pow(2).sum() + out[1].sum()).backward()
+    order = {n: i for i, n in enumerate(stack.names)}
+    offsets = np.cumsum([0, *stack.sizes])
+    got = torch.cat([stack.flat.grad[:, offsets[order[n]]:offsets[order[n] + 1]] for n in names], 1)
+    torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
+
+
+def test_the_acting_policy_shows_the_acting_forms_weights() -> None:
+    actor, _ = _nets(40, 8)
+    assert isinstance(actor.encoder.tokens, GroupTokenizer) and actor.encoder.tokens.num_tokens == 8
+    x = np.random.default_rng(0).standard_normal((5, 40)).astype(np.float32)
+    with torch.no_grad():
+        want = actor.encoder.attention_weights(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(ActingPolicy(actor, seed=0).attention(x), want, rtol=1e-4, atol=1e-6)
+    with pytest.raises(ValueError, match="no attention encoder"):
+        ActingPolicy(build_actor(NetworkConfig(encoder="mlp"), 4, 2), seed=0).attention(x[:, :4])
+
+
+def test_the_form_that_acts_is_bilinear_only_at_a_few_feature_tokens() -> None:
+    few, _ = _nets(forms.BILINEAR_MAX_TOKENS, 16)
+    more, _ = _nets(forms.BILINEAR_MAX_TOKENS + 1, 16)
+    assert isinstance(more.encoder.tokens, FeatureTokenizer)
+    assert forms.choose_form(forms.encoder_params(acting_params(few)), forms.BILINEAR_MAX_TOKENS) == "bilinear"
+    assert forms.choose_form(forms.encoder_params(acting_params(more)), forms.BILINEAR_MAX_TOKENS + 1) == "textbook"
+    assert "encoder.coef" in prepared_params(few, forms.BILINEAR_MAX_TOKENS)
+    assert "encoder.coef" not in prepared_params(more, forms.BILINEAR_MAX_TOKENS + 1)
+    with pytest.raises(ValueError, match="bilinear form is for at most"):
+        forms.score_index(forms.BILINEAR_MAX_TOKENS + 1, 2)
