@@ -53,10 +53,11 @@ class NetworkConfig:
     """Attention heads; must divide ``d_model``."""
     hidden: int = 64
     """Width of the MLP head after pooling (and of the ``mlp`` encoder)."""
-    max_tokens: int = 16
+    max_tokens: int = 8
     """Most tokens of the attention encoder (>= 2): an observation of more features gets one token per group of
-    ``ceil(F / max_tokens)`` neighbouring features (a linear projection of each group), so the cost stays bounded
-    in F (see docs/algorithms.md)."""
+    ``ceil(F / max_tokens)`` neighbouring features (a linear projection of each group), so the update's cost stays
+    bounded in F. At 8 a 64-feature update costs about twice a 4-feature one; at 16 about four times (measured:
+    docs/algorithms.md)."""
 
 
 @dataclass(frozen=True)

@@ -187,6 +187,7 @@ def check_checkpoint(checkpoint, cfg: Config, info) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from a2cper_dist.nn.policy import check_network
     from a2cper_dist.persist.checkpoint import CheckpointError, complete_checkpoints, latest_checkpoint
     from a2cper_dist.persist.serialization import SerializationError
     from a2cper_dist.runtime.envs import EnvError, check_env
@@ -199,9 +200,7 @@ def main(argv: list[str] | None = None) -> int:
         info = check_env(cfg.run.env_id)
         if args.metrics_port is not None and not 0 <= args.metrics_port <= 65535:
             raise ConfigError(f"--metrics-port must be in [0, 65535], got {args.metrics_port}")
-        if cfg.network.encoder == "attention" and info.encoder.dim < 2:
-            raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more "
-                              "tokens: use --set network.encoder=mlp")
+        check_network(cfg, info.encoder.dim, info.num_actions)
         if args.address:
             check_address(args.address)
         if args.tensorboard:

@@ -43,6 +43,7 @@ ADD_CHUNK = 64
 LEARNER_BATCHES = (128, 256)
 ENCODERS = ("attention", "mlp")
 WORKER_WIDTHS = (4, 16)
+WIDE_FEATURES = (4, 16, 64, 256)
 ENV_ID = "CartPole-v1"
 
 
@@ -146,7 +147,8 @@ def bench_replay(report: Report, timing: Timing) -> None:
     def filled(prioritized: bool) -> PrioritizedReplay:
         cfg = cfg_with(f"replay.capacity={REPLAY_CAPACITY}", f"replay.prioritized={str(prioritized).lower()}",
                        f"learner.batch_size={REPLAY_BATCH}")
-        replay = PrioritizedReplay(cfg.replay, OBS_DIM, NUM_ACTIONS, REPLAY_BATCH, cfg.learner.replay_ratio, 1_000_000, seed=0)
+        replay = PrioritizedReplay(cfg.replay, OBS_DIM, NUM_ACTIONS, REPLAY_BATCH, cfg.learner.replay_ratio, 1_000_000,
+                                   seed=0)
         while replay.inserted < REPLAY_CAPACITY:
             replay.add(next(chunks))
         return replay
@@ -160,7 +162,7 @@ def bench_replay(report: Report, timing: Timing) -> None:
 
     per_rate = timing.rate(sample_update)
     uniform = filled(False)
-    uni_rate = timing.rate(lambda: uniform.sample(1))
+    uni_rate = timing.rate(lambda u=uniform: u.sample(1))
     del uniform
 
     tree = SumTree(REPLAY_CAPACITY)
@@ -235,6 +237,61 @@ def bench_learner(report: Report, timing: Timing, rates: dict[tuple, float]) -> 
                            note="ratio = attention cost vs the no-attention ablation")
             report.add("learner", f"learner {encoder}, B={batch}: time per update", 1000.0 / rate, "ms/update")
     return device
+
+
+# ----------------------------------------------------------------------------- 2b. wide observations
+
+def wide_child(features: int, encoder: str, seconds: float, windows: int, warmup: int) -> None:
+    """In a fresh process: updates/s of ``Learner.update`` at ``features`` and the learner's peak memory (bytes of
+    resident memory over the process's own after imports); prints them as JSON."""
+    import resource
+
+    from a2cper_dist.nn import forms
+    from a2cper_dist.nn.networks import group_size
+    from a2cper_dist.runtime.learner import Learner
+
+    global OBS_DIM
+    OBS_DIM = features
+    cfg = cfg_with(f"network.encoder={encoder}", "learner.device=cpu")
+    batch = random_sampled_batch(np.random.default_rng(1), cfg.learner.batches_per_call, cfg.learner.batch_size)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    learner = Learner(cfg, obs_dim=features, num_actions=NUM_ACTIONS)
+    torch.set_num_threads(1)
+    rate = Timing(seconds, windows, warmup).rate(lambda: learner.update(batch), cfg.learner.batches_per_call)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    size = group_size(features, cfg.network.max_tokens)
+    form = ("bilinear" if size == 1 and features <= forms.BILINEAR_MAX_TOKENS else "textbook") \
+        if encoder == "attention" else "mlp"
+    print(json.dumps({"rate": rate, "bytes": peak - before, "form": form, "tokens": -(-features // size)}))
+
+
+def wide_rate(features: int, encoder: str, timing: Timing) -> dict[str, Any]:
+    import subprocess
+
+    code = (f"from bench.run import wide_child; wide_child({features}, {encoder!r}, {timing.seconds}, "
+            f"{timing.windows}, {timing.warmup})")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=BENCH_DIR.parent, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def bench_wide(report: Report, timing: Timing, widths: tuple[int, ...] = WIDE_FEATURES) -> dict[str, Any]:
+    """The update's cost and the learner's memory at F features, each beside the mlp encoder at the same F (each
+    measurement in its own process, so that its memory is its own)."""
+    measured = {(f, enc): wide_rate(f, enc, timing) for f in widths for enc in ENCODERS}
+    b = Config().learner.batch_size
+    for f in widths:
+        att, mlp = measured[(f, "attention")], measured[(f, "mlp")]
+        shape = f"{att['form']}, {att['tokens']} tokens"
+        report.add("wide", f"update, F={f}, attention ({shape}), B={b}", 1000.0 / att["rate"], "ms/update",
+                   1000.0 / mlp["rate"], "mlp encoder, same F", note="ratio = attention cost vs the ablation")
+        report.add("wide", f"learner memory, F={f}, attention ({shape})", att["bytes"] / 2 ** 20, "MiB",
+                   mlp["bytes"] / 2 ** 20, "mlp encoder, same F", note="peak resident memory over the bare process")
+    base = measured[(widths[0], "attention")]["rate"]
+    for f in widths[1:]:
+        report.add("wide", f"updates/s at F={f} against F={widths[0]} (attention)", measured[(f, "attention")]["rate"],
+                   "updates/s", base, f"attention at F={widths[0]}", note="issue 19's goal: ratio >= 0.5 at F=64")
+    return {f"{f}/{enc}": v for (f, enc), v in measured.items()}
 
 
 # ----------------------------------------------------------------------------- 3. worker
@@ -447,6 +504,8 @@ def main(argv: list[str] | None = None) -> int:
     bench_replay(report, timing)
     echo("learner ...")
     device = bench_learner(report, timing, learner_rates)
+    echo("wide observations ...")
+    wide = bench_wide(report, timing)
     echo("update vs SB3 DQN ...")
     from bench import update as update_bench
 
@@ -479,7 +538,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = {"timestamp": stamp, "argv": sys.argv[1:], "quick": args.quick,
            "timing": {"window_seconds": timing.seconds, "windows": timing.windows, "warmup_calls": timing.warmup},
            "environment": environment(device), "rows": report.rows,
-           "update": update, "compile_seconds": compile_times,
+           "update": update, "compile_seconds": compile_times, "wide": wide,
            "system": system, "system_config": sys_cfg.to_dict() if system is not None else None,
            "bench_seconds": round(time.perf_counter() - t0, 1)}
     out.parent.mkdir(parents=True, exist_ok=True)

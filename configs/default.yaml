@@ -15,7 +15,7 @@ network:
   d_model: 32  # Token width of the attention encoder.
   num_heads: 4  # Attention heads; must divide d_model.
   hidden: 64  # Width of the MLP head after pooling (and of the mlp encoder).
-  max_tokens: 16  # Most attention tokens; wider observations get one token per group of ceil(F / max_tokens) features.
+  max_tokens: 8  # Most attention tokens; wider observations get one token per group of ceil(F / max_tokens) features.
 
 learner:
   gamma: 0.99  # Discount factor, in [0, 1].

@@ -101,7 +101,7 @@ class AttentionEncoder(nn.Module):
     per group of neighbouring features (``GroupTokenizer``), so the cost stays bounded in F.
     """
 
-    def __init__(self, num_features: int, d_model: int, num_heads: int, hidden: int, max_tokens: int = 16) -> None:
+    def __init__(self, num_features: int, d_model: int, num_heads: int, hidden: int, max_tokens: int = 8) -> None:
         super().__init__()
         if num_features < 2:
             raise ValueError("attention needs at least two tokens; use encoder 'mlp' for 1-d observations")
@@ -140,7 +140,7 @@ class MLPEncoder(nn.Module):
 
 
 def make_encoder(kind: str, num_features: int, d_model: int, num_heads: int, hidden: int,
-                 max_tokens: int = 16) -> nn.Module:
+                 max_tokens: int = 8) -> nn.Module:
     if kind == "attention":
         return AttentionEncoder(num_features, d_model, num_heads, hidden, max_tokens)
     if kind == "mlp":

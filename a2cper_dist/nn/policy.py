@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 
 import numpy as np
 import torch
 
-from a2cper_dist.config import NetworkConfig
+from a2cper_dist.config import Config, ConfigError, NetworkConfig
 from a2cper_dist.nn import forms
 from a2cper_dist.nn.networks import (
     Actor,
@@ -16,6 +17,7 @@ from a2cper_dist.nn.networks import (
     MLPEncoder,
     QCritic,
     ValueCritic,
+    group_size,
     make_encoder,
 )
 from a2cper_dist.nn.numpy_net import NumpyNetwork, softmax
@@ -39,6 +41,69 @@ def _encoder(cfg: NetworkConfig, obs_dim: int) -> torch.nn.Module:
     if kind == "attention" and obs_dim < 2:
         raise ValueError("the attention encoder needs at least 2 observation features; set network.encoder=mlp")
     return make_encoder(kind, obs_dim, cfg.d_model, cfg.num_heads, cfg.hidden, cfg.max_tokens)
+
+
+MEMORY_SHARE = 0.8
+"""Share of this machine's memory that the learner and the replay together may plan to use."""
+
+
+def encoder_floats(net: NetworkConfig, obs_dim: int) -> tuple[int, int]:
+    """(floats of activations per sample, floats of parameter-only constants) of one network's forward.
+
+    A rough count (within a small factor of what torch allocates, as ``bench.run``'s memory rows
+    show): tokens, projections, scores and probabilities for the attention, the layers for the MLP.
+    """
+    if net.encoder != "attention":
+        return 4 * net.hidden + obs_dim, 0
+    d, h = net.d_model, net.num_heads
+    t = -(-obs_dim // group_size(obs_dim, net.max_tokens))
+    if t == obs_dim and obs_dim <= forms.BILINEAR_MAX_TOKENS:  # the bilinear form
+        return (obs_dim + 1) ** 2 + 4 * obs_dim * obs_dim * h + 4 * obs_dim * d + 2 * net.hidden, \
+            3 * (obs_dim + 1) ** 2 * obs_dim * obs_dim * h
+    return 10 * t * d + 3 * h * t * t + obs_dim + 2 * net.hidden, 3 * obs_dim * d
+
+
+def planned_bytes(cfg: Config, obs_dim: int, num_actions: int) -> dict[str, int]:
+    """Bytes the learner (two networks, their targets, gradients and Adam; one batch's activations kept for the
+    backward and one call's targets) and the replay's storage are planned to need for this observation width."""
+    with torch.device("meta"):
+        params = sum(p.numel() for p in build_actor(cfg.network, obs_dim, num_actions).parameters())
+    per_sample, consts = encoder_floats(cfg.network, obs_dim)
+    lc = cfg.learner
+    samples = 2 * lc.batch_size + lc.batch_size * lc.batches_per_call
+    learner = 4 * (10 * params + 2 * consts + 2 * per_sample * samples)
+    replay = 4 * cfg.replay.capacity * (2 * obs_dim + num_actions + 6)
+    return {"learner": learner, "replay": replay}
+
+
+def machine_bytes() -> int | None:
+    """This machine's physical memory (None where the OS does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_network(cfg: Config, obs_dim: int, num_actions: int, available: int | None = None) -> None:
+    """Refuses, before anything starts, a network this observation cannot have or this machine cannot hold.
+
+    Raises:
+        ConfigError: one line naming the shape, the need and the fields to change.
+    """
+    net = cfg.network
+    if net.encoder == "attention" and obs_dim < 2:
+        raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more tokens: "
+                          "set network.encoder=mlp")
+    available = machine_bytes() if available is None else available
+    need = planned_bytes(cfg, obs_dim, num_actions)
+    if available is not None and sum(need.values()) > MEMORY_SHARE * available:
+        gib = 2.0 ** 30
+        raise ConfigError(
+            f"{cfg.run.env_id}: {obs_dim} observation features need about {need['learner'] / gib:.1f} GiB for the "
+            f"learner and {need['replay'] / gib:.1f} GiB for the replay, more than {MEMORY_SHARE:.0%} of this "
+            f"machine's {available / gib:.1f} GiB: lower network.max_tokens ({net.max_tokens}), network.d_model "
+            f"({net.d_model}), learner.batch_size ({cfg.learner.batch_size}) or replay.capacity "
+            f"({cfg.replay.capacity})")
 
 
 def state_to_numpy(module: torch.nn.Module) -> dict[str, np.ndarray]:

@@ -85,6 +85,7 @@ def train(env_id: str = "CartPole-v1", workers: int = 2, *, run_dir: str | Path 
         EnvError: an env it cannot train on.
     """
     from a2cper_dist import launch
+    from a2cper_dist.nn.policy import check_network
     from a2cper_dist.runtime import netaddr
     from a2cper_dist.runtime.driver import Driver
     from a2cper_dist.runtime.envs import check_env
@@ -95,9 +96,7 @@ def train(env_id: str = "CartPole-v1", workers: int = 2, *, run_dir: str | Path 
     args = launch.build_parser().parse_args(argv)
     cfg, _ = launch.resolve_config(args)
     info = check_env(cfg.run.env_id)
-    if cfg.network.encoder == "attention" and info.encoder.dim < 2:
-        raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more tokens: "
-                          "pass network={'encoder': 'mlp'}")
+    check_network(cfg, info.encoder.dim, info.num_actions)
     if tensorboard:
         from a2cper_dist.telemetry import tensorboard as tb
 

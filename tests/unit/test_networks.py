@@ -7,7 +7,20 @@ import math
 import pytest
 import torch
 
-from a2cper_dist.nn.networks import Actor, AttentionEncoder, MLPEncoder, QCritic, SelfAttention, make_encoder
+from a2cper_dist import config
+from a2cper_dist.config import ConfigError
+from a2cper_dist.nn import policy
+from a2cper_dist.nn.networks import (
+    Actor,
+    AttentionEncoder,
+    FeatureTokenizer,
+    GroupTokenizer,
+    MLPEncoder,
+    QCritic,
+    SelfAttention,
+    group_size,
+    make_encoder,
+)
 
 torch.set_num_threads(1)
 
@@ -131,3 +144,42 @@ def test_gradients_reach_attention_parameters() -> None:
     enc = critic.encoder
     for p in (enc.attention.query.weight, enc.attention.key.weight, enc.tokens.weight, enc.tokens.bias):
         assert p.grad is not None and p.grad.abs().sum() > 0
+
+
+# --- wide observations: grouped tokens, and what a shape needs ------------------------------
+
+
+def test_wide_observations_get_one_token_per_group_of_neighbouring_features() -> None:
+    torch.manual_seed(0)
+    enc = make_encoder("attention", 13, 8, 2, 16, max_tokens=4)
+    assert isinstance(enc.tokens, GroupTokenizer)
+    assert (enc.tokens.group_size, enc.tokens.num_tokens) == (4, 4)  # 13 features in groups of 4, the last padded
+    x = torch.randn(3, 13)
+    t = enc.tokens(x)
+    padded = torch.cat([x, torch.zeros(3, 3)], 1)
+    want = torch.stack([padded[:, 4 * i:4 * i + 4] @ enc.tokens.proj[i] + enc.tokens.bias[i] for i in range(4)], 1)
+    torch.testing.assert_close(t, want)
+    assert enc.attention_weights(x).shape == (3, 2, 4, 4)
+    assert isinstance(make_encoder("attention", 4, 8, 2, 16, max_tokens=4).tokens, FeatureTokenizer)
+    assert [group_size(f, 16) for f in (16, 17, 64, 4096)] == [1, 2, 4, 256]
+
+
+def test_the_planned_memory_grows_at_most_linearly_in_the_features_beyond_max_tokens() -> None:
+    cfg = config.load(None, [])
+    learner = {f: policy.planned_bytes(cfg, f, 2)["learner"] for f in (4, 64, 256, 4096)}
+    assert learner[4096] < 20 * learner[256] < 20 * 8 * learner[64]  # 16x the features: under 20x the bytes
+    bilinear_at_64 = 4 * (65 ** 2 * 64 ** 2 * cfg.network.num_heads)  # what one copy of the old coefficients took
+    assert learner[64] < bilinear_at_64 / 4
+
+
+def test_a_shape_that_cannot_fit_is_refused_in_one_line() -> None:
+    cfg = config.load(None, ["network.max_tokens=4096", "network.d_model=256"])
+    with pytest.raises(ConfigError) as err:
+        policy.check_network(cfg, 4096, 2, available=16 * 2 ** 30)
+    message = str(err.value)
+    assert "\n" not in message and "4096 observation features" in message and "network.max_tokens" in message
+    policy.check_network(config.load(None, []), 4096, 2, available=16 * 2 ** 30)  # grouped tokens: it fits
+    policy.check_network(config.load(None, []), 4, 2, available=16 * 2 ** 30)
+    with pytest.raises(ConfigError, match="single observation feature"):
+        policy.check_network(config.load(None, []), 1, 2, available=16 * 2 ** 30)
+    policy.check_network(config.load(None, ["network.encoder=mlp"]), 1, 2, available=16 * 2 ** 30)
