@@ -91,6 +91,10 @@ class _Torch:
     def ones_like(x: Any) -> Any:
         return torch.ones_like(x)
 
+    @staticmethod
+    def index(x: Any) -> Any:
+        return x.long()
+
 
 class _Numpy:
     """The same operations for float32 numpy arrays."""
@@ -133,6 +137,10 @@ class _Numpy:
     def ones_like(x: Any) -> Any:
         return np.ones_like(x)
 
+    @staticmethod
+    def index(x: Any) -> Any:
+        return x.astype(np.int64)
+
 
 TORCH, NUMPY = _Torch(), _Numpy()
 Params = Mapping[str, Any]
@@ -166,7 +174,11 @@ def _in_projection(p: Params) -> tuple[Any, Any]:
 # ----------------------------------------------------------------------------- textbook form
 
 def tokens(xp: Any, x: Any, p: Params) -> Any:
-    """``networks.FeatureTokenizer`` or ``GroupTokenizer`` for N networks: [B, F] -> [N, B, T, D]."""
+    """``networks.FeatureTokenizer``, ``GroupTokenizer`` or ``EmbeddingTokenizer`` for N networks.
+
+    [B, F] -> [N, B, T, D]."""
+    if "tokens.embed" in p:
+        return p["tokens.embed"][:, xp.index(x)] + p["tokens.pos"][:, None]
     if "tokens.proj" in p:
         proj = p["tokens.proj"]  # [N, T, S, D]
         n, t, s, _ = proj.shape
@@ -286,7 +298,10 @@ def attention_encoder(xp: Any, x: Any, p: Params, num_heads: int, form: str | No
 
 def mlp_encoder(xp: Any, x: Any, p: Params) -> Any:
     """``networks.MLPEncoder`` for N networks: [B, F] -> [N, B, hidden]."""
-    hidden = xp.relu(xp.linear(x, p["net.0.weight"], p["net.0.bias"]))
+    if "net.0.embed" in p:  # networks.CategoricalLinear
+        hidden = xp.relu(p["net.0.embed"][:, xp.index(x)].sum(2) + p["net.0.bias"][:, None])
+    else:
+        hidden = xp.relu(xp.linear(x, p["net.0.weight"], p["net.0.bias"]))
     return xp.relu(xp.linear(hidden, p["net.2.weight"], p["net.2.bias"]))
 
 

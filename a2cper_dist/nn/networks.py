@@ -10,6 +10,10 @@ import math
 import torch
 from torch import nn
 
+from a2cper_dist.nn.features import Features, cardinalities
+
+__all__ = ["Features", "cardinalities"]  # re-exported: the networks take them
+
 
 class FeatureTokenizer(nn.Module):
     """Turns a flat observation into one token per feature (paper's ``fc1``).
@@ -29,6 +33,36 @@ class FeatureTokenizer(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """[B, F] -> [B, F, d_model]."""
         return x.unsqueeze(-1) * self.weight + self.bias
+
+
+class EmbeddingTokenizer(nn.Module):
+    """One token per categorical feature: ``token_k = embed[x_k] + pos_k`` (a learned embedding of its value,
+    plus the position of the component), instead of a one-hot with one token per value."""
+
+    def __init__(self, cards: tuple[int, ...], d_model: int) -> None:
+        super().__init__()
+        self.embed = nn.Parameter(torch.empty(sum(cards), d_model))
+        self.pos = nn.Parameter(torch.empty(len(cards), d_model))
+        nn.init.normal_(self.embed, std=1.0)
+        nn.init.normal_(self.pos, std=1.0 / math.sqrt(d_model))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """[B, K] rows of the table (as floats) -> [B, K, d_model]."""
+        return self.embed[x.long()] + self.pos
+
+
+class CategoricalLinear(nn.Module):
+    """``nn.Linear`` over the one-hot of categorical features, as a sum of embedding rows (the mlp encoder's first
+    layer for ``Features`` with cardinalities): [B, K] -> [B, out]."""
+
+    def __init__(self, cards: tuple[int, ...], out: int) -> None:
+        super().__init__()
+        self.embed = nn.Parameter(torch.empty(sum(cards), out))
+        self.bias = nn.Parameter(torch.zeros(out))
+        nn.init.normal_(self.embed, std=1.0 / math.sqrt(len(cards)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.embed[x.long()].sum(1) + self.bias
 
 
 class GroupTokenizer(nn.Module):
@@ -99,17 +133,24 @@ class AttentionEncoder(nn.Module):
 
     One token per feature up to ``max_tokens`` features (``FeatureTokenizer``); beyond, one token
     per group of neighbouring features (``GroupTokenizer``), so the cost stays bounded in F.
+    Categorical features (``Features`` with cardinalities) get one embedded token each
+    (``EmbeddingTokenizer``); a single one (a ``Discrete`` observation) is one token, whose
+    attention is trivially 1: its embedding, values and head carry what the state means.
     """
 
     def __init__(self, num_features: int, d_model: int, num_heads: int, hidden: int, max_tokens: int = 8) -> None:
         super().__init__()
-        if num_features < 2:
+        cards = cardinalities(num_features)
+        if num_features < 2 and not cards:
             raise ValueError("attention needs at least two tokens; use encoder 'mlp' for 1-d observations")
         if max_tokens < 2:
             raise ValueError(f"max_tokens={max_tokens}: attention needs at least two tokens")
         size = group_size(num_features, max_tokens)
-        self.tokens: nn.Module = (FeatureTokenizer(num_features, d_model) if size == 1
-                                  else GroupTokenizer(num_features, size, d_model))
+        if cards:
+            self.tokens: nn.Module = EmbeddingTokenizer(cards, d_model)
+        else:
+            self.tokens = FeatureTokenizer(num_features, d_model) if size == 1 else GroupTokenizer(
+                num_features, size, d_model)
         self.attention = SelfAttention(d_model, num_heads)
         self.norm = nn.LayerNorm(d_model)
         self.head = nn.Sequential(nn.Linear(d_model, hidden), nn.ReLU())
@@ -132,7 +173,9 @@ class MLPEncoder(nn.Module):
 
     def __init__(self, num_features: int, hidden: int) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(num_features, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+        cards = cardinalities(num_features)
+        first = CategoricalLinear(cards, hidden) if cards else nn.Linear(num_features, hidden)
+        self.net = nn.Sequential(first, nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
         self.out_dim = hidden
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

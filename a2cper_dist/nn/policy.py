@@ -17,6 +17,7 @@ from a2cper_dist.nn.networks import (
     MLPEncoder,
     QCritic,
     ValueCritic,
+    cardinalities,
     group_size,
     make_encoder,
 )
@@ -38,7 +39,7 @@ def build_value(cfg: NetworkConfig, obs_dim: int) -> ValueCritic:
 
 def _encoder(cfg: NetworkConfig, obs_dim: int) -> torch.nn.Module:
     kind = cfg.encoder
-    if kind == "attention" and obs_dim < 2:
+    if kind == "attention" and obs_dim < 2 and not cardinalities(obs_dim):
         raise ValueError("the attention encoder needs at least 2 observation features; set network.encoder=mlp")
     return make_encoder(kind, obs_dim, cfg.d_model, cfg.num_heads, cfg.hidden, cfg.max_tokens)
 
@@ -91,7 +92,7 @@ def check_network(cfg: Config, obs_dim: int, num_actions: int, available: int | 
         ConfigError: one line naming the shape, the need and the fields to change.
     """
     net = cfg.network
-    if net.encoder == "attention" and obs_dim < 2:
+    if net.encoder == "attention" and obs_dim < 2 and not cardinalities(obs_dim):
         raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more tokens: "
                           "set network.encoder=mlp")
     available = machine_bytes() if available is None else available

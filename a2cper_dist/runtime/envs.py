@@ -1,4 +1,4 @@
-"""Making environments and encoding their observations as flat float32 features."""
+"""Making environments and encoding their observations as flat float32 features (real or categorical)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,11 @@ from typing import Any, NamedTuple
 import gymnasium as gym
 import numpy as np
 
+from a2cper_dist.nn.features import Features
+
 MAX_FEATURES = 4096
+MAX_EMBEDDING_ROWS = 1 << 20
+"""Most categorical values of one observation in all (rows of the embedding table; float32 holds them exactly)."""
 
 
 class EnvError(ValueError):
@@ -37,26 +41,45 @@ def env_spec(env_id: str) -> gym.envs.registration.EnvSpec:
 
 
 class ObsEncoder:
-    """Box -> flattened float32; Discrete(n) -> one-hot of width n."""
+    """Box -> flattened float32 features; Discrete and MultiDiscrete -> categorical features.
+
+    A ``Discrete(n)`` observation is one categorical feature, a ``MultiDiscrete`` one one per
+    component: feature k holds ``offsets[k] + (value - start)``, its row in the network's one
+    embedding table (``nn.networks.EmbeddingTokenizer``), as float32. ``dim`` is then a
+    ``nn.networks.Features`` that carries the cardinalities to the networks.
+    """
 
     def __init__(self, space: gym.Space) -> None:
+        self.offsets: np.ndarray | None = None
+        self.start: np.ndarray | int = 0
         if isinstance(space, gym.spaces.Discrete):
-            self.kind, self.n, self.start = "onehot", int(space.n), int(space.start)
-            self.dim = self.n
+            self.kind, self.start = "embed", int(space.start)
+            cards = (int(space.n),)
+        elif isinstance(space, gym.spaces.MultiDiscrete):
+            self.kind = "embed"
+            cards = tuple(int(n) for n in np.asarray(space.nvec).reshape(-1))
+            self.start = np.asarray(getattr(space, "start", 0), np.int64).reshape(-1)
         elif isinstance(space, gym.spaces.Box):
             self.kind, self.dim = "box", int(np.prod(space.shape))
+            cards = ()
         else:
-            raise EnvError(f"cannot encode observation space {space}: only Box and Discrete are supported")
+            raise EnvError(f"cannot encode observation space {space}: only Box, Discrete and MultiDiscrete are "
+                           "supported")
+        if cards:
+            self.offsets = np.cumsum((0, *cards[:-1])).astype(np.int64)
+            self.dim = Features(len(cards), cards)
+            if sum(cards) > MAX_EMBEDDING_ROWS:
+                raise EnvError(f"observation space {space} has {sum(cards)} categorical values in all; supported: "
+                               f"up to {MAX_EMBEDDING_ROWS}")
         if not 1 <= self.dim <= MAX_FEATURES:
             raise EnvError(f"observation space {space} encodes to {self.dim} features; supported: 1..{MAX_FEATURES}")
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """[E, ...] raw observations -> [E, dim] float32."""
         obs = np.asarray(obs)
-        if self.kind == "onehot":
-            out = np.zeros((obs.shape[0], self.n), np.float32)
-            out[np.arange(obs.shape[0]), obs.astype(np.int64) - self.start] = 1.0
-            return out
+        if self.offsets is not None:
+            values = obs.reshape(obs.shape[0], -1).astype(np.int64) - self.start
+            return (values + self.offsets).astype(np.float32)
         return obs.reshape(obs.shape[0], -1).astype(np.float32, copy=False)
 
 

@@ -2,8 +2,8 @@
 
 The forms (``nn/forms.py``): the bilinear attention and the textbook one, each in torch (the
 learner, stacked over N networks; the ONNX export's ``ActingForm``) and in numpy (the workers'
-``NumpyNetwork``), over feature tokens and grouped tokens. Each gives the module's outputs and
-attention weights; the torch form also its gradients.
+``NumpyNetwork``), over feature tokens, grouped tokens and embedded categorical tokens. Each
+gives the module's outputs and attention weights; the torch form also its gradients.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import torch
 
 from a2cper_dist.config import NetworkConfig
 from a2cper_dist.nn import forms, stacked
-from a2cper_dist.nn.networks import FeatureTokenizer, GroupTokenizer
+from a2cper_dist.nn.networks import Features, FeatureTokenizer, GroupTokenizer
 from a2cper_dist.nn.policy import ActingForm, ActingPolicy, acting_params, build_actor, build_critic, prepared_params
 
 CPU = torch.device("cpu")
@@ -144,3 +144,42 @@ def test_the_form_that_acts_is_bilinear_only_at_a_few_feature_tokens() -> None:
     assert "encoder.coef" not in prepared_params(more, forms.BILINEAR_MAX_TOKENS + 1)
     with pytest.raises(ValueError, match="bilinear form is for at most"):
         forms.score_index(forms.BILINEAR_MAX_TOKENS + 1, 2)
+
+
+CATEGORICAL = [Features(1, (500,)), Features(3, (4, 5, 2))]
+"""A Discrete observation (Taxi's 500 states: one embedded token) and a MultiDiscrete one (a token per component)."""
+
+
+def _categorical_x(features: Features, b: int) -> torch.Tensor:
+    rng = np.random.default_rng(int(features))
+    offsets = np.cumsum((0, *features.cardinalities[:-1]))
+    values = np.stack([rng.integers(0, n, b) for n in features.cardinalities], 1)
+    return torch.from_numpy((values + offsets).astype(np.float32))
+
+
+@pytest.mark.parametrize("encoder", ["attention", "mlp"])
+@pytest.mark.parametrize("way", WAYS)
+@pytest.mark.parametrize("features", CATEGORICAL, ids=["discrete", "multidiscrete"])
+def test_categorical_features_in_each_way_give_the_modules_outputs(encoder: str, way: str, features: Features) -> None:
+    torch.manual_seed(int(features))
+    net = NetworkConfig(encoder=encoder, d_model=16, num_heads=2, hidden=24)
+    actor, critic = build_actor(net, features, 3), build_critic(net, features, 3)
+    assert not any(p.shape[-1] == 500 for p in actor.parameters())  # an embedding table, not a one-hot input
+    x = _categorical_x(features, 21)
+    heads = 2 if encoder == "attention" else 1
+    with torch.no_grad():
+        want = torch.stack([actor(x), critic(x)]).numpy()
+        if way == "learner":
+            got = stacked.forward(x, stacked.FlatStack([actor, critic], CPU, requires_grad=False).params(), encoder,
+                                  heads).numpy()
+        elif way == "export":
+            got = np.stack([ActingForm(m, int(features))(x).numpy() for m in (actor, critic)])
+        else:
+            got = np.stack([ActingPolicy(m, seed=0).outputs(x.numpy()) for m in (actor, critic)])
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+    assert len({tuple(r) for r in want[0].round(4)}) > 1  # different states, different outputs
+    if encoder == "attention":
+        w = ActingPolicy(actor, seed=0).attention(x.numpy())
+        assert w.shape == (21, 2, int(features), int(features))
+        with torch.no_grad():
+            np.testing.assert_allclose(w, actor.encoder.attention_weights(x).numpy(), rtol=1e-4, atol=1e-6)

@@ -20,17 +20,30 @@ torch.set_num_threads(1)
 # --- ObsEncoder ---------------------------------------------------------------------------
 
 
-def test_onehot_for_discrete() -> None:
-    enc = ObsEncoder(gym.spaces.Discrete(4))
-    assert enc.dim == 4
-    out = enc(np.array([2, 0, 3]))
-    np.testing.assert_array_equal(out, [[0, 0, 1, 0], [1, 0, 0, 0], [0, 0, 0, 1]])
+def test_discrete_is_one_categorical_feature() -> None:
+    enc = ObsEncoder(gym.spaces.Discrete(500))  # Taxi: one token, not 500
+    assert enc.kind == "embed" and enc.dim == 1 and enc.dim.cardinalities == (500,)
+    out = enc(np.array([2, 0, 499]))
+    np.testing.assert_array_equal(out, [[2], [0], [499]])
     assert out.dtype == np.float32
 
 
-def test_onehot_respects_discrete_start() -> None:
+def test_discrete_start_is_taken_off() -> None:
     enc = ObsEncoder(gym.spaces.Discrete(3, start=5))
-    np.testing.assert_array_equal(enc(np.array([5, 7])), [[1, 0, 0], [0, 0, 1]])
+    np.testing.assert_array_equal(enc(np.array([5, 7])), [[0], [2]])
+
+
+def test_multidiscrete_is_one_categorical_feature_per_component_in_one_table() -> None:
+    enc = ObsEncoder(gym.spaces.MultiDiscrete([3, 5, 2]))
+    assert enc.dim == 3 and enc.dim.cardinalities == (3, 5, 2)
+    # rows of one table of 3 + 5 + 2: component k's values start at 0, 3 and 8
+    np.testing.assert_array_equal(enc(np.array([[2, 0, 1], [0, 4, 0]])), [[2, 3, 9], [0, 7, 8]])
+    grid = ObsEncoder(gym.spaces.MultiDiscrete([[2, 2], [3, 3]]))
+    assert grid.dim.cardinalities == (2, 2, 3, 3)
+    np.testing.assert_array_equal(grid(np.array([[[1, 0], [2, 1]]])), [[1, 2, 6, 8]])
+    import pickle
+
+    assert pickle.loads(pickle.dumps(enc.dim)).cardinalities == (3, 5, 2)  # it reaches Ray actors whole
 
 
 def test_box_is_flattened_to_float32() -> None:
@@ -43,7 +56,7 @@ def test_box_is_flattened_to_float32() -> None:
 
 
 def test_unsupported_spaces() -> None:
-    with pytest.raises(EnvError, match="only Box and Discrete"):
+    with pytest.raises(EnvError, match="only Box, Discrete and MultiDiscrete"):
         ObsEncoder(gym.spaces.Tuple((gym.spaces.Discrete(2), gym.spaces.Discrete(3))))
     with pytest.raises(EnvError, match="features"):
         ObsEncoder(gym.spaces.Box(0, 1, shape=(100, 100)))
@@ -61,7 +74,8 @@ def test_check_env_cartpole() -> None:
 
 def test_check_env_discrete_observations() -> None:
     info = check_env("FrozenLake-v1")
-    assert info.encoder.kind == "onehot" and info.encoder.dim == 16 and info.num_actions == 4
+    assert info.encoder.kind == "embed" and info.encoder.dim == 1 and info.num_actions == 4
+    assert info.encoder.dim.cardinalities == (16,)
 
 
 def test_check_env_rejects_continuous_actions() -> None:
