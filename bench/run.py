@@ -241,44 +241,93 @@ def bench_learner(report: Report, timing: Timing, rates: dict[tuple, float]) -> 
 
 # ----------------------------------------------------------------------------- 2b. wide observations
 
-def wide_child(features: int, encoder: str, seconds: float, windows: int, warmup: int) -> None:
-    """In a fresh process: updates/s of ``Learner.update`` at ``features`` and the learner's peak memory (bytes of
-    resident memory over the process's own after imports); prints them as JSON."""
-    import resource
+def wide_learner(features: int, encoder: str) -> tuple[Any, SampledBatch]:
+    """A default learner at ``features`` observation features, and a random batch for it."""
+    from a2cper_dist.runtime.learner import Learner
+
+    cfg = cfg_with(f"network.encoder={encoder}", "learner.device=cpu")
+    flat = random_transitions(np.random.default_rng(1), cfg.learner.batches_per_call * cfg.learner.batch_size)
+    k, b = cfg.learner.batches_per_call, cfg.learner.batch_size
+    rng = np.random.default_rng(2)
+    wide = {"obs": rng.standard_normal((k * b, features), dtype=np.float32),
+            "next_obs": rng.standard_normal((k * b, features), dtype=np.float32)}
+    data = TransitionBatch(*(a.reshape(k, b, *a.shape[1:])
+                             for a in (wide.get(name, a) for name, a in zip(TransitionBatch._fields, flat))))
+    idx = np.arange(k * b, dtype=np.int64).reshape(k, b)
+    batch = SampledBatch(data, idx, idx.copy(), np.ones((k, b), np.float32))
+    return Learner(cfg, obs_dim=features, num_actions=NUM_ACTIONS), batch
+
+
+def resident_bytes() -> int:
+    """This process's resident memory now (Linux)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def wide_child(features: int, encoder: str, calls: int) -> None:
+    """In a fresh process: the learner's peak memory over ``calls`` update calls (resident bytes, polled every
+    millisecond, over the process's own before the learner is built), its attention form and its token count;
+    prints them as JSON."""
+    import threading
 
     from a2cper_dist.nn import forms
     from a2cper_dist.nn.networks import group_size
-    from a2cper_dist.runtime.learner import Learner
 
-    global OBS_DIM
-    OBS_DIM = features
-    cfg = cfg_with(f"network.encoder={encoder}", "learner.device=cpu")
-    batch = random_sampled_batch(np.random.default_rng(1), cfg.learner.batches_per_call, cfg.learner.batch_size)
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    learner = Learner(cfg, obs_dim=features, num_actions=NUM_ACTIONS)
     torch.set_num_threads(1)
-    rate = Timing(seconds, windows, warmup).rate(lambda: learner.update(batch), cfg.learner.batches_per_call)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    size = group_size(features, cfg.network.max_tokens)
+    before = resident_bytes()
+    peak, done = [before], threading.Event()
+
+    def poll() -> None:
+        while not done.wait(0.001):
+            peak[0] = max(peak[0], resident_bytes())
+
+    watcher = threading.Thread(target=poll, daemon=True)
+    watcher.start()
+    learner, batch = wide_learner(features, encoder)
+    for _ in range(calls):
+        learner.update(batch)
+    done.set()
+    watcher.join()
+    size = group_size(features, learner.cfg.network.max_tokens)
     form = ("bilinear" if size == 1 and features <= forms.BILINEAR_MAX_TOKENS else "textbook") \
         if encoder == "attention" else "mlp"
-    print(json.dumps({"rate": rate, "bytes": peak - before, "form": form, "tokens": -(-features // size)}))
+    print(json.dumps({"bytes": max(peak[0], resident_bytes()) - before, "form": form, "tokens": -(-features // size)}))
 
 
-def wide_rate(features: int, encoder: str, timing: Timing) -> dict[str, Any]:
+def wide_memory(features: int, encoder: str, calls: int) -> dict[str, Any]:
     import subprocess
 
-    code = (f"from bench.run import wide_child; wide_child({features}, {encoder!r}, {timing.seconds}, "
-            f"{timing.windows}, {timing.warmup})")
+    code = f"from bench.run import wide_child; wide_child({features}, {encoder!r}, {calls})"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=BENCH_DIR.parent, env={**os.environ, "OMP_NUM_THREADS": "1"})
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def interleaved_rates(learners: dict[Any, tuple[Any, SampledBatch]], timing: Timing) -> dict[Any, float]:
+    """Updates/s of each learner, its windows taken in turn with the others' (so a busy machine slows all alike);
+    the median over the windows."""
+    for learner, batch in learners.values():
+        for _ in range(timing.warmup):
+            learner.update(batch)
+    rates: dict[Any, list[float]] = {key: [] for key in learners}
+    for _ in range(max(3, timing.windows)):
+        for key, (learner, batch) in learners.items():
+            calls, t0 = 0, time.perf_counter()
+            while time.perf_counter() - t0 < timing.seconds / 2:
+                learner.update(batch)
+                calls += 1
+            rates[key].append(calls * learner.cfg.learner.batches_per_call / (time.perf_counter() - t0))
+    return {key: statistics.median(v) for key, v in rates.items()}
+
+
 def bench_wide(report: Report, timing: Timing, widths: tuple[int, ...] = WIDE_FEATURES) -> dict[str, Any]:
-    """The update's cost and the learner's memory at F features, each beside the mlp encoder at the same F (each
-    measurement in its own process, so that its memory is its own)."""
-    measured = {(f, enc): wide_rate(f, enc, timing) for f in widths for enc in ENCODERS}
+    """The update's cost and the learner's memory at F features, each beside the mlp encoder at the same F.
+
+    The rates are measured in this process, in turn; the memory of each in a process of its own."""
+    torch.set_num_threads(1)
+    keys = [(f, enc) for f in widths for enc in ENCODERS]
+    rates = interleaved_rates({key: wide_learner(*key) for key in keys}, timing)
+    measured = {key: {**wide_memory(*key, calls=max(2, timing.warmup)), "rate": rates[key]} for key in keys}
     b = Config().learner.batch_size
     for f in widths:
         att, mlp = measured[(f, "attention")], measured[(f, "mlp")]
@@ -286,7 +335,7 @@ def bench_wide(report: Report, timing: Timing, widths: tuple[int, ...] = WIDE_FE
         report.add("wide", f"update, F={f}, attention ({shape}), B={b}", 1000.0 / att["rate"], "ms/update",
                    1000.0 / mlp["rate"], "mlp encoder, same F", note="ratio = attention cost vs the ablation")
         report.add("wide", f"learner memory, F={f}, attention ({shape})", att["bytes"] / 2 ** 20, "MiB",
-                   mlp["bytes"] / 2 ** 20, "mlp encoder, same F", note="peak resident memory over the bare process")
+                   mlp["bytes"] / 2 ** 20, "mlp encoder, same F", note="peak resident memory over the process's before")
     base = measured[(widths[0], "attention")]["rate"]
     for f in widths[1:]:
         report.add("wide", f"updates/s at F={f} against F={widths[0]} (attention)", measured[(f, "attention")]["rate"],
