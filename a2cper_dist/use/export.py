@@ -2,12 +2,13 @@
 
 The graph is the one that acts: the workers' form of the network (``nn/forms.py``, the
 bilinear or the textbook attention from the same constants), traced from torch; any other
-network is traced as its module. The file runs without this package (``onnxruntime`` is enough). Its input ``obs`` is
-[B, F] float32, the encoded observation (a Box observation flattened; a Discrete one
-one-hot); its output [B, A] is the actor's logits (``logits``) or, for DQN, the Q-values
-(``q_values``). The greedy action is ``argmax + action_start``. The file's metadata
-(``onnx.load(path).metadata_props``) records env_id, algo, action_start, the feature count
-and the checkpoint it came from. Needs the ``export`` extra (``pip install -e ".[export]"``).
+network is traced as its module. The file runs without this package (``onnxruntime`` is
+enough). Its input ``obs`` is [B, F] float32, the encoded observation (a Box observation
+flattened; a Discrete or MultiDiscrete one its rows of the embedding table, see
+``runtime/envs.ObsEncoder``); its output [B, A] is the actor's logits (``logits``) or, for
+DQN, the Q-values (``q_values``). The greedy action is ``argmax + action_start``. The file's
+metadata (``onnx.load(path).metadata_props``) records env_id, algo, action_start, the feature
+count and the checkpoint it came from. Needs the ``export`` extra (``pip install -e ".[export]"``).
 """
 
 from __future__ import annotations

@@ -58,3 +58,18 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("error: ") for line in err)
     assert "must end in .onnx" in err[1]
+
+
+@pytest.mark.parametrize("env_id, encoder", [("Taxi-v4", "attention"), ("FrozenLake-v1", "mlp")])
+def test_a_discrete_observation_exports_as_its_embedding(tmp_path, env_id, encoder):
+    """A Discrete state is one categorical feature (its row of the embedding table): the file takes it as [B, 1]."""
+    run, _ = make_run(tmp_path / "run", env_id, extra=(f"network.encoder={encoder}",))
+    loaded = trained.load(run)
+    path = export.export_onnx(loaded, tmp_path / "actor.onnx")
+    policy = load_policy(run)
+    states = np.arange(policy.observation_space.n)
+    features = loaded.info.encoder(states)
+    assert features.shape == (len(states), 1)
+    want = policy.act(states)
+    assert len(set(want.tolist())) > 1
+    assert np.array_equal(export.onnx_actions(path, features) + policy.info.action_start, want)
