@@ -104,7 +104,7 @@ def bench_metrics(report: Report, timing: Timing) -> None:
         replay = {"size": 10_000, "capacity": 100_000, "inserted": 10_000, "sampled": 640_000, "priority_sum": 1e4,
                   "priority_max": 3.0, "insert_waits": 10, "sample_waits": 3}
         workers = [EpisodeStats(5000, 50, [100.0, 120.0], [100, 120], 499, 4990) for _ in range(2)]
-        snap = Snapshot(workers, learner, replay, [], 2, [0, 0], [])
+        snap = Snapshot(workers, learner, replay, [], 2, [0, 0], [], [])
         per_poll = 1.0 / timing.rate(lambda: driver._update_metrics(snap, 10_000))
         server = MetricsServer(driver.metrics, "127.0.0.1", 0)
         url = f"http://127.0.0.1:{server.port}/metrics"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from typing import TypeGuard
 
 import numpy as np
 import torch
@@ -132,7 +133,7 @@ def acting_params(module: DiscreteHead) -> dict[str, torch.Tensor]:
     return {**{k: v for k, v in params.items() if k not in members}, **fused}
 
 
-def has_fast_form(module: torch.nn.Module) -> bool:
+def has_fast_form(module: torch.nn.Module) -> TypeGuard[DiscreteHead]:
     """An actor or Q-network whose encoder ``forms`` knows (so its acting runs ``forms``'s code)."""
     return isinstance(module, DiscreteHead) and isinstance(module.encoder, (AttentionEncoder, MLPEncoder))
 
@@ -184,6 +185,7 @@ class ActingPolicy:
         self.rng = np.random.default_rng(seed)
         self.probs_fn = probs_fn
         self._fast = has_fast_form(actor)
+        self._head: DiscreteHead | None = actor if has_fast_form(actor) else None
         self._net: NumpyNetwork | None = None
 
     def load(self, state: dict[str, np.ndarray]) -> None:
@@ -200,8 +202,9 @@ class ActingPolicy:
 
     def _network(self, num_features: int) -> NumpyNetwork:
         if self._net is None:
-            encoder, heads = encoder_kind(self.actor)
-            prepared = prepared_params(self.actor, num_features)
+            assert self._head is not None
+            encoder, heads = encoder_kind(self._head)
+            prepared = prepared_params(self._head, num_features)
             self._net = NumpyNetwork({k: v.numpy() for k, v in prepared.items()}, encoder, heads)
         return self._net
 
@@ -211,7 +214,7 @@ class ActingPolicy:
         Raises:
             ValueError: the network has no attention encoder.
         """
-        if not self._fast or encoder_kind(self.actor)[0] != "attention":
+        if self._head is None or encoder_kind(self._head)[0] != "attention":
             raise ValueError("this network has no attention encoder (network.encoder is mlp): there is no attention "
                              "to show")
         return self._network(obs.shape[1]).attention(obs)

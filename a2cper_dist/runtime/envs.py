@@ -52,6 +52,7 @@ class ObsEncoder:
     def __init__(self, space: gym.Space) -> None:
         self.offsets: np.ndarray | None = None
         self.start: np.ndarray | int = 0
+        cards: tuple[int, ...]
         if isinstance(space, gym.spaces.Discrete):
             self.kind, self.start = "embed", int(space.start)
             cards = (int(space.n),)

@@ -57,7 +57,7 @@ def export_onnx(loaded: trained.Loaded, path: str | Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     info, network = loaded.info, loaded.network.eval()
     if has_fast_form(network):
-        network = ActingForm(network, info.encoder.dim)
+        network = ActingForm(network, info.encoder.dim).eval()
     example = torch.zeros(EXAMPLE_BATCH, info.encoder.dim)
     logging.getLogger("torch.onnx").setLevel(logging.ERROR)
     with warnings.catch_warnings():
