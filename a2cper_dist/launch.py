@@ -169,16 +169,17 @@ def check_address(address: str, timeout_s: float = 5.0) -> None:
 
 def check_run(cfg: Config, info, *, address: str | None = None, tensorboard: bool = False,
               mlp_hint: str = "use --set network.encoder=mlp") -> None:
-    """What ``launch`` and ``api.train`` check before anything starts: the encoder fits the env, the cluster
-    answers, TensorBoard is installed when asked for.
+    """What ``launch`` and ``api.train`` check before anything starts: the encoder fits the env and this machine
+    (``nn.policy.check_network``), the cluster answers, TensorBoard is installed when asked for.
 
     Raises:
-        ConfigError: attention on a single feature, or TensorBoard asked for and not installed.
+        ConfigError: attention on a single feature, a network this machine cannot hold, or TensorBoard asked for
+            and not installed.
         ConnectionError: nothing answers at ``address``.
     """
-    if cfg.network.encoder == "attention" and info.encoder.dim < 2:
-        raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more "
-                          f"tokens: {mlp_hint}")
+    from a2cper_dist.nn.policy import check_network
+
+    check_network(cfg, info.encoder.dim, info.num_actions, mlp_hint=mlp_hint)
     if address:
         check_address(address)
     if tensorboard:
