@@ -16,14 +16,19 @@ import json
 import shutil
 import tempfile
 import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import torch
 
 from a2cper_dist.persist.checkpoint_dir import ASIDE_PREFIX, TMP_PREFIX, clean_up, swap_in
 from a2cper_dist.persist.errors import CheckpointError
 from a2cper_dist.persist.serialization import write_atomic
+
+if TYPE_CHECKING:
+    from a2cper_dist.config import Config
+    from a2cper_dist.runtime.envs import EnvInfo
 
 ACTING_KIND = "a2cper-acting"
 ACTING_SCHEMA = 1
@@ -143,3 +148,33 @@ def read_acting(path: Path, max_bytes: int = ACTING_MAX_BYTES) -> ActingCheckpoi
     if not isinstance(state, dict) or not isinstance(meta, dict):
         raise CheckpointError(f"{file}: no state_dict or meta")
     return ActingCheckpoint(file, state, meta)
+
+
+class BestKeeper:
+    """RUN_DIR/checkpoints/best: the acting network at the highest greedy evaluation so far (checkpoints
+    on). The best return lives in the driver's ``state`` (``best_eval_return``), so checkpoints carry it."""
+
+    def __init__(self, cfg: Config, info: EnvInfo, checkpoints: Path, state: dict[str, Any],
+                 echo: Callable[[str], None], elapsed: Callable[[], float]) -> None:
+        self.cfg, self.info, self.checkpoints, self.state = cfg, info, checkpoints, state
+        self.echo, self.elapsed = echo, elapsed
+
+    def offer(self, weights: Any, result: Any) -> bool:
+        """Writes ``weights`` as the best agent if ``result`` beats the best so far; returns whether it did."""
+        best = self.state.get("best_eval_return")
+        if self.cfg.checkpoint.every_seconds <= 0 or (best is not None and result.mean <= best):
+            return False
+        st, info = self.state, self.info
+        meta = {"env_id": self.cfg.run.env_id, "algo": self.cfg.run.algo, "config": self.cfg.to_dict(),
+                "obs_dim": info.encoder.dim, "num_actions": info.num_actions,
+                "eval_return_mean": result.mean, "eval_return_std": result.std, "eval_episodes": len(result.returns),
+                "env_steps": int(st["env_steps"]), "updates": int(weights.updates),
+                "weights_version": int(weights.version)}
+        try:
+            write_best(self.checkpoints, weights.state, meta)
+        except OSError as exc:
+            self.echo(f"[{self.elapsed():7.1f}s] best checkpoint FAILED ({exc.strerror or exc}); "
+                      "the previous one is kept")
+            return False
+        st["best_eval_return"] = result.mean
+        return True

@@ -1,8 +1,8 @@
 """The driver: it wires the backend, polls it, and decides when the run ends.
 
 It never touches transitions: it reads counters, fetches the newest weights for evaluation, and
-hands the rest to small pieces of their own: when evaluations fall (``EvalSchedule``), the best
-agent (``BestKeeper``), the progress line (``progress_line``), the workers' supervision (the
+hands the rest to small pieces of their own: when evaluations fall and what a progress line says
+(``runtime.progress``), the best agent (``persist.best.BestKeeper``), the workers' supervision (the
 backend's ``Supervisor``) and the run directory (``RunDir``).
 """
 
@@ -13,7 +13,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,11 +21,13 @@ import numpy as np
 from a2cper_dist import algos
 from a2cper_dist.config import Config
 from a2cper_dist.nn.policy import ActingPolicy
-from a2cper_dist.persist.checkpoint import Checkpoint, write_best, write_checkpoint
+from a2cper_dist.persist.best import BestKeeper
+from a2cper_dist.persist.checkpoint import Checkpoint, write_checkpoint
 from a2cper_dist.persist.rundir import RunDir
 from a2cper_dist.runtime import seeding
 from a2cper_dist.runtime.backends import BackendError, InProcessBackend, RayBackend, Resume, RunStatus
 from a2cper_dist.runtime.envs import EnvInfo
+from a2cper_dist.runtime.progress import EvalSchedule, policy_lag, progress_line
 from a2cper_dist.telemetry.histogram import Histogram
 from a2cper_dist.telemetry.metrics import MetricsServer, PerWorker, RunMetrics
 from a2cper_dist.use.episodes import Evaluator, capped_line
@@ -47,74 +48,6 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 RATE_WINDOW_S = 5.0
 ALL_BAD_AFTER_STEPS = 1_000
-
-
-@dataclass
-class EvalSchedule:
-    """When the greedy evaluations fall: every ``every`` env steps after the previous one, and at the
-    budget's end, so the run's last progress row is an evaluation at (or just past) ``total``."""
-
-    every: int
-    total: int
-    next: int
-    """The env steps at which the next evaluation is due."""
-
-    @classmethod
-    def after(cls, last_eval: int, every: int, total: int) -> EvalSchedule:
-        """The schedule of a run whose latest evaluation was at ``last_eval`` env steps (0: none yet)."""
-        return cls(every, total, min(last_eval + every, total))
-
-    def due(self, env_steps: int) -> bool:
-        return env_steps >= self.next
-
-    def evaluated(self, env_steps: int) -> None:
-        """An evaluation ran at ``env_steps``: the next one falls ``every`` steps later (or at the end)."""
-        self.next = min(env_steps + self.every, self.total)
-
-
-class BestKeeper:
-    """RUN_DIR/checkpoints/best: the acting network at the highest greedy evaluation so far (checkpoints
-    on). The best return lives in the driver's ``state`` (``best_eval_return``), so checkpoints carry it."""
-
-    def __init__(self, cfg: Config, info: EnvInfo, checkpoints: Path, state: dict[str, Any],
-                 echo: Callable[[str], None], elapsed: Callable[[], float]) -> None:
-        self.cfg, self.info, self.checkpoints, self.state = cfg, info, checkpoints, state
-        self.echo, self.elapsed = echo, elapsed
-
-    def offer(self, weights: Any, result: Any) -> bool:
-        """Writes ``weights`` as the best agent if ``result`` beats the best so far; returns whether it did."""
-        best = self.state.get("best_eval_return")
-        if self.cfg.checkpoint.every_seconds <= 0 or (best is not None and result.mean <= best):
-            return False
-        st, info = self.state, self.info
-        meta = {"env_id": self.cfg.run.env_id, "algo": self.cfg.run.algo, "config": self.cfg.to_dict(),
-                "obs_dim": info.encoder.dim, "num_actions": info.num_actions,
-                "eval_return_mean": result.mean, "eval_return_std": result.std, "eval_episodes": len(result.returns),
-                "env_steps": int(st["env_steps"]), "updates": int(weights.updates),
-                "weights_version": int(weights.version)}
-        try:
-            write_best(self.checkpoints, weights.state, meta)
-        except OSError as exc:
-            self.echo(f"[{self.elapsed():7.1f}s] best checkpoint FAILED ({exc.strerror or exc}); "
-                      "the previous one is kept")
-            return False
-        st["best_eval_return"] = result.mean
-        return True
-
-
-def progress_line(row: dict[str, Any], replay_size: int) -> str:
-    """The line printed at each evaluation, from its progress.csv row."""
-    return (f"[{row['wall_seconds']:7.1f}s] env_steps {row['env_steps']:>8,}  updates {row['updates']:>7,}  "
-            f"{row['env_steps_per_second']:>7.0f} steps/s  {row['updates_per_second']:>6.0f} upd/s  "
-            f"lag {row['policy_lag']:>5.1f}  eval {row['eval_return_mean']:8.2f} ± {row['eval_return_std']:6.2f}  "
-            f"train {row['train_return_mean']:8.2f}  replay {replay_size:,}")
-
-
-def policy_lag(snap: RunStatus) -> float:
-    """Mean learner updates since the weights each live worker acts with were published (retired workers,
-    whose weights froze when they stopped, are left out; NaN when none is live)."""
-    live = [s for i, s in enumerate(snap.workers) if i not in snap.retired]
-    return float(np.mean([snap.learner["updates"] - s.weights_updates for s in live])) if live else float("nan")
 
 
 class Driver:

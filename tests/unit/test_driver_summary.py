@@ -35,7 +35,7 @@ def test_an_interrupted_run_reports_its_live_counters(tmp_path):
 
 
 def test_evaluations_fall_every_eval_every_env_steps_and_at_the_budget_s_end():
-    from a2cper_dist.runtime.driver import EvalSchedule
+    from a2cper_dist.runtime.progress import EvalSchedule
 
     s = EvalSchedule.after(0, every=1_000, total=2_500)
     assert s.next == 1_000 and not s.due(999) and s.due(1_000)
@@ -47,7 +47,7 @@ def test_evaluations_fall_every_eval_every_env_steps_and_at_the_budget_s_end():
 
 
 def test_the_progress_line_shows_the_row():
-    from a2cper_dist.runtime.driver import progress_line
+    from a2cper_dist.runtime.progress import progress_line
 
     row = {"wall_seconds": 12.34, "env_steps": 25_000, "updates": 4_321, "env_steps_per_second": 987.6,
            "updates_per_second": 54.3, "policy_lag": 2.25, "eval_return_mean": 123.456, "eval_return_std": 7.5,

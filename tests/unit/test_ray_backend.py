@@ -117,7 +117,7 @@ def test_a_retired_worker_is_killed_for_good_once_and_the_replay_drops_its_pushe
 
 def test_a_retired_worker_is_left_out_of_the_policy_lag() -> None:
     from a2cper_dist.runtime.backends import RunStatus
-    from a2cper_dist.runtime.driver import policy_lag
+    from a2cper_dist.runtime.progress import policy_lag
 
     workers = [EpisodeStats(100, 0, [], [], v, u) for v, u in [(1, 10), (200, 2_000), (198, 1_980)]]
     snap = RunStatus(workers, {"updates": 2_010}, {}, [], 2, [0, 0, 0], [], [], retired=(0,))
