@@ -73,7 +73,7 @@ class A2CPER(Algorithm):
         if self.cfg.network.encoder == "attention":  # built here, so a compile finds it made (a constant)
             stacked.score_index(self.obs_dim, self.cfg.network.num_heads)
         self._loss = Compiled(self.loss_fn, mode, self.device, "loss")
-        self._targets = Compiled(self.targets_fn, mode, self.device, "targets")
+        self._targets = Compiled(self.targets_fn, mode, self.device, "targets", pad_rows=True)
         b, m = lc.batch_size, lc.batch_size * lc.batches_per_call
         gen = torch.Generator().manual_seed(0)  # the run's torch RNG stays untouched
 

@@ -6,7 +6,14 @@ seconds). Compiling costs seconds: tens on a machine whose inductor cache is emp
 (``TORCHINDUCTOR_CACHE_DIR``, by default under /tmp), about two once the cache holds the graphs.
 ``background`` compiles in a daemon thread on example inputs while the caller goes on with
 the eager function, so no run waits for a cold compile; the results differ only by float
-rounding. No Ray here.
+rounding.
+
+Compiling may cost speed, never the run: the twin is only called on inputs like those it was
+compiled on (shapes, dtypes, devices, ``requires_grad``, contiguity, grad mode), so nothing
+recompiles inline on the caller's thread. With ``pad_rows`` a call with fewer rows (a Polyak
+update landing inside a request, a skipped batch) is padded to the compiled rows and its outputs
+cut back; any other call runs eager. A twin that raises runs eager from then on, with one line
+in the log. No Ray here.
 """
 
 from __future__ import annotations
@@ -101,6 +108,10 @@ def describe_error(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[:400]}"
 
 
+def _shapes(signature: tuple) -> str:
+    return "[" + ", ".join("x".join(map(str, sig[0])) or "scalar" for sig in signature[1:] if sig is not None) + "]"
+
+
 class Compiled:
     """Calls ``fn``, or its compiled twin once that is ready.
 
@@ -110,32 +121,95 @@ class Compiled:
             ``background`` (``warm_up`` starts a thread; calls stay eager until it is done).
         device: the tensors' device; on CUDA the twin also uses CUDA graphs (``reduce-overhead``).
         name: for ``status``.
+        pad_rows: ``fn`` treats the rows (dim 0) of its tensor arguments independently, so a call
+            with fewer rows than compiled may be padded with zeros and its outputs cut back to
+            its rows (dim 0 of the last tensor argument). Arguments whose shape matches the
+            compiled one exactly (parameters) are passed as they are.
     """
 
     def __init__(self, fn: Callable[..., Any], mode: str, device: torch.device, name: str,
-                 cuda_graphs: bool | None = None) -> None:
+                 cuda_graphs: bool | None = None, pad_rows: bool = False) -> None:
         if mode not in MODES:
             raise ValueError(f"compile mode {mode!r}; expected one of {', '.join(MODES)}")
-        self.fn, self.mode, self.name = fn, mode, name
+        self.fn, self.mode, self.name, self.pad_rows = fn, mode, name, pad_rows
         self.twin: Callable[..., Any] | None = None
         self.seconds: float | None = None
         self.error: str | None = None
+        self.eager_calls = 0
+        """Calls that ran eager although the twin was ready (inputs unlike the compiled ones)."""
         self._thread: threading.Thread | None = None
+        self._signature: tuple | None = None
+        self._rows: int | None = None  # dim 0 of the last tensor argument the twin was compiled on
         self.cuda_graphs = device.type == "cuda" if cuda_graphs is None else cuda_graphs
         self._options = {"mode": "reduce-overhead" if self.cuda_graphs else "default", "dynamic": False}
 
     def __call__(self, *args: Any) -> Any:
-        if self.twin is None:
+        twin = self.twin
+        if twin is None:
             return self.fn(*args)
+        fitted = self._fit(args)
+        if fitted is None:
+            self._eager_call(args)
+            return self.fn(*args)
+        call_args, rows = fitted
+        try:
+            out = self._run(twin, call_args)
+        except Exception as exc:  # a compile failure costs speed, never the run
+            self.twin, self.error = None, f"at call time: {describe_error(exc)}"
+            log.warning("compiled %s failed at call time, eager from now on: %s", self.name, describe_error(exc))
+            return self.fn(*args)
+        if rows is None:
+            return out
+        return torch.utils._pytree.tree_map(
+            lambda t: t[:rows] if isinstance(t, torch.Tensor) and t.dim() and t.shape[0] == self._rows else t, out)
+
+    def _run(self, twin: Callable[..., Any], args: tuple) -> Any:
         if not self.cuda_graphs:
-            return self.twin(*args)
+            return twin(*args)
         # A CUDA graph's outputs live in memory its next replay overwrites: the caller keeps copies.
         torch.compiler.cudagraph_mark_step_begin()
-        return torch.utils._pytree.tree_map(lambda t: t.clone() if isinstance(t, torch.Tensor) else t,
-                                            self.twin(*args))
+        return torch.utils._pytree.tree_map(lambda t: t.clone() if isinstance(t, torch.Tensor) else t, twin(*args))
+
+    @staticmethod
+    def signature(args: tuple) -> tuple:
+        """What a call's inputs must share with the compiled ones for the twin to run without recompiling."""
+        return (torch.is_grad_enabled(), *((tuple(a.shape), a.dtype, a.device, a.requires_grad, a.is_contiguous())
+                                           if isinstance(a, torch.Tensor) else None for a in args))
+
+    def _fit(self, args: tuple) -> tuple[tuple, int | None] | None:
+        """``(args, None)`` when ``args`` fit the twin; ``(padded args, rows)`` when padding fits them; else None."""
+        compiled = self._signature
+        sig = self.signature(args)
+        if compiled is None or sig == compiled:
+            return args, None
+        rows = self._rows
+        if not self.pad_rows or rows is None or len(sig) != len(compiled) or sig[0] != compiled[0]:
+            return None
+        padded, n = [], None
+        for a, have, want in zip(args, sig[1:], compiled[1:]):
+            if have == want:
+                padded.append(a)
+                continue
+            if have is None or want is None or have[1:] != want[1:] or not have[0] or have[0][1:] != want[0][1:]:
+                return None
+            if want[0][0] != rows or have[0][0] > rows or n not in (None, have[0][0]):
+                return None
+            n = have[0][0]
+            padded.append(torch.cat([a, a.new_zeros((rows - n, *a.shape[1:]))]))
+        return (tuple(padded), n) if n is not None else None
+
+    def _eager_call(self, args: tuple) -> None:
+        self.eager_calls += 1
+        if self.eager_calls == 1:
+            log.warning("compiled %s: a call unlike the compiled ones runs eager (no inline recompile): %s, compiled "
+                        "on %s", self.name, _shapes(self.signature(args)), _shapes(self._signature or ()))
 
     def warm_up(self, example_args: tuple, backward: bool) -> None:
-        """Compiles on ``example_args`` (and the backward of the first output when ``backward``)."""
+        """Compiles on ``example_args`` (and the backward of the first output when ``backward``).
+
+        With ``backward`` the example call runs with gradients on, else under ``no_grad``: the twin
+        serves calls in that grad mode (others run eager).
+        """
         if self.mode == "eager" or self._thread is not None or self.twin is not None:
             return
         if not self.cuda_graphs and not any(shutil.which(cxx) for cxx in CXX):
@@ -161,10 +235,14 @@ class Compiled:
                 repair_inductor_cache()
             try:
                 twin = torch.compile(self.fn, **self._options)
-                out = twin(*args)
-                if backward:
-                    first = out[0] if isinstance(out, (tuple, list)) else out
-                    first.backward()
+                with torch.enable_grad() if backward else torch.no_grad():
+                    out = twin(*args)
+                    if backward:
+                        first = out[0] if isinstance(out, (tuple, list)) else out
+                        first.backward()
+                    self._signature = self.signature(args)
+                    self._rows = next((a.shape[0] for a in reversed(args) if isinstance(a, torch.Tensor) and a.dim()),
+                                      None)
                 self.seconds = time.perf_counter() - t0
                 self.twin, self.error = twin, None
                 return
