@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import os
 import re
 import socket
 import sys
@@ -185,8 +186,30 @@ def check_checkpoint(checkpoint, cfg: Config, info) -> None:
         torch.set_num_threads(threads)
 
 
+def start_ray_early(args: argparse.Namespace) -> None:
+    """Starts a fresh run's embedded Ray before torch is imported, so that Ray's processes boot meanwhile.
+
+    Best effort: a config or env that fails here is reported by ``main``'s checks, and a Ray that
+    did not start here is started (and its failure reported) by the backend as before.
+    """
+    if args.resume or args.address or os.environ.get("A2CPER_EARLY_RAY") == "0":
+        return
+    from a2cper_dist.runtime import embedded
+    from a2cper_dist.runtime.envs import check_env
+
+    try:
+        cfg, _ = resolve_config(args)
+        if cfg.run.in_process:
+            return
+        check_env(cfg.run.env_id)
+        embedded.start(cfg, netaddr.node_ip(args.node_ip, embedded=True, echo=lambda line: None))
+    except Exception:
+        return
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    start_ray_early(args)
     from a2cper_dist.persist.checkpoint import CheckpointError, complete_checkpoints, latest_checkpoint
     from a2cper_dist.persist.serialization import SerializationError
     from a2cper_dist.runtime.envs import EnvError, check_env

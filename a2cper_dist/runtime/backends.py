@@ -6,8 +6,6 @@ moment, ``poll`` returns counters, ``latest_weights`` the newest actor.
 
 from __future__ import annotations
 
-import math
-import os
 import time
 import uuid
 from typing import Any, NamedTuple
@@ -16,6 +14,7 @@ from a2cper_dist.config import Config
 from a2cper_dist.persist.checkpoint import load_learner, save_learner
 from a2cper_dist.replay import store
 from a2cper_dist.replay.store import make_store
+from a2cper_dist.runtime import embedded
 from a2cper_dist.runtime.envs import EnvInfo
 from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.runtime.loops import (
@@ -87,7 +86,8 @@ class InProcessBackend:
         if resume is None:
             self.replay = make_store(cfg, dim, info.num_actions)
         else:
-            self.replay = store.from_bytes(resume.replay, cfg, dim, info.num_actions, source="checkpoint replay.msgpack")
+            self.replay = store.from_bytes(resume.replay, cfg, dim, info.num_actions,
+                                           source="checkpoint replay.msgpack")
             load_learner(self.learner, resume.learner, source="checkpoint learner.pt")
         self.budgets = worker_budgets(cfg, resume.env_steps if resume else 0)
         self.started = time.perf_counter()
@@ -154,14 +154,12 @@ class RayBackend:
 
         self.ray = ray
         self.cfg = cfg
-        res = cfg.resources
-        self.owns_ray = not ray.is_initialized()
-        if not self.owns_ray:
-            pass  # a caller (a test, a notebook) already connected this process to a cluster
+        self.owns_ray = embedded.claim() or not ray.is_initialized()
+        if ray.is_initialized():
+            pass  # started early by launch (ours), or a caller (a test, a notebook) connected this process
         elif address is None:
-            need = res.learner_cpus + res.replay_cpus + cfg.worker.num_workers * res.worker_cpus
-            ray.init(address="local", _node_ip_address=node_ip, num_cpus=max(os.cpu_count() or 1, math.ceil(need)),
-                     include_dashboard=False, logging_level="warning", log_to_driver=True)
+            embedded.start(cfg, node_ip)
+            embedded.claim()
         else:
             ray.init(address=address, logging_level="warning", log_to_driver=True)
         Replay, Learner_, Worker = remote_classes(cfg)
