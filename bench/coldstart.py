@@ -33,7 +33,6 @@ VARIANTS: dict[str, tuple[list[str], dict[str, str]]] = {
     "default": ([], {}),
     "eager": (["learner.compile=eager"], {}),
     "compile-threads-1": ([], {"TORCHINDUCTOR_COMPILE_THREADS": "1"}),
-    "nice-compile": ([], {"A2CPER_COMPILE_NICE": "10"}),
 }
 """name -> (``--set`` overrides, environment variables) of each way tried."""
 

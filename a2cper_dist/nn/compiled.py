@@ -19,7 +19,6 @@ in the log. No Ray here.
 from __future__ import annotations
 
 import logging
-import os
 import shutil
 import threading
 import time
@@ -231,9 +230,6 @@ class Compiled:
 
     def _compile(self, args: tuple, backward: bool) -> None:
         t0 = time.perf_counter()
-        nice = int(os.environ.get("A2CPER_COMPILE_NICE", "0"))
-        if nice and threading.current_thread() is self._thread:  # this thread and the compilers it starts
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
         for attempt in range(2):
             if not self.cuda_graphs:
                 repair_inductor_cache()
