@@ -31,6 +31,7 @@ GOAL = 1.15
 RUN_TIMEOUT_S = 900
 VARIANTS: dict[str, tuple[list[str], dict[str, str]]] = {
     "default": ([], {}),
+    "parallel-compiles": ([], {"A2CPER_COMPILE_SERIAL": "0"}),
     "eager": (["learner.compile=eager"], {}),
     "compile-threads-1": ([], {"TORCHINDUCTOR_COMPILE_THREADS": "1"}),
 }

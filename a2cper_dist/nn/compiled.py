@@ -19,6 +19,7 @@ in the log. No Ray here.
 from __future__ import annotations
 
 import logging
+import os
 import shutil
 import threading
 import time
@@ -36,6 +37,9 @@ CXX = ("g++", "c++", "clang++")
 MAGIC = {".so": b"\x7fELF", ".gch": b"gpch"}
 """What a finished kernel library and a finished precompiled header begin with (GCC writes a header under the
 placeholder ``gpcWrite`` and puts ``gpch`` in place last)."""
+_ONE_AT_A_TIME = threading.Lock()
+"""Compiles wait for each other: the learner thread then shares the GIL and the cores with one compile, not two,
+and the first twin (the loss, the larger share of an update) is ready sooner."""
 BUILD_DIR_SUFFIX = "_CxxBuild"
 """Inductor builds ``NAME.so`` / ``NAME.gch`` in ``NAME_CxxBuild`` and removes that folder once the build is done."""
 
@@ -229,6 +233,12 @@ class Compiled:
         return self.twin is not None
 
     def _compile(self, args: tuple, backward: bool) -> None:
+        if os.environ.get("A2CPER_COMPILE_SERIAL") == "0":
+            return self._compile_now(args, backward)
+        with _ONE_AT_A_TIME:
+            self._compile_now(args, backward)
+
+    def _compile_now(self, args: tuple, backward: bool) -> None:
         t0 = time.perf_counter()
         for attempt in range(2):
             if not self.cuda_graphs:
