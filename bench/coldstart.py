@@ -34,6 +34,7 @@ VARIANTS: dict[str, tuple[list[str], dict[str, str]]] = {
     "parallel-compiles": ([], {"A2CPER_COMPILE_SERIAL": "0"}),
     "eager": (["learner.compile=eager"], {}),
     "compile-threads-1": ([], {"TORCHINDUCTOR_COMPILE_THREADS": "1"}),
+    "compile-threads-2": ([], {"TORCHINDUCTOR_COMPILE_THREADS": "2"}),
 }
 """name -> (``--set`` overrides, environment variables) of each way tried."""
 

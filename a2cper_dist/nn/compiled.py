@@ -18,6 +18,7 @@ in the log. No Ray here.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import shutil
@@ -238,6 +239,16 @@ class Compiled:
         with _ONE_AT_A_TIME:
             self._compile_now(args, backward)
 
+    def _inductor_options(self) -> Any:
+        """Inductor runs one C++ build at a time, not one per core (on 2 cores two builds at once left the
+        learner none: ``bench.coldstart``'s ``compile-threads-1`` rows), unless the user set
+        ``TORCHINDUCTOR_COMPILE_THREADS``."""
+        if self.cuda_graphs or "TORCHINDUCTOR_COMPILE_THREADS" in os.environ:
+            return contextlib.nullcontext()
+        import torch._inductor.config as inductor_config
+
+        return inductor_config.patch(compile_threads=1)
+
     def _compile_now(self, args: tuple, backward: bool) -> None:
         t0 = time.perf_counter()
         for attempt in range(2):
@@ -245,7 +256,7 @@ class Compiled:
                 repair_inductor_cache()
             try:
                 twin = torch.compile(self.fn, **self._options)
-                with torch.enable_grad() if backward else torch.no_grad():
+                with self._inductor_options(), torch.enable_grad() if backward else torch.no_grad():
                     out = twin(*args)
                     if backward:
                         first = out[0] if isinstance(out, (tuple, list)) else out
