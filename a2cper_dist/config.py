@@ -53,6 +53,11 @@ class NetworkConfig:
     """Attention heads; must divide ``d_model``."""
     hidden: int = 64
     """Width of the MLP head after pooling (and of the ``mlp`` encoder)."""
+    max_tokens: int = 8
+    """Most tokens of the attention encoder (>= 2): an observation of more features gets one token per group of
+    ``ceil(F / max_tokens)`` neighbouring features (a linear projection of each group), so the update's cost stays
+    bounded in F. At 8 a 64-feature update costs about twice a 4-feature one; at 16 about four times (measured:
+    docs/algorithms.md)."""
 
 
 @dataclass(frozen=True)
@@ -138,6 +143,14 @@ class WorkerConfig:
     """A worker that has not answered the driver for this long is reported unhealthy (and not waited for)."""
     max_pushes_in_flight: int = 2
     """Pushes a worker may have unacknowledged before it waits."""
+    vector_env: str = "sync"
+    """How a worker steps its ``envs_per_worker`` copies: ``sync`` (one after another, in the worker's process) or
+    ``async`` (each in a subprocess, all at once: for an env whose step waits, a simulator or a server; see
+    docs/scaling.md)."""
+    startup_concurrency: int = 0
+    """Ray worker processes the embedded cluster starts at once; 0 keeps Ray's default (the core count). Each worker
+    imports torch (about 2 s of CPU), so on a machine without idle cores a higher value starts them no faster
+    (docs/scaling.md); a joined cluster (``--address``) keeps its own setting."""
 
 
 @dataclass(frozen=True)
@@ -153,8 +166,8 @@ class BaselinesConfig:
     staleness: str = "none"
     """reinforce, ac, on Ray, where an episode spans many weight versions: ``none`` (the data counts as
     on-policy), ``ratio`` (each term weighted by ``min(learner.ratio_clip, pi/mu)`` from the behaviour
-    probabilities each transition stores) or ``episode`` (a worker adopts new weights only when one of
-    its episodes ends)."""
+    probabilities each transition stores) or ``episode`` (each env of a worker adopts new weights at its
+    own episode end)."""
 
 
 @dataclass(frozen=True)
@@ -164,7 +177,11 @@ class EvalConfig:
     every_env_steps: int = 2_500
     """Env steps between evaluations."""
     seed_offset: int = 10_000
-    """Part of the evaluation stream's key: the episodes' seeds are ``seeding.eval_seeds(run.seed, seed_offset, episodes)``."""
+    """Part of the evaluation stream's key: the episodes' seeds are
+    ``seeding.eval_seeds(run.seed, seed_offset, episodes)``."""
+    max_episode_steps: int = 10_000
+    """Cap on an evaluation episode's steps when the env has no time limit of its own (its
+    ``max_episode_steps`` wins); episodes cut there are reported."""
 
 
 @dataclass(frozen=True)
@@ -368,6 +385,7 @@ def validate(cfg: Config) -> None:
     _check(n.encoder in ("attention", "mlp"), f"network.encoder must be 'attention' or 'mlp', got {n.encoder!r}")
     for name in ("d_model", "num_heads", "hidden"):
         _check(getattr(n, name) >= 1, f"network.{name} must be >= 1, got {getattr(n, name)}")
+    _check(n.max_tokens >= 2, f"network.max_tokens must be >= 2 (attention needs two tokens), got {n.max_tokens}")
     _check(n.d_model % n.num_heads == 0, f"network.num_heads ({n.num_heads}) must divide network.d_model ({n.d_model})")
     _check(0.0 <= lr.gamma <= 1.0, f"learner.gamma must be in [0, 1], got {lr.gamma}")
     _check(lr.actor_lr > 0, f"learner.actor_lr must be > 0, got {lr.actor_lr}")
@@ -411,6 +429,9 @@ def validate(cfg: Config) -> None:
     _check(w.unhealthy_after_s > 0, f"worker.unhealthy_after_s must be > 0, got {w.unhealthy_after_s}")
     _check(w.chunk_size >= 1, f"worker.chunk_size must be >= 1, got {w.chunk_size}")
     _check(w.max_pushes_in_flight >= 1, f"worker.max_pushes_in_flight must be >= 1, got {w.max_pushes_in_flight}")
+    _check(w.vector_env in ("sync", "async"), f"worker.vector_env must be 'sync' or 'async', got {w.vector_env!r}")
+    _check(w.startup_concurrency >= 0,
+           f"worker.startup_concurrency must be >= 0 (0: Ray's default), got {w.startup_concurrency}")
     b = cfg.baselines
     for name in ("epsilon_start", "epsilon_end"):
         _check(0.0 <= getattr(b, name) <= 1.0, f"baselines.{name} must be in [0, 1], got {getattr(b, name)}")
@@ -420,6 +441,7 @@ def validate(cfg: Config) -> None:
            f"baselines.staleness must be none, ratio or episode, got {b.staleness!r}")
     _check(e.episodes >= 1, f"eval.episodes must be >= 1, got {e.episodes}")
     _check(e.every_env_steps >= 1, f"eval.every_env_steps must be >= 1, got {e.every_env_steps}")
+    _check(e.max_episode_steps >= 1, f"eval.max_episode_steps must be >= 1, got {e.max_episode_steps}")
     ck = cfg.checkpoint
     _check(ck.every_seconds >= 0, f"checkpoint.every_seconds must be >= 0 (0 disables), got {ck.every_seconds}")
     _check(ck.keep >= 1, f"checkpoint.keep must be >= 1, got {ck.keep}")

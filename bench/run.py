@@ -43,6 +43,7 @@ ADD_CHUNK = 64
 LEARNER_BATCHES = (128, 256)
 ENCODERS = ("attention", "mlp")
 WORKER_WIDTHS = (4, 16)
+WIDE_FEATURES = (4, 16, 64, 256)
 ENV_ID = "CartPole-v1"
 
 
@@ -88,7 +89,7 @@ def bench_metrics(report: Report, timing: Timing) -> None:
     """What the Prometheus endpoint costs the driver: one metrics update per poll, and one scrape."""
     import urllib.request
 
-    from a2cper_dist.runtime.backends import Snapshot
+    from a2cper_dist.runtime.backends import RunStatus
     from a2cper_dist.runtime.driver import Driver
     from a2cper_dist.runtime.envs import check_env
     from a2cper_dist.runtime.types import EpisodeStats
@@ -103,7 +104,7 @@ def bench_metrics(report: Report, timing: Timing) -> None:
         replay = {"size": 10_000, "capacity": 100_000, "inserted": 10_000, "sampled": 640_000, "priority_sum": 1e4,
                   "priority_max": 3.0, "insert_waits": 10, "sample_waits": 3}
         workers = [EpisodeStats(5000, 50, [100.0, 120.0], [100, 120], 499, 4990) for _ in range(2)]
-        snap = Snapshot(workers, learner, replay, [], 2, [0, 0], [])
+        snap = RunStatus(workers, learner, replay, [], 2, [0, 0], [], [])
         per_poll = 1.0 / timing.rate(lambda: driver._update_metrics(snap, 10_000))
         server = MetricsServer(driver.metrics, "127.0.0.1", 0)
         url = f"http://127.0.0.1:{server.port}/metrics"
@@ -146,7 +147,8 @@ def bench_replay(report: Report, timing: Timing) -> None:
     def filled(prioritized: bool) -> PrioritizedReplay:
         cfg = cfg_with(f"replay.capacity={REPLAY_CAPACITY}", f"replay.prioritized={str(prioritized).lower()}",
                        f"learner.batch_size={REPLAY_BATCH}")
-        replay = PrioritizedReplay(cfg.replay, OBS_DIM, NUM_ACTIONS, REPLAY_BATCH, cfg.learner.replay_ratio, 1_000_000, seed=0)
+        replay = PrioritizedReplay(cfg.replay, OBS_DIM, NUM_ACTIONS, REPLAY_BATCH, cfg.learner.replay_ratio, 1_000_000,
+                                   seed=0)
         while replay.inserted < REPLAY_CAPACITY:
             replay.add(next(chunks))
         return replay
@@ -160,7 +162,7 @@ def bench_replay(report: Report, timing: Timing) -> None:
 
     per_rate = timing.rate(sample_update)
     uniform = filled(False)
-    uni_rate = timing.rate(lambda: uniform.sample(1))
+    uni_rate = timing.rate(lambda u=uniform: u.sample(1))
     del uniform
 
     tree = SumTree(REPLAY_CAPACITY)
@@ -235,6 +237,110 @@ def bench_learner(report: Report, timing: Timing, rates: dict[tuple, float]) -> 
                            note="ratio = attention cost vs the no-attention ablation")
             report.add("learner", f"learner {encoder}, B={batch}: time per update", 1000.0 / rate, "ms/update")
     return device
+
+
+# ----------------------------------------------------------------------------- 2b. wide observations
+
+def wide_learner(features: int, encoder: str) -> tuple[Any, SampledBatch]:
+    """A default learner at ``features`` observation features, and a random batch for it."""
+    from a2cper_dist.runtime.learner import Learner
+
+    cfg = cfg_with(f"network.encoder={encoder}", "learner.device=cpu")
+    flat = random_transitions(np.random.default_rng(1), cfg.learner.batches_per_call * cfg.learner.batch_size)
+    k, b = cfg.learner.batches_per_call, cfg.learner.batch_size
+    rng = np.random.default_rng(2)
+    wide = {"obs": rng.standard_normal((k * b, features), dtype=np.float32),
+            "next_obs": rng.standard_normal((k * b, features), dtype=np.float32)}
+    data = TransitionBatch(*(a.reshape(k, b, *a.shape[1:])
+                             for a in (wide.get(name, a) for name, a in zip(TransitionBatch._fields, flat))))
+    idx = np.arange(k * b, dtype=np.int64).reshape(k, b)
+    batch = SampledBatch(data, idx, idx.copy(), np.ones((k, b), np.float32))
+    return Learner(cfg, obs_dim=features, num_actions=NUM_ACTIONS), batch
+
+
+def resident_bytes() -> int:
+    """This process's resident memory now (Linux)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def wide_child(features: int, encoder: str, calls: int) -> None:
+    """In a fresh process: the learner's peak memory over ``calls`` update calls (resident bytes, polled every
+    millisecond, over the process's own before the learner is built), its attention form and its token count;
+    prints them as JSON."""
+    import threading
+
+    from a2cper_dist.nn import forms
+    from a2cper_dist.nn.networks import group_size
+
+    torch.set_num_threads(1)
+    before = resident_bytes()
+    peak, done = [before], threading.Event()
+
+    def poll() -> None:
+        while not done.wait(0.001):
+            peak[0] = max(peak[0], resident_bytes())
+
+    watcher = threading.Thread(target=poll, daemon=True)
+    watcher.start()
+    learner, batch = wide_learner(features, encoder)
+    for _ in range(calls):
+        learner.update(batch)
+    done.set()
+    watcher.join()
+    size = group_size(features, learner.cfg.network.max_tokens)
+    form = ("bilinear" if size == 1 and features <= forms.BILINEAR_MAX_TOKENS else "textbook") \
+        if encoder == "attention" else "mlp"
+    print(json.dumps({"bytes": max(peak[0], resident_bytes()) - before, "form": form, "tokens": -(-features // size)}))
+
+
+def wide_memory(features: int, encoder: str, calls: int) -> dict[str, Any]:
+    import subprocess
+
+    code = f"from bench.run import wide_child; wide_child({features}, {encoder!r}, {calls})"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=BENCH_DIR.parent, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def interleaved_rates(learners: dict[Any, tuple[Any, SampledBatch]], timing: Timing) -> dict[Any, float]:
+    """Updates/s of each learner, its windows taken in turn with the others' (so a busy machine slows all alike);
+    the median over the windows."""
+    for learner, batch in learners.values():
+        for _ in range(timing.warmup):
+            learner.update(batch)
+    rates: dict[Any, list[float]] = {key: [] for key in learners}
+    for _ in range(max(3, timing.windows)):
+        for key, (learner, batch) in learners.items():
+            calls, t0 = 0, time.perf_counter()
+            while time.perf_counter() - t0 < timing.seconds / 2:
+                learner.update(batch)
+                calls += 1
+            rates[key].append(calls * learner.cfg.learner.batches_per_call / (time.perf_counter() - t0))
+    return {key: statistics.median(v) for key, v in rates.items()}
+
+
+def bench_wide(report: Report, timing: Timing, widths: tuple[int, ...] = WIDE_FEATURES) -> dict[str, Any]:
+    """The update's cost and the learner's memory at F features, each beside the mlp encoder at the same F.
+
+    The rates are measured in this process, in turn; the memory of each in a process of its own."""
+    torch.set_num_threads(1)
+    keys = [(f, enc) for f in widths for enc in ENCODERS]
+    rates = interleaved_rates({key: wide_learner(*key) for key in keys}, timing)
+    measured = {key: {**wide_memory(*key, calls=max(2, timing.warmup)), "rate": rates[key]} for key in keys}
+    b = Config().learner.batch_size
+    for f in widths:
+        att, mlp = measured[(f, "attention")], measured[(f, "mlp")]
+        shape = f"{att['form']}, {att['tokens']} tokens"
+        report.add("wide", f"update, F={f}, attention ({shape}), B={b}", 1000.0 / att["rate"], "ms/update",
+                   1000.0 / mlp["rate"], "mlp encoder, same F", note="ratio = attention cost vs the ablation")
+        report.add("wide", f"learner memory, F={f}, attention ({shape})", att["bytes"] / 2 ** 20, "MiB",
+                   mlp["bytes"] / 2 ** 20, "mlp encoder, same F", note="peak resident memory over the process's before")
+    base = measured[(widths[0], "attention")]["rate"]
+    for f in widths[1:]:
+        report.add("wide", f"updates/s at F={f} against F={widths[0]} (attention)", measured[(f, "attention")]["rate"],
+                   "updates/s", base, f"attention at F={widths[0]}", note="issue 19's goal: ratio >= 0.5 at F=64")
+    return {f"{f}/{enc}": v for (f, enc), v in measured.items()}
 
 
 # ----------------------------------------------------------------------------- 3. worker
@@ -447,6 +553,8 @@ def main(argv: list[str] | None = None) -> int:
     bench_replay(report, timing)
     echo("learner ...")
     device = bench_learner(report, timing, learner_rates)
+    echo("wide observations ...")
+    wide = bench_wide(report, timing)
     echo("update vs SB3 DQN ...")
     from bench import update as update_bench
 
@@ -479,7 +587,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = {"timestamp": stamp, "argv": sys.argv[1:], "quick": args.quick,
            "timing": {"window_seconds": timing.seconds, "windows": timing.windows, "warmup_calls": timing.warmup},
            "environment": environment(device), "rows": report.rows,
-           "update": update, "compile_seconds": compile_times,
+           "update": update, "compile_seconds": compile_times, "wide": wide,
            "system": system, "system_config": sys_cfg.to_dict() if system is not None else None,
            "bench_seconds": round(time.perf_counter() - t0, 1)}
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -15,6 +15,7 @@ network:
   d_model: 32  # Token width of the attention encoder.
   num_heads: 4  # Attention heads; must divide d_model.
   hidden: 64  # Width of the MLP head after pooling (and of the mlp encoder).
+  max_tokens: 8  # Most attention tokens; wider observations get one token per group of ceil(F / max_tokens) features.
 
 learner:
   gamma: 0.99  # Discount factor, in [0, 1].
@@ -55,6 +56,8 @@ worker:
   min_workers: 1  # The run stops with an error when fewer env workers than this are alive.
   unhealthy_after_s: 30.0  # A worker that has not answered the driver for this long is reported unhealthy (and not waited for).
   max_pushes_in_flight: 2  # Pushes a worker may have unacknowledged before it waits.
+  vector_env: sync  # How a worker steps its copies: sync (one after another) or async (each in a subprocess, all at once: for an env whose step waits).
+  startup_concurrency: 0  # Ray worker processes the embedded cluster starts at once; 0 keeps Ray's default (the core count).
 
 baselines:
   epsilon_start: 1.0  # dqn: exploration rate at the first env step, in [0, 1].
@@ -67,6 +70,7 @@ eval:
   episodes: 20  # Greedy episodes per evaluation.
   every_env_steps: 2500  # Env steps between evaluations.
   seed_offset: 10000  # Eval episode i uses seed seed_offset + 100 * seed + i; far from the workers' seeds.
+  max_episode_steps: 10000  # Cap on an evaluation episode's steps when the env has no time limit of its own (its max_episode_steps wins); episodes cut there are reported.
 
 checkpoint:
   every_seconds: 300.0  # Seconds between checkpoints (one is also written at the end and on Ctrl-C / SIGTERM); 0 disables them.

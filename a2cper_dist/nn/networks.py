@@ -10,6 +10,10 @@ import math
 import torch
 from torch import nn
 
+from a2cper_dist.nn.features import Features, cardinalities
+
+__all__ = ["Features", "cardinalities"]  # re-exported: the networks take them
+
 
 class FeatureTokenizer(nn.Module):
     """Turns a flat observation into one token per feature (paper's ``fc1``).
@@ -31,12 +35,72 @@ class FeatureTokenizer(nn.Module):
         return x.unsqueeze(-1) * self.weight + self.bias
 
 
+class EmbeddingTokenizer(nn.Module):
+    """One token per categorical feature: ``token_k = embed[x_k] + pos_k`` (a learned embedding of its value,
+    plus the position of the component), instead of a one-hot with one token per value."""
+
+    def __init__(self, cards: tuple[int, ...], d_model: int) -> None:
+        super().__init__()
+        self.embed = nn.Parameter(torch.empty(sum(cards), d_model))
+        self.pos = nn.Parameter(torch.empty(len(cards), d_model))
+        nn.init.normal_(self.embed, std=1.0)
+        nn.init.normal_(self.pos, std=1.0 / math.sqrt(d_model))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """[B, K] rows of the table (as floats) -> [B, K, d_model]."""
+        return self.embed[x.long()] + self.pos
+
+
+class CategoricalLinear(nn.Module):
+    """``nn.Linear`` over the one-hot of categorical features, as a sum of embedding rows (the mlp encoder's first
+    layer for ``Features`` with cardinalities): [B, K] -> [B, out]."""
+
+    def __init__(self, cards: tuple[int, ...], out: int) -> None:
+        super().__init__()
+        self.embed = nn.Parameter(torch.empty(sum(cards), out))
+        self.bias = nn.Parameter(torch.zeros(out))
+        nn.init.normal_(self.embed, std=1.0 / math.sqrt(len(cards)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.embed[x.long()].sum(1) + self.bias
+
+
+class GroupTokenizer(nn.Module):
+    """Turns a wide flat observation into one token per group of ``group_size`` neighbouring features.
+
+    ``token_t = x[t S : (t + 1) S] W_t + b_t`` (a linear projection of each group, the last one padded
+    with zeros), so the token count stays ``ceil(F / S)`` however wide the observation is, and
+    ``b_t`` doubles as the token's positional embedding.
+    """
+
+    def __init__(self, num_features: int, group_size: int, d_model: int) -> None:
+        super().__init__()
+        self.group_size = group_size
+        self.num_tokens = -(-num_features // group_size)
+        self.proj = nn.Parameter(torch.empty(self.num_tokens, group_size, d_model))
+        self.bias = nn.Parameter(torch.empty(self.num_tokens, d_model))
+        nn.init.normal_(self.proj, std=1.0 / math.sqrt(d_model * group_size))
+        nn.init.normal_(self.bias, std=1.0 / math.sqrt(d_model))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """[B, F] -> [B, T, d_model]."""
+        b, f = x.shape
+        groups = nn.functional.pad(x, (0, self.num_tokens * self.group_size - f)).view(b, self.num_tokens, -1)
+        return torch.einsum("bts,tsd->btd", groups, self.proj) + self.bias
+
+
+def group_size(num_features: int, max_tokens: int) -> int:
+    """Features per token: 1 up to ``max_tokens`` features, else the fewest that keep at most ``max_tokens`` tokens."""
+    return 1 if num_features <= max_tokens else -(-num_features // max_tokens)
+
+
 class SelfAttention(nn.Module):
     """Multi-head scaled dot-product self-attention, Xavier-initialised (paper eq. 2-3).
 
-    ``softmax((X Wq)(X Wk)^T / sqrt(d_k)) (X Wv)`` per head, then an output
-    projection. The products are broadcast multiply-and-sum rather than
-    batched matmuls: with a handful of tokens that is faster on a CPU.
+    ``softmax((X Wq)(X Wk)^T / sqrt(d_k)) (X Wv)`` per head, then an output projection. This
+    module is the definition of the maths: the learner's and the workers' fast forms
+    (``nn/forms.py``) are derived from its parameters and checked against it
+    (``tests/unit/test_attention_forms.py``).
     """
 
     def __init__(self, d_model: int, num_heads: int) -> None:
@@ -55,26 +119,38 @@ class SelfAttention(nn.Module):
             nn.init.zeros_(layer.bias)
 
     def forward(self, x: torch.Tensor, return_weights: bool = False):
-        """[B, T, D] -> [B, T, D] (and the weights [B, H, T, T] if asked)."""
+        """[B, T, D] -> [B, T, D] (and the weights [B, H, T_query, T_key] if asked)."""
         b, t, d = x.shape
         h, dh = self.num_heads, self.head_dim
-        q = self.query(x).view(b, t, 1, h, dh)
-        k = self.key(x).view(b, 1, t, h, dh)
-        v = self.value(x).view(b, 1, t, h, dh)
-        weights = ((q * k).sum(-1) * self.scale).softmax(dim=2)  # [B, T_query, T_key, H]
-        y = (weights.unsqueeze(-1) * v).sum(2).reshape(b, t, d)
-        y = self.out(y)
-        return (y, weights.permute(0, 3, 1, 2)) if return_weights else y
+        q, k, v = (proj(x).view(b, t, h, dh).transpose(1, 2) for proj in (self.query, self.key, self.value))
+        weights = (q @ k.transpose(-1, -2) * self.scale).softmax(dim=-1)  # [B, H, T_query, T_key]
+        y = self.out((weights @ v).transpose(1, 2).reshape(b, t, d))
+        return (y, weights) if return_weights else y
 
 
 class AttentionEncoder(nn.Module):
-    """Tokens -> self-attention -> residual + LayerNorm -> mean pool -> MLP."""
+    """Tokens -> self-attention -> residual + LayerNorm -> mean pool -> MLP.
 
-    def __init__(self, num_features: int, d_model: int, num_heads: int, hidden: int) -> None:
+    One token per feature up to ``max_tokens`` features (``FeatureTokenizer``); beyond, one token
+    per group of neighbouring features (``GroupTokenizer``), so the cost stays bounded in F.
+    Categorical features (``Features`` with cardinalities) get one embedded token each
+    (``EmbeddingTokenizer``); a single one (a ``Discrete`` observation) is one token, whose
+    attention is trivially 1: its embedding, values and head carry what the state means.
+    """
+
+    def __init__(self, num_features: int, d_model: int, num_heads: int, hidden: int, max_tokens: int = 8) -> None:
         super().__init__()
-        if num_features < 2:
+        cards = cardinalities(num_features)
+        if num_features < 2 and not cards:
             raise ValueError("attention needs at least two tokens; use encoder 'mlp' for 1-d observations")
-        self.tokens = FeatureTokenizer(num_features, d_model)
+        if max_tokens < 2:
+            raise ValueError(f"max_tokens={max_tokens}: attention needs at least two tokens")
+        size = group_size(num_features, max_tokens)
+        if cards:
+            self.tokens: nn.Module = EmbeddingTokenizer(cards, d_model)
+        else:
+            self.tokens = FeatureTokenizer(num_features, d_model) if size == 1 else GroupTokenizer(
+                num_features, size, d_model)
         self.attention = SelfAttention(d_model, num_heads)
         self.norm = nn.LayerNorm(d_model)
         self.head = nn.Sequential(nn.Linear(d_model, hidden), nn.ReLU())
@@ -87,7 +163,7 @@ class AttentionEncoder(nn.Module):
         return self.head(t.mean(dim=1))
 
     def attention_weights(self, x: torch.Tensor) -> torch.Tensor:
-        """[B, F] -> [B, H, F, F], for inspection and tests."""
+        """[B, F] -> [B, H, T, T] (T tokens: F, or the groups), the reference for the fast forms' maps."""
         _, w = self.attention(self.tokens(x), return_weights=True)
         return w
 
@@ -97,16 +173,19 @@ class MLPEncoder(nn.Module):
 
     def __init__(self, num_features: int, hidden: int) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(num_features, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+        cards = cardinalities(num_features)
+        first = CategoricalLinear(cards, hidden) if cards else nn.Linear(num_features, hidden)
+        self.net = nn.Sequential(first, nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
         self.out_dim = hidden
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
 
 
-def make_encoder(kind: str, num_features: int, d_model: int, num_heads: int, hidden: int) -> nn.Module:
+def make_encoder(kind: str, num_features: int, d_model: int, num_heads: int, hidden: int,
+                 max_tokens: int = 8) -> nn.Module:
     if kind == "attention":
-        return AttentionEncoder(num_features, d_model, num_heads, hidden)
+        return AttentionEncoder(num_features, d_model, num_heads, hidden, max_tokens)
     if kind == "mlp":
         return MLPEncoder(num_features, hidden)
     raise ValueError(f"unknown encoder {kind!r}; expected 'attention' or 'mlp'")

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from typing import TypeGuard
 
 import numpy as np
 import torch
 
-from a2cper_dist.config import NetworkConfig
-from a2cper_dist.nn import stacked
+from a2cper_dist.config import Config, ConfigError, NetworkConfig
+from a2cper_dist.nn import forms
 from a2cper_dist.nn.networks import (
     Actor,
     AttentionEncoder,
@@ -16,6 +18,8 @@ from a2cper_dist.nn.networks import (
     MLPEncoder,
     QCritic,
     ValueCritic,
+    cardinalities,
+    group_size,
     make_encoder,
 )
 from a2cper_dist.nn.numpy_net import NumpyNetwork, softmax
@@ -36,9 +40,73 @@ def build_value(cfg: NetworkConfig, obs_dim: int) -> ValueCritic:
 
 def _encoder(cfg: NetworkConfig, obs_dim: int) -> torch.nn.Module:
     kind = cfg.encoder
-    if kind == "attention" and obs_dim < 2:
+    if kind == "attention" and obs_dim < 2 and not cardinalities(obs_dim):
         raise ValueError("the attention encoder needs at least 2 observation features; set network.encoder=mlp")
-    return make_encoder(kind, obs_dim, cfg.d_model, cfg.num_heads, cfg.hidden)
+    return make_encoder(kind, obs_dim, cfg.d_model, cfg.num_heads, cfg.hidden, cfg.max_tokens)
+
+
+MEMORY_SHARE = 0.8
+"""Share of this machine's memory that the learner and the replay together may plan to use."""
+
+
+def encoder_floats(net: NetworkConfig, obs_dim: int) -> tuple[int, int]:
+    """(floats of activations per sample, floats of parameter-only constants) of one network's forward.
+
+    A rough count (within a small factor of what torch allocates, as ``bench.run``'s memory rows
+    show): tokens, projections, scores and probabilities for the attention, the layers for the MLP.
+    """
+    if net.encoder != "attention":
+        return 4 * net.hidden + obs_dim, 0
+    d, h = net.d_model, net.num_heads
+    t = -(-obs_dim // group_size(obs_dim, net.max_tokens))
+    if t == obs_dim and obs_dim <= forms.BILINEAR_MAX_TOKENS:  # the bilinear form
+        return (obs_dim + 1) ** 2 + 4 * obs_dim * obs_dim * h + 4 * obs_dim * d + 2 * net.hidden, \
+            3 * (obs_dim + 1) ** 2 * obs_dim * obs_dim * h
+    return 10 * t * d + 3 * h * t * t + obs_dim + 2 * net.hidden, 3 * obs_dim * d
+
+
+def planned_bytes(cfg: Config, obs_dim: int, num_actions: int) -> dict[str, int]:
+    """Bytes the learner (two networks, their targets, gradients and Adam; one batch's activations kept for the
+    backward and one call's targets) and the replay's storage are planned to need for this observation width."""
+    with torch.device("meta"):
+        params = sum(p.numel() for p in build_actor(cfg.network, obs_dim, num_actions).parameters())
+    per_sample, consts = encoder_floats(cfg.network, obs_dim)
+    lc = cfg.learner
+    samples = 2 * lc.batch_size + lc.batch_size * lc.batches_per_call
+    learner = 4 * (10 * params + 2 * consts + 2 * per_sample * samples)
+    replay = 4 * cfg.replay.capacity * (2 * obs_dim + num_actions + 6)
+    return {"learner": learner, "replay": replay}
+
+
+def machine_bytes() -> int | None:
+    """This machine's physical memory (None where the OS does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_network(cfg: Config, obs_dim: int, num_actions: int, available: int | None = None,
+                  mlp_hint: str = "set network.encoder=mlp") -> None:
+    """Refuses, before anything starts, a network this observation cannot have or this machine cannot hold.
+
+    Raises:
+        ConfigError: one line naming the shape, the need and the fields to change.
+    """
+    net = cfg.network
+    if net.encoder == "attention" and obs_dim < 2 and not cardinalities(obs_dim):
+        raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more tokens: "
+                          f"{mlp_hint}")
+    available = machine_bytes() if available is None else available
+    need = planned_bytes(cfg, obs_dim, num_actions)
+    if available is not None and sum(need.values()) > MEMORY_SHARE * available:
+        gib = 2.0 ** 30
+        raise ConfigError(
+            f"{cfg.run.env_id}: {obs_dim} observation features need about {need['learner'] / gib:.1f} GiB for the "
+            f"learner and {need['replay'] / gib:.1f} GiB for the replay, more than {MEMORY_SHARE:.0%} of this "
+            f"machine's {available / gib:.1f} GiB: lower network.max_tokens ({net.max_tokens}), network.d_model "
+            f"({net.d_model}), learner.batch_size ({cfg.learner.batch_size}) or replay.capacity "
+            f"({cfg.replay.capacity})")
 
 
 def state_to_numpy(module: torch.nn.Module) -> dict[str, np.ndarray]:
@@ -57,21 +125,68 @@ def softmax_probs(outputs: torch.Tensor) -> torch.Tensor:
     return outputs.softmax(dim=-1)
 
 
+def acting_params(module: DiscreteHead) -> dict[str, torch.Tensor]:
+    """The module's parameters as ``forms`` takes them: a leading N = 1, each ``FUSED`` group as one tensor."""
+    params = {k: v.detach().unsqueeze(0) for k, v in module.named_parameters()}
+    groups = {g: names for g, names in forms.FUSED.items() if all(n in params for n in names)}
+    members = {n for names in groups.values() for n in names}
+    fused = {g: torch.cat([params[n] for n in names], 1) for g, names in groups.items()}
+    return {**{k: v for k, v in params.items() if k not in members}, **fused}
+
+
+def has_fast_form(module: torch.nn.Module) -> TypeGuard[DiscreteHead]:
+    """An actor or Q-network whose encoder ``forms`` knows (so its acting runs ``forms``'s code)."""
+    return isinstance(module, DiscreteHead) and isinstance(module.encoder, (AttentionEncoder, MLPEncoder))
+
+
+def encoder_kind(module: DiscreteHead) -> tuple[str, int]:
+    """(``attention`` or ``mlp``, heads) of a ``has_fast_form`` module."""
+    if isinstance(module.encoder, AttentionEncoder):
+        return "attention", module.encoder.attention.num_heads
+    return "mlp", 1
+
+
+def prepared_params(module: DiscreteHead, num_features: int, form: str | None = None) -> dict[str, torch.Tensor]:
+    """``forms.prepare`` of the module's weights (torch, N = 1): the constants of the form that acts."""
+    encoder, heads = encoder_kind(module)
+    with torch.inference_mode():
+        return forms.prepare(acting_params(module), encoder, heads, num_features, form)
+
+
+class ActingForm(torch.nn.Module):
+    """The acting network as a torch module that runs ``forms``'s code from fixed constants: what the workers
+    compute, traced for the ONNX export. [B, F] -> [B, A]."""
+
+    def __init__(self, module: DiscreteHead, num_features: int) -> None:
+        super().__init__()
+        self.encoder, self.num_heads = encoder_kind(module)
+        self.names = []
+        for name, t in prepared_params(module, num_features).items():
+            self.register_buffer(name.replace(".", "__"), t.clone())
+            self.names.append(name)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        p = {name: getattr(self, name.replace(".", "__")) for name in self.names}
+        return forms.forward(forms.TORCH, obs, p, self.encoder, self.num_heads)[0]
+
+
 class ActingPolicy:
     """A copy of the acting network for batched inference: samples actions or acts greedily.
 
     ``probs_fn`` turns the network's outputs into the behaviour policy: by default (None) a
     softmax over an actor's logits, or for example epsilon-greedy over a Q-network's values
     (DQN). Greedy acting takes the argmax of the outputs either way. An actor or Q-network
-    (``DiscreteHead``) runs as numpy (``numpy_net``) from ``stacked``'s constants, computed once
-    per weights version (``load``); any other module runs through torch.
+    (``DiscreteHead``) runs as numpy (``numpy_net``) from ``forms``'s constants, computed once
+    per weights version (``load``): the form the learner trains and the export writes. Any other
+    module runs through torch.
     """
 
     def __init__(self, actor: torch.nn.Module, seed: int, probs_fn: ProbsFn | None = None) -> None:
         self.actor = actor.eval()
         self.rng = np.random.default_rng(seed)
         self.probs_fn = probs_fn
-        self._fast = isinstance(actor, DiscreteHead) and isinstance(actor.encoder, (AttentionEncoder, MLPEncoder))
+        self._fast = has_fast_form(actor)
+        self._head: DiscreteHead | None = actor if has_fast_form(actor) else None
         self._net: NumpyNetwork | None = None
 
     def load(self, state: dict[str, np.ndarray]) -> None:
@@ -84,16 +199,26 @@ class ActingPolicy:
         if not self._fast:
             with torch.inference_mode():
                 return self.actor(torch.from_numpy(obs)).numpy()
+        return self._network(obs.shape[1])(obs)
+
+    def _network(self, num_features: int) -> NumpyNetwork:
         if self._net is None:
-            encoder = "attention" if isinstance(self.actor.encoder, AttentionEncoder) else "mlp"
-            heads = self.actor.encoder.attention.num_heads if encoder == "attention" else 1
-            with torch.inference_mode():
-                params = {k: v.detach().unsqueeze(0) for k, v in self.actor.named_parameters()}
-                fused = {g: torch.cat([params[n] for n in names], 1) for g, names in stacked.FUSED.items()
-                         if all(n in params for n in names)}
-                prepared = stacked.prepare({**params, **fused}, encoder, heads)
-            self._net = NumpyNetwork({k: v[0].numpy() for k, v in prepared.items()}, encoder)
-        return self._net(obs)
+            assert self._head is not None
+            encoder, heads = encoder_kind(self._head)
+            prepared = prepared_params(self._head, num_features)
+            self._net = NumpyNetwork({k: v.numpy() for k, v in prepared.items()}, encoder, heads)
+        return self._net
+
+    def attention(self, obs: np.ndarray) -> np.ndarray:
+        """[E, F] -> [E, H, T, T]: the attention weights of the form that acts (query x key).
+
+        Raises:
+            ValueError: the network has no attention encoder.
+        """
+        if self._head is None or encoder_kind(self._head)[0] != "attention":
+            raise ValueError("this network has no attention encoder (network.encoder is mlp): there is no attention "
+                             "to show")
+        return self._network(obs.shape[1]).attention(obs)
 
     def probs(self, obs: np.ndarray) -> np.ndarray:
         """[E, F] -> [E, A] float64 action probabilities."""

@@ -19,7 +19,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 FILES = ["README.md", "docs/*.md"]
 
 
@@ -93,7 +93,8 @@ TABLES: dict[str, Callable[[], str]] = {
     "export-flags": _export_flags,
 }
 
-BLOCK = re.compile(r"(<!-- generated: (?P<name>[a-z-]+) -->\n)(?P<body>.*?)(<!-- end generated: (?P=name) -->)", re.DOTALL)
+BLOCK = re.compile(r"(<!-- generated: (?P<name>[a-z-]+) -->\n)(?P<body>.*?)"
+                   r"(<!-- end generated: (?P=name) -->)", re.DOTALL)
 
 
 def render(text: str, source: str = "<text>") -> str:

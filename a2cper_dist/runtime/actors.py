@@ -50,21 +50,35 @@ class ReplayShell:
         self.replay = make_store(cfg, obs_dim, num_actions) if state is None else \
             store.from_bytes(state, cfg, obs_dim, num_actions, source="checkpoint replay.msgpack")
         self._cond: asyncio.Condition | None = None
+        self.retired: set[int] = set()
+        """Workers the driver retired: their pushes are dropped (counted in ``retired_pushes_dropped``)."""
+        self.dropped = 0
 
     def _condition(self) -> asyncio.Condition:
         if self._cond is None:
             self._cond = asyncio.Condition()
         return self._cond
 
-    async def add(self, batch: TransitionBatch) -> int:
+    async def add(self, batch: TransitionBatch, worker: int | None = None) -> int:
+        """Stores ``batch`` once the rate limiter lets it in; a push of a retired ``worker`` is dropped."""
         cond = self._condition()
         async with cond:
-            if not self.replay.limiter.can_insert():
+            if worker not in self.retired and not self.replay.limiter.can_insert():
                 self.replay.limiter.insert_waits += 1
-                await cond.wait_for(self.replay.limiter.can_insert)
+                await cond.wait_for(lambda: worker in self.retired or self.replay.limiter.can_insert())
+            if worker in self.retired:
+                self.dropped += 1
+                return self.replay.inserted
             self.replay.add(batch)
             cond.notify_all()
         return self.replay.inserted
+
+    async def retire_worker(self, worker: int) -> None:
+        """Drops every push of ``worker`` from now on, those waiting for the rate limiter included."""
+        cond = self._condition()
+        async with cond:
+            self.retired.add(worker)
+            cond.notify_all()
 
     async def sample(self, num_batches: int) -> SampledBatch:
         cond = self._condition()
@@ -80,7 +94,7 @@ class ReplayShell:
         return self.replay.update_priorities(indices, generations, priorities)
 
     async def stats(self) -> dict[str, float]:
-        return self.replay.stats()
+        return {**self.replay.stats(), "retired_pushes_dropped": self.dropped}
 
     async def snapshot(self) -> bytes:
         """The whole replay, exactly; no insert or sample interleaves (this coroutine never awaits)."""
@@ -115,7 +129,7 @@ class RayTransport:
 class LearnerShell(_Placement):
     """Runs ``loops.LearnerLoop`` in a thread: one sample request stays in flight while the current batch trains.
 
-    A threaded actor: ``wait_weights`` long-polls (each worker keeps one call
+    A threaded actor: ``wait_newer_weights_ref`` long-polls (each worker keeps one call
     parked here until a newer version exists), so workers adopt new weights as
     soon as they are published without a stream of polling calls.
     """
@@ -156,23 +170,23 @@ class LearnerShell(_Placement):
         with self._lock:
             return save_learner(self.learner)
 
-    def latest_weights(self, have_version: int) -> list[ray.ObjectRef] | None:
-        """The newest weights as ``[ref]`` when newer than ``have_version``, else None."""
+    def newer_weights_ref(self, have_version: int) -> list[ray.ObjectRef] | None:
+        """The newest weights as ``[ref]`` when newer than ``have_version``, else None; never waits."""
         with self._published:
-            return self.board.latest_weights(have_version)
+            return self.board.newer_weights_ref(have_version)
 
-    def wait_weights(self, have_version: int, timeout_s: float = 5.0) -> list[ray.ObjectRef] | None:
-        """Like ``latest_weights``, but waits up to ``timeout_s`` for a version newer than ``have_version``."""
+    def wait_newer_weights_ref(self, have_version: int, timeout_s: float = 5.0) -> list[ray.ObjectRef] | None:
+        """Like ``newer_weights_ref``, but waits up to ``timeout_s`` for a version newer than ``have_version``."""
         with self._published:
             self._published.wait_for(lambda: self.board.newer_than(have_version), timeout_s)
-            return self.board.latest_weights(have_version)
+            return self.board.newer_weights_ref(have_version)
 
     def stats(self) -> dict[str, Any]:
         return {**self.learner.stats(), "wall_seconds": time.perf_counter() - self.started, "error": self._error}
 
     def stop(self) -> None:
         self._stop.set()
-        with self._published:  # wakes the parked wait_weights calls: they answer at once
+        with self._published:  # wakes the parked wait_newer_weights_ref calls: they answer at once
             self.board.closed = True
             self._published.notify_all()
         self._thread.join(timeout=5)
@@ -198,15 +212,25 @@ class EnvWorkerShell(_Placement):
         self._lock = threading.Lock()
         self.loop = WorkerLoop(self.worker, self.replay, self.learner, RayTransport(),
                                cfg.worker.max_pushes_in_flight, max_env_steps, self._lock, adopts_at_episode_end(cfg))
+        # Ray re-runs __init__ with the first incarnation's arguments: a re-created worker adopts the newest
+        # weights, then waits for the driver's first budget, which carries how far the run got (schedules
+        # such as DQN's epsilon go on from there, not from the segment's start).
+        self._carried = threading.Event()
+        if not again:
+            self._carried.set()
         self._running = True
         self._thread = threading.Thread(target=self._loop, name=f"worker-{index}", daemon=True)
         self._thread.start()
 
-    def set_budget(self, max_env_steps: int) -> None:
+    def set_budget(self, max_env_steps: int, run_env_steps: int | None = None) -> None:
         """This incarnation's env-step budget (the supervisor's share for it); a loop that had spent
-        a smaller one starts again."""
+        a smaller one starts again. ``run_env_steps``: the run's env steps so far, which a re-created
+        incarnation's schedules start from (it steps only once it has them)."""
         with self._lock:
             self.loop.budget = max_env_steps
+            if not self._carried.is_set() and run_env_steps is not None:
+                self.worker.start_env_steps = run_env_steps
+                self._carried.set()
             if not self._running and self._error is None and not self._stop.is_set() and not self.loop.spent():
                 self._running = True
                 self._thread = threading.Thread(target=self._loop, name=f"worker-{self.worker.index}", daemon=True)
@@ -215,6 +239,9 @@ class EnvWorkerShell(_Placement):
     def _loop(self) -> None:
         try:
             self.loop.start()
+            while not self._carried.wait(WAIT_SLICE_S):
+                if self._stop.is_set():
+                    return
             while not self._stop.is_set():
                 with self._lock:
                     if self.loop.spent():
@@ -225,6 +252,11 @@ class EnvWorkerShell(_Placement):
         except Exception as exc:  # the supervisor restarts this actor, and the driver prints this one line
             self._error = f"{type(exc).__name__}: {exc}"
             self._running = False
+
+    def schedule_env_steps(self) -> int:
+        """The run's env steps as this worker's schedules (DQN's epsilon) see them."""
+        with self._lock:
+            return self.worker.run_env_steps()
 
     def stats(self) -> tuple[EpisodeStats, str | None, bool, str]:
         """(episode stats, error or None, whether the loop is still running, incarnation id).

@@ -15,6 +15,7 @@ from a2cper_dist.persist.checkpoint import load_learner, save_learner
 from a2cper_dist.replay import store
 from a2cper_dist.replay.store import make_store
 from a2cper_dist.runtime import embedded
+from a2cper_dist.runtime.embedded import startup_concurrency  # noqa: F401  (its callers import it from here)
 from a2cper_dist.runtime.envs import EnvInfo
 from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.runtime.loops import (
@@ -35,7 +36,9 @@ WORKER_STATS_WAIT_S = 1.0
 STOP_WAIT_S = 10.0
 
 
-class Snapshot(NamedTuple):
+class RunStatus(NamedTuple):
+    """What ``Backend.poll`` returns: the run's counters and the workers' health at one poll."""
+
     workers: list[EpisodeStats]
     """Each worker's counters over all its incarnations, and the episodes it finished since the previous poll."""
     learner: dict[str, Any]
@@ -48,6 +51,8 @@ class Snapshot(NamedTuple):
     """Indices of workers that have not answered for ``worker.unhealthy_after_s``."""
     events: list[str]
     """What happened to the workers since the previous poll (restarts, failed loops, retirements), one line each."""
+    retired: tuple[int, ...] = ()
+    """Indices of retired workers: their actors are killed, and their frozen weights count in no policy lag."""
 
 
 class BackendError(RuntimeError):
@@ -61,11 +66,6 @@ class Resume(NamedTuple):
     replay: bytes
     env_steps: int
     resumes: int
-
-
-def worker_budgets(cfg: Config, done: int = 0) -> list[int]:
-    """Each worker's share of the env steps left to take."""
-    return split(cfg.run.total_env_steps - done, cfg.worker.num_workers)
 
 
 def segment(resume: Resume | None) -> int:
@@ -89,7 +89,7 @@ class InProcessBackend:
             self.replay = store.from_bytes(resume.replay, cfg, dim, info.num_actions,
                                            source="checkpoint replay.msgpack")
             load_learner(self.learner, resume.learner, source="checkpoint learner.pt")
-        self.budgets = worker_budgets(cfg, resume.env_steps if resume else 0)
+        self.budgets = split(cfg.run.total_env_steps - (resume.env_steps if resume else 0), cfg.worker.num_workers)
         self.started = time.perf_counter()
         transport, lr = LocalTransport(), cfg.learner
         replay = local_replay(self.replay)
@@ -113,17 +113,20 @@ class InProcessBackend:
             progressed = False
             for loop in self.worker_loops:
                 progressed = loop.step() or progressed
-            while self.learner_loop.step():
-                progressed = True
+            try:
+                while self.learner_loop.step():
+                    progressed = True
+            except Exception as exc:  # as the Ray learner reports it: the run cannot go on without it
+                raise BackendError(f"learner failed: {type(exc).__name__}: {exc}") from exc
             if not progressed:
                 return
             if until_env_steps is not None and sum(w.env_steps for w in self.workers) >= until_env_steps:
                 return
 
-    def poll(self) -> Snapshot:
+    def poll(self) -> RunStatus:
         learner = {**self.learner.stats(), "wall_seconds": time.perf_counter() - self.started}
         n = len(self.workers)
-        return Snapshot([w.stats() for w in self.workers], learner, self.replay.stats(), [], n, [0] * n, [], [])
+        return RunStatus([w.stats() for w in self.workers], learner, self.replay.stats(), [], n, [0] * n, [], [])
 
     def latest_weights(self) -> Weights:
         return self.board.ref
@@ -181,6 +184,7 @@ class RayBackend:
         self._stats_refs: list[Any] = [None] * n
         self._stats_sent: list[float | None] = [None] * n
         self._unhealthy_s = cfg.worker.unhealthy_after_s
+        self._start_env_steps = start
 
     def _wait_ready(self, actors: list[Any]) -> None:
         ray = self.ray
@@ -192,22 +196,28 @@ class RayBackend:
             _, waiting = ray.wait(refs, num_returns=len(refs), timeout=1, fetch_local=False)
             names = ["replay", "learner", *(f"worker {i}" for i in range(len(actors) - 2))]
             late = [name for name, ref in zip(names, refs) if ref in waiting]
-            for a in actors:  # the ones that did start hold resources that a retry will need
-                ray.kill(a)
+            self._kill_all(actors)  # the ones that did start hold resources that a retry will need
             raise BackendError(
                 f"actors not running after {STARTUP_TIMEOUT_S:.0f} s ({', '.join(late)}); the cluster may lack "
                 f"resources (learner {need.learner_cpus} CPU {dict(need.learner_resources) or ''}, replay "
                 f"{need.replay_cpus} CPU {dict(need.replay_resources) or ''}, {self.cfg.worker.num_workers} workers x "
                 f"{need.worker_cpus} CPU); available: {ray.available_resources()}") from None
         except ray.exceptions.RayActorError as exc:
-            for a in actors:
-                ray.kill(a)
+            self._kill_all(actors)
             raise BackendError(f"an actor failed to start: {exc}") from None
+
+    def _kill_all(self, actors: list[Any]) -> None:
+        """Kills each actor for good (no restart); one that is already dead or unreachable stops no other."""
+        for actor in actors:
+            try:
+                self.ray.kill(actor, no_restart=True)
+            except Exception:  # already dead, or its node is gone: nothing left to kill
+                pass
 
     def advance(self, until_env_steps: int | None = None) -> None:
         time.sleep(POLL_INTERVAL_S)
 
-    def poll(self) -> Snapshot:
+    def poll(self) -> RunStatus:
         ray = self.ray
         learner_ref, replay_ref = self.learner.stats.remote(), self.replay.stats.remote()
         try:
@@ -219,19 +229,21 @@ class RayBackend:
             raise BackendError(f"learner failed: {learner['error']}")
         self._poll_workers()
         sup = self.supervisor
-        return Snapshot(sup.stats(), learner, replay, sup.errors(), sup.alive(), sup.restarts(), sup.unhealthy(),
-                        sup.take_events())
+        return RunStatus(sup.stats(), learner, replay, sup.errors(), sup.alive(), sup.restarts(), sup.unhealthy(),
+                         sup.take_events(), sup.retired())
 
     def _poll_workers(self) -> None:
         """One stats call in flight per worker, then what the supervisor asks: restarts and budgets."""
         ray, sup = self.ray, self.supervisor
         now = time.monotonic()
         for i, w in enumerate(self.workers):
-            sent = self._stats_sent[i]
-            if self._stats_refs[i] is not None and sent is not None and now - sent > self._unhealthy_s:
+            sent, ref = self._stats_sent[i], self._stats_refs[i]
+            if ref is not None and sent is not None and now - sent > self._unhealthy_s and \
+                    not ray.wait([ref], timeout=0)[0]:
                 # A call into a node that vanished without closing its connections (a killed
                 # container, a partition) may never return: ask again; the handle sends the new
-                # call to the actor's current incarnation, so a restart is still noticed.
+                # call to the actor's current incarnation, so a restart is still noticed. A reply
+                # that did arrive (the driver was busy: an evaluation, a checkpoint) is read below.
                 self._stats_refs[i] = None
             if self._stats_refs[i] is None and not sup.workers[i].retired:
                 self._stats_refs[i] = w.stats.remote()
@@ -257,17 +269,30 @@ class RayBackend:
             ray.kill(self.workers[i], no_restart=False)
             sup.restart_sent(i)
             self._stats_refs[i], self._stats_sent[i] = None, None
+        for i in sup.to_kill():
+            # Retired: its share went to the live workers, so whatever it still steps is counted nowhere.
+            # Killed for good (no restart), and the replay drops any push of it still on its way.
+            self._kill_all([self.workers[i]])
+            self.replay.retire_worker.remote(i)
+            sup.kill_sent(i)
+            self._stats_refs[i], self._stats_sent[i] = None, None
+        run_env_steps = self._start_env_steps + sum(w.env_steps for w in sup.workers)
         for i, budget in sup.budgets():
-            self.workers[i].set_budget.remote(budget)
+            self.workers[i].set_budget.remote(budget, run_env_steps)
             sup.budget_sent(i, budget)
 
     def latest_weights(self) -> Weights:
+        """The newest published weights (fetched only when newer than the ones the driver holds)."""
         ray = self.ray
         have = -1 if self._weights is None else self._weights.version
-        refs = ray.get(self.learner.latest_weights.remote(have), timeout=30)
-        if refs:
-            self._weights = ray.get(refs[0], timeout=30)
-        assert self._weights is not None
+        try:
+            refs = ray.get(self.learner.newer_weights_ref.remote(have), timeout=30)
+            if refs:
+                self._weights = ray.get(refs[0], timeout=30)
+        except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
+            raise BackendError(f"cannot fetch the learner's weights: {exc}") from None
+        if self._weights is None:
+            raise BackendError("the learner has published no weights")
         return self._weights
 
     def checkpoint(self) -> tuple[bytes, bytes]:
@@ -280,9 +305,13 @@ class RayBackend:
 
     def placement(self) -> dict[str, Any]:
         """Node id of each actor."""
-        get = lambda actors: self.ray.get([a.node_id.remote() for a in actors], timeout=30)  # noqa: E731
-        learner, replay = get([self.learner, self.replay])
-        return {"learner": learner, "replay": replay, "workers": get(self.workers)}
+        ray = self.ray
+        try:
+            learner, replay, *workers = ray.get([a.node_id.remote() for a in [self.learner, self.replay,
+                                                                               *self.workers]], timeout=30)
+        except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
+            raise BackendError(f"cannot ask the actors where they run: {exc}") from None
+        return {"learner": learner, "replay": replay, "workers": workers}
 
     def describe(self) -> str:
         nodes = len(set(self.placement()["workers"]))
@@ -298,11 +327,7 @@ class RayBackend:
                 actor.stop.remote()
             except Exception:  # already dead or unreachable: the kill below is what counts
                 pass
-        for actor in actors:
-            try:
-                ray.kill(actor)
-            except Exception:
-                pass
+        self._kill_all(actors)
         deadline = time.monotonic() + STOP_WAIT_S
         for actor in actors:
             while time.monotonic() < deadline:

@@ -1,7 +1,9 @@
-"""The driver: wiring, supervision, evaluation, progress and the run directory.
+"""The driver: it wires the backend, polls it, and decides when the run ends.
 
-It never touches transitions: it reads counters, fetches the newest weights
-for evaluation, and decides when the run ends.
+It never touches transitions: it reads counters, fetches the newest weights for evaluation, and
+hands the rest to small pieces of their own: when evaluations fall (``EvalSchedule``), the best
+agent (``BestKeeper``), the progress line (``progress_line``), the workers' supervision (the
+backend's ``Supervisor``) and the run directory (``RunDir``).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,11 +25,11 @@ from a2cper_dist.nn.policy import ActingPolicy
 from a2cper_dist.persist.checkpoint import Checkpoint, write_best, write_checkpoint
 from a2cper_dist.persist.rundir import RunDir
 from a2cper_dist.runtime import seeding
-from a2cper_dist.runtime.backends import BackendError, InProcessBackend, RayBackend, Resume, Snapshot
+from a2cper_dist.runtime.backends import BackendError, InProcessBackend, RayBackend, Resume, RunStatus
 from a2cper_dist.runtime.envs import EnvInfo
 from a2cper_dist.telemetry.histogram import Histogram
-from a2cper_dist.telemetry.metrics import MetricsServer, RunMetrics
-from a2cper_dist.use.episodes import Evaluator
+from a2cper_dist.telemetry.metrics import MetricsServer, PerWorker, RunMetrics
+from a2cper_dist.use.episodes import Evaluator, capped_line
 
 RECENT_EPISODES = 100
 SIGTERM_EXIT_CODE = 143
@@ -46,12 +49,80 @@ RATE_WINDOW_S = 5.0
 ALL_BAD_AFTER_STEPS = 1_000
 
 
+@dataclass
+class EvalSchedule:
+    """When the greedy evaluations fall: every ``every`` env steps after the previous one, and at the
+    budget's end, so the run's last progress row is an evaluation at (or just past) ``total``."""
+
+    every: int
+    total: int
+    next: int
+    """The env steps at which the next evaluation is due."""
+
+    @classmethod
+    def after(cls, last_eval: int, every: int, total: int) -> EvalSchedule:
+        """The schedule of a run whose latest evaluation was at ``last_eval`` env steps (0: none yet)."""
+        return cls(every, total, min(last_eval + every, total))
+
+    def due(self, env_steps: int) -> bool:
+        return env_steps >= self.next
+
+    def evaluated(self, env_steps: int) -> None:
+        """An evaluation ran at ``env_steps``: the next one falls ``every`` steps later (or at the end)."""
+        self.next = min(env_steps + self.every, self.total)
+
+
+class BestKeeper:
+    """RUN_DIR/checkpoints/best: the acting network at the highest greedy evaluation so far (checkpoints
+    on). The best return lives in the driver's ``state`` (``best_eval_return``), so checkpoints carry it."""
+
+    def __init__(self, cfg: Config, info: EnvInfo, checkpoints: Path, state: dict[str, Any],
+                 echo: Callable[[str], None], elapsed: Callable[[], float]) -> None:
+        self.cfg, self.info, self.checkpoints, self.state = cfg, info, checkpoints, state
+        self.echo, self.elapsed = echo, elapsed
+
+    def offer(self, weights: Any, result: Any) -> bool:
+        """Writes ``weights`` as the best agent if ``result`` beats the best so far; returns whether it did."""
+        best = self.state.get("best_eval_return")
+        if self.cfg.checkpoint.every_seconds <= 0 or (best is not None and result.mean <= best):
+            return False
+        st, info = self.state, self.info
+        meta = {"env_id": self.cfg.run.env_id, "algo": self.cfg.run.algo, "config": self.cfg.to_dict(),
+                "obs_dim": info.encoder.dim, "num_actions": info.num_actions,
+                "eval_return_mean": result.mean, "eval_return_std": result.std, "eval_episodes": len(result.returns),
+                "env_steps": int(st["env_steps"]), "updates": int(weights.updates),
+                "weights_version": int(weights.version)}
+        try:
+            write_best(self.checkpoints, weights.state, meta)
+        except OSError as exc:
+            self.echo(f"[{self.elapsed():7.1f}s] best checkpoint FAILED ({exc.strerror or exc}); "
+                      "the previous one is kept")
+            return False
+        st["best_eval_return"] = result.mean
+        return True
+
+
+def progress_line(row: dict[str, Any], replay_size: int) -> str:
+    """The line printed at each evaluation, from its progress.csv row."""
+    return (f"[{row['wall_seconds']:7.1f}s] env_steps {row['env_steps']:>8,}  updates {row['updates']:>7,}  "
+            f"{row['env_steps_per_second']:>7.0f} steps/s  {row['updates_per_second']:>6.0f} upd/s  "
+            f"lag {row['policy_lag']:>5.1f}  eval {row['eval_return_mean']:8.2f} ± {row['eval_return_std']:6.2f}  "
+            f"train {row['train_return_mean']:8.2f}  replay {replay_size:,}")
+
+
+def policy_lag(snap: RunStatus) -> float:
+    """Mean learner updates since the weights each live worker acts with were published (retired workers,
+    whose weights froze when they stopped, are left out; NaN when none is live)."""
+    live = [s for i, s in enumerate(snap.workers) if i not in snap.retired]
+    return float(np.mean([snap.learner["updates"] - s.weights_updates for s in live])) if live else float("nan")
+
+
 class Driver:
     def __init__(self, cfg: Config, info: EnvInfo, run_dir: str | Path, *, address: str | None = None,
                  node_ip: str = "127.0.0.2", launched_at: float | None = None,
                  metrics_host: str = "127.0.0.1", metrics_port: int = 0, metrics_spare_ports: int = 0,
                  echo: Callable[[str], None] = print,
-                 on_poll: Callable[[Any, Snapshot], None] | None = None,
+                 on_poll: Callable[[Any, RunStatus], None] | None = None,
                  resume: Checkpoint | None = None, tensorboard_dir: str | Path | None = None) -> None:
         self.cfg, self.info = cfg, info
         self.run_dir = RunDir(run_dir)
@@ -63,8 +134,10 @@ class Driver:
         actor = algos.get(cfg.run.algo).build_acting(cfg.network, info.encoder.dim, info.num_actions)
         self.eval_policy = ActingPolicy(actor, cfg.run.seed)  # evaluation acts greedily: only the argmax matters
         self.evaluator = Evaluator(info, cfg.eval.episodes,
-                                   seeds=seeding.eval_seeds(cfg.run.seed, cfg.eval.seed_offset, cfg.eval.episodes))
+                                   seeds=seeding.eval_seeds(cfg.run.seed, cfg.eval.seed_offset, cfg.eval.episodes),
+                                   max_episode_steps=cfg.eval.max_episode_steps)
         self.metrics = RunMetrics()
+        self.per_worker = PerWorker()  # per-worker env steps/s and weights adoption lag, for /metrics and progress
         self.metrics_host, self.metrics_port, self.metrics_spare_ports = metrics_host, metrics_port, metrics_spare_ports
         self._rate_window: deque[tuple[float, int, int]] = deque()
         self._health: tuple | None = None
@@ -78,12 +151,14 @@ class Driver:
             self.state["resumes"] += 1
             self.t0 = time.time() - float(self.state["wall_seconds"])
             self.recent_returns.extend(self.state["recent_returns"])
-            self.run_dir.load_progress()
+            if (aside := self.run_dir.load_progress(int(self.state["env_steps"]))) is not None:
+                self.echo(f"progress.csv rows past {resume.path.name} set aside in {aside.name}")
         self._base_steps, self._base_episodes = int(self.state["env_steps"]), int(self.state["episodes"])
         self._updates: int | None = None  # the learner's count at the latest poll
         self._workers: dict[str, int] = {}  # restarts and workers alive at the latest poll
         self.worker_events: list[str] = []
         self._last_checkpoint = time.monotonic()
+        self.best = BestKeeper(cfg, info, self.run_dir.path / "checkpoints", self.state, echo, self.elapsed)
         self.tensorboard_dir = Path(tensorboard_dir) if tensorboard_dir is not None else None
         self.scalars: Any = None  # the TensorBoard writer (tensorboard.ScalarWriter), opened by run()
 
@@ -141,8 +216,8 @@ class Driver:
                 self.scalars.close()
             self.evaluator.close()
             summary = {**self._summary_base(), **summary, "status": status, "resumes": self.state["resumes"]}
-            for what, write in (("summary.json", lambda: self.run_dir.write_summary(summary)),
-                                ("curve.png", lambda: self.run_dir.write_curve(cfg.run.env_id, self.info.reward_threshold))):
+            curve = lambda: self.run_dir.write_curve(cfg.run.env_id, self.info.reward_threshold)  # noqa: E731
+            for what, write in (("summary.json", lambda: self.run_dir.write_summary(summary)), ("curve.png", curve)):
                 try:
                     write()
                 except OSError as exc:  # a full disk must not turn a finished run into a traceback
@@ -172,7 +247,7 @@ class Driver:
         total = cfg.run.total_env_steps
         st = self.state
         last_eval = self.run_dir.rows[-1]["env_steps"] if self.run_dir.rows else 0  # > 0 in a resumed run
-        next_eval = min(last_eval + cfg.eval.every_env_steps, total)
+        schedule = EvalSchedule.after(last_eval, cfg.eval.every_env_steps, total)
         train_t0 = time.time()
         snap = backend.poll()
         self._start_updates = snap.learner["updates"]
@@ -180,7 +255,7 @@ class Driver:
         solved_at = tuple(st["solved_at"]) if st["solved_at"] else None
         first_step_at: float | None = None
         while True:
-            backend.advance(next_eval - self._base_steps)
+            backend.advance(schedule.next - self._base_steps)
             snap = backend.poll()
             env_steps = self._base_steps + sum(s.env_steps for s in snap.workers)
             st.update(env_steps=env_steps, episodes=self._base_episodes + sum(s.episodes for s in snap.workers))
@@ -203,15 +278,17 @@ class Driver:
             every = cfg.checkpoint.every_seconds
             if every > 0 and time.monotonic() - self._last_checkpoint >= every:
                 self._checkpoint(backend)
-            if env_steps < next_eval:
+            if not schedule.due(env_steps):
                 continue
             weights = backend.latest_weights()
             self.eval_policy.load(weights.state)
             result = self.evaluator.run(self.eval_policy)
+            if result.capped:
+                self.echo(f"[{self.elapsed():7.1f}s] {capped_line(result, self.evaluator.cap)}")
             self.metrics.set(a2cper_eval_return_mean=result.mean, a2cper_eval_return_std=result.std)
             now = time.time()
             dt = max(now - last[0], 1e-9)
-            lag = float(np.mean([snap.learner["updates"] - s.weights_updates for s in snap.workers]))
+            lag = policy_lag(snap)
             row = {
                 "env_steps": env_steps, "updates": snap.learner["updates"], "wall_seconds": round(self.elapsed(), 2),
                 "eval_return_mean": result.mean, "eval_return_std": result.std,
@@ -226,17 +303,15 @@ class Driver:
                 self.run_dir.append_progress(row)
             except OSError as exc:
                 self.echo(f"could not append to {self.run_dir.path / 'progress.csv'}: {exc.strerror or exc}")
-            self.echo(self._progress_line(row, snap))
+            self.echo(progress_line(row, snap.replay["size"]) + self._per_worker_text())
             if self.scalars is not None:
                 self.scalars.write(row, snap.learner)
             self._keep_best(weights, result)
-            next_eval = min(env_steps + cfg.eval.every_env_steps, total)
+            schedule.evaluated(env_steps)
             if threshold is not None and result.mean >= threshold and solved_at is None:
                 solved_at = (env_steps, self.elapsed())
             st["solved_at"] = solved_at
-            if solved_at is not None and cfg.run.early_stop:
-                break
-            if env_steps >= total:
+            if self._run_ends(env_steps, solved_at is not None):
                 break
         train_seconds = max(time.time() - train_t0, 1e-9)
         final = self.run_dir.rows[-1]
@@ -270,7 +345,7 @@ class Driver:
             state = {**self.state, "wall_seconds": self.elapsed(), "recent_returns": list(self.recent_returns),
                      "resumes": self.state["resumes"]}
             path = write_checkpoint(self.run_dir.path / "checkpoints", int(state["env_steps"]), learner, replay, state,
-                                    self.cfg.checkpoint.keep)
+                                    self.cfg.checkpoint.keep, max_bytes=self.cfg.checkpoint.max_bytes)
         except Exception as exc:  # a full disk, a dead actor: the previous checkpoint stays the latest
             self.echo(f"[{self.elapsed():7.1f}s] checkpoint FAILED ({type(exc).__name__}: {exc}); "
                       "the previous checkpoint is kept")
@@ -282,25 +357,14 @@ class Driver:
             self.echo(f"[{self.elapsed():7.1f}s] checkpoint {path} ({size:.1f} MB, {time.perf_counter() - t:.2f} s); "
                       f"continue with: python -m a2cper_dist.launch --resume {self.run_dir.path}")
 
-    def _keep_best(self, weights: Any, result: Any) -> None:
-        """RUN_DIR/checkpoints/best: the acting network at the highest greedy evaluation so far (with checkpoints on)."""
-        best = self.state.get("best_eval_return")
-        if self.cfg.checkpoint.every_seconds <= 0 or (best is not None and result.mean <= best):
-            return
-        st, info = self.state, self.info
-        meta = {"env_id": self.cfg.run.env_id, "algo": self.cfg.run.algo, "config": self.cfg.to_dict(),
-                "obs_dim": info.encoder.dim, "num_actions": info.num_actions,
-                "eval_return_mean": result.mean, "eval_return_std": result.std, "eval_episodes": len(result.returns),
-                "env_steps": int(st["env_steps"]), "updates": int(weights.updates),
-                "weights_version": int(weights.version)}
-        try:
-            write_best(self.run_dir.path / "checkpoints", weights.state, meta)
-        except OSError as exc:
-            self.echo(f"[{self.elapsed():7.1f}s] best checkpoint FAILED ({exc.strerror or exc}); the previous one is kept")
-            return
-        st["best_eval_return"] = result.mean
+    def _run_ends(self, env_steps: int, solved: bool) -> bool:
+        """After an evaluation: the run ends once solved (with ``run.early_stop``) or once its budget is spent."""
+        return (solved and self.cfg.run.early_stop) or env_steps >= self.cfg.run.total_env_steps
 
-    def _report_health(self, snap: Snapshot) -> None:
+    def _keep_best(self, weights: Any, result: Any) -> None:
+        self.best.offer(weights, result)
+
+    def _report_health(self, snap: RunStatus) -> None:
         """One line for each worker event (a failed loop with its error, a restart, a retirement), and one
         whenever the workers' state changes (restarts, alive, not answering)."""
         for event in snap.events:
@@ -310,17 +374,18 @@ class Driver:
         state = (tuple(snap.restarts), snap.workers_alive, tuple(snap.unhealthy))
         if state != self._health:
             if self._health is not None:
-                self.echo(f"[{self.elapsed():7.1f}s] workers: {snap.workers_alive} alive, restarts {list(snap.restarts)}"
+                self.echo(f"[{self.elapsed():7.1f}s] workers: {snap.workers_alive} alive, "
+                          f"restarts {list(snap.restarts)}"
                           + (f", not answering: {snap.unhealthy}" if snap.unhealthy else "")
                           + (f" ({'; '.join(snap.worker_errors)})" if snap.worker_errors else ""))
             self._health = state
 
-    def _collect(self, snap: Snapshot) -> None:
+    def _collect(self, snap: RunStatus) -> None:
         for s in snap.workers:
             self.recent_returns.extend(s.returns)
             self.metrics.observe_returns(s.returns)
 
-    def _update_metrics(self, snap: Snapshot, env_steps: int) -> None:
+    def _update_metrics(self, snap: RunStatus, env_steps: int) -> None:
         now, updates = time.time(), snap.learner["updates"]
         window = self._rate_window
         window.append((now, env_steps, updates))
@@ -329,6 +394,7 @@ class Driver:
         dt = max(now - window[0][0], 1e-9)
         lr, rp = snap.learner, snap.replay
         workers = {str(i): s for i, s in enumerate(snap.workers)}
+        self.per_worker.observe(snap.workers, now)
         self.metrics.set(
             a2cper_env_steps=env_steps, a2cper_episodes=sum(s.episodes for s in snap.workers),
             a2cper_episode_return_recent_mean=float(np.mean(self.recent_returns)) if self.recent_returns else None,
@@ -340,16 +406,20 @@ class Driver:
             update_seconds=Histogram.from_dict(lr["update_seconds"]), a2cper_actor_loss=lr.get("actor_loss"),
             a2cper_critic_loss=lr.get("critic_loss"), a2cper_policy_entropy=lr.get("entropy"),
             a2cper_weights_version=lr["weights_version"],
-            a2cper_policy_lag_updates=("worker", {i: updates - s.weights_updates for i, s in workers.items()}),
+            a2cper_policy_lag_updates=("worker", {i: updates - s.weights_updates for i, s in workers.items()
+                                                  if int(i) not in snap.retired}),
             a2cper_worker_restarts=("worker", {str(i): n for i, n in enumerate(snap.restarts)}),
             a2cper_rejected_transitions=sum(s.rejected for s in snap.workers),
             a2cper_learner_skipped_updates=lr.get("skipped_updates", 0),
             a2cper_env_steps_per_second=(env_steps - window[0][1]) / dt,
             a2cper_updates_per_second=(updates - window[0][2]) / dt,
+            a2cper_worker_env_steps_per_second=("worker", self.per_worker.env_steps_per_second()),
+            a2cper_worker_weights_adoption_lag_seconds=("worker", self.per_worker.adoption_lag()),
+            adoption_lags=Histogram.from_dict(self.per_worker.lags.to_dict()),
         )
 
-    def _progress_line(self, row: dict[str, Any], snap: Snapshot) -> str:
-        return (f"[{row['wall_seconds']:7.1f}s] env_steps {row['env_steps']:>8,}  updates {row['updates']:>7,}  "
-                f"{row['env_steps_per_second']:>7.0f} steps/s  {row['updates_per_second']:>6.0f} upd/s  "
-                f"lag {row['policy_lag']:>5.1f}  eval {row['eval_return_mean']:8.2f} ± {row['eval_return_std']:6.2f}  "
-                f"train {row['train_return_mean']:8.2f}  replay {snap.replay['size']:,}")
+    def _per_worker_text(self) -> str:
+        """``  per worker 240-251 steps/s, adopt 3 ms``: slowest and fastest worker, latest adoptions' median."""
+        rates, lags = self.per_worker.env_steps_per_second().values(), self.per_worker.adoption_lag().values()
+        text = f"  per worker {min(rates):.0f}-{max(rates):.0f} steps/s" if rates else ""
+        return text + (f", adopt {1e3 * float(np.median(list(lags))):.0f} ms" if lags else "")

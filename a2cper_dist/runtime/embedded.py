@@ -19,6 +19,12 @@ starts its bare-Ray reference with the same options."""
 _started_here = False
 
 
+def startup_concurrency(cfg: Config) -> int | None:
+    """``worker.startup_concurrency`` for the embedded Ray, or None for Ray's default (the core count). On the
+    2-core machine, starting all at once was no faster: each worker's start is CPU (its imports), not waiting."""
+    return cfg.worker.startup_concurrency or None
+
+
 def start(cfg: Config, node_ip: str) -> None:
     """``ray.init`` of an embedded single-node Ray with CPUs enough for every actor of ``cfg``."""
     global _started_here
@@ -26,8 +32,11 @@ def start(cfg: Config, node_ip: str) -> None:
 
     res = cfg.resources
     need = res.learner_cpus + res.replay_cpus + cfg.worker.num_workers * res.worker_cpus
+    concurrency = startup_concurrency(cfg)
     ray.init(address="local", _node_ip_address=node_ip, num_cpus=max(os.cpu_count() or 1, math.ceil(need)),
-             logging_level="warning", log_to_driver=True, **RAY_INIT_OPTIONS)
+             logging_level="warning", log_to_driver=True,
+             _system_config=None if concurrency is None else {"worker_maximum_startup_concurrency": concurrency},
+             **RAY_INIT_OPTIONS)
     _started_here = True
 
 

@@ -124,21 +124,24 @@ class WeightsBoard:
         self.closed = False
 
     def publish(self, weights: Weights) -> None:
+        """One ``put`` per version, whatever the number of workers: each long-poll answers with the same ref."""
+        weights = weights._replace(published_at=time.time())
         self.version, self.updates, self.ref = weights.version, weights.updates, self.put(weights)
 
     def newer_than(self, have_version: int) -> bool:
         return self.version > have_version or self.closed
 
-    def latest_weights(self, have_version: int) -> list[Any] | None:
-        """``[ref]`` of the newest weights when newer than ``have_version``, else None."""
+    def newer_weights_ref(self, have_version: int) -> list[Any] | None:
+        """``[ref]`` of the newest weights when newer than ``have_version``, else None; never waits."""
         return [self.ref] if self.version > have_version else None
 
-    def wait_weights(self, have_version: int, timeout_s: float = 5.0) -> list[Any] | None:
-        """In-process: answered (by ``LocalTransport``) once ``newer_than(have_version)``."""
-        return self.latest_weights(have_version)
+    def wait_newer_weights_ref(self, have_version: int, timeout_s: float = 5.0) -> list[Any] | None:
+        """The long-poll's in-process form: it does NOT wait by itself (it answers like ``newer_weights_ref``);
+        ``LocalTransport`` runs it only once ``newer_than(have_version)``, through ``local_actor``'s wait."""
+        return self.newer_weights_ref(have_version)
 
     def local_actor(self) -> LocalActor:
-        return LocalActor(self, {"wait_weights": lambda have, *_: self.newer_than(have)})
+        return LocalActor(self, {"wait_newer_weights_ref": lambda have, *_: self.newer_than(have)})
 
 
 def adopts_at_episode_end(cfg: Config) -> bool:
@@ -146,10 +149,27 @@ def adopts_at_episode_end(cfg: Config) -> bool:
     return cfg.run.algo in ON_POLICY and cfg.baselines.staleness == "episode"
 
 
+class LocalReplay:
+    """The replay store as the loops call it, in-process: ``add(batch, worker)`` as on the Ray replay
+    actor (no worker is retired in one process, so every push is stored)."""
+
+    def __init__(self, store: Any) -> None:
+        self.store = store
+
+    def add(self, batch: Any, worker: int | None = None) -> Any:
+        return self.store.add(batch)
+
+    def sample(self, num_batches: int) -> Any:
+        return self.store.sample(num_batches)
+
+    def update_priorities(self, *args: Any) -> Any:
+        return self.store.update_priorities(*args)
+
+
 def local_replay(replay: Any) -> LocalActor:
     """The replay store in-process: an add waits for the rate limiter to let it in, a sample to let it out."""
-    return LocalActor(replay, {"add": lambda batch: replay.limiter.can_insert(),
-                               "sample": lambda k: replay.limiter.can_sample(k)})
+    return LocalActor(LocalReplay(replay), {"add": lambda batch, *_: replay.limiter.can_insert(),
+                                            "sample": lambda k: replay.limiter.can_sample(k)})
 
 
 # -- the loops ---------------------------------------------------------------------------------------
@@ -168,23 +188,25 @@ class WorkerLoop:
         self.max_pushes, self.budget = max_pushes_in_flight, budget
         self.lock = lock if lock is not None else contextlib.nullcontext()
         self.at_episode_end = at_episode_end
-        """Hold new weights until one of the worker's episodes ends (``baselines.staleness=episode``)."""
+        """Each env adopts new weights at its own episode end (``baselines.staleness=episode``)."""
         self.held: Weights | None = None
         self.pushes: collections.deque = collections.deque()
         self.poll: Any = None
 
     def start(self) -> None:
         """Adopts the newest weights before the first step."""
-        self._adopt(self.t.get(self._wait(self.t.call(self.learner, "latest_weights", -1))))
+        self._adopt(self.t.get(self._wait(self.t.call(self.learner, "newer_weights_ref", -1))))
 
     def step(self) -> bool:
         """One step of every env and its chunks sent; False if the budget is spent or the replay has not
         answered ``max_pushes_in_flight`` pushes."""
-        if self.held is not None and self.worker.just_ended.any():
-            self._set(self.held)
+        if self.held is not None:
+            with self.lock:
+                if self.worker.offer_at_episode_ends(self.held):  # False while an env acts with older weights
+                    self.held = None
         if self.poll is None:
-            have = self.worker.weights_version if self.held is None else self.held.version
-            self.poll = self.t.call(self.learner, "wait_weights", have)
+            have = self.worker.newest_version if self.held is None else self.held.version
+            self.poll = self.t.call(self.learner, "wait_newer_weights_ref", have)
         elif self.t.done(self.poll):
             refs = self.t.get(self.poll)
             self.poll = None
@@ -200,7 +222,7 @@ class WorkerLoop:
             self.worker.step()
             chunks = self.worker.take_chunks()
         for chunk in chunks:
-            self.pushes.append(self.t.call(self.replay, "add", chunk))
+            self.pushes.append(self.t.call(self.replay, "add", chunk, self.worker.index))
         return True
 
     def wait(self, timeout: float) -> None:
@@ -260,12 +282,19 @@ class LearnerLoop:
                                                     sampled.generations, prios))
         # Without prefetch the next sample is sent after the priorities, so it samples with them.
         while len(self.priority_pushes) > 2:
-            oldest = self.priority_pushes.popleft()
-            while not self.t.done(oldest, 1.0):
+            while not self.t.done(self.priority_pushes[0], 1.0):
                 pass
+            self.t.get(self.priority_pushes.popleft())
+        self.read_priority_replies()
         if self.learner.should_publish(before):
             self.publish(self.learner.publish())
         return True
+
+    def read_priority_replies(self) -> None:
+        """Reads the priority updates that have answered, oldest first: one that raised in the replay
+        raises here (the learner fails with its error instead of training on without its priorities)."""
+        while self.priority_pushes and self.t.done(self.priority_pushes[0]):
+            self.t.get(self.priority_pushes.popleft())
 
     def wait(self, timeout: float) -> None:
         """Waits up to ``timeout`` for the sample in flight."""

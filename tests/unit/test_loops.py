@@ -9,7 +9,15 @@ from a2cper_dist.replay.store import make_store
 from a2cper_dist.runtime.backends import InProcessBackend
 from a2cper_dist.runtime.envs import check_env
 from a2cper_dist.runtime.learner import Learner
-from a2cper_dist.runtime.loops import LearnerLoop, LocalActor, LocalTransport, WeightsBoard, WorkerLoop, local_replay
+from a2cper_dist.runtime.loops import (
+    LearnerLoop,
+    LocalActor,
+    LocalReplay,
+    LocalTransport,
+    WeightsBoard,
+    WorkerLoop,
+    local_replay,
+)
 from a2cper_dist.runtime.types import Weights
 from a2cper_dist.runtime.worker import EnvWorker
 
@@ -43,11 +51,11 @@ def test_a_local_call_runs_once_its_target_could_answer_it_in_the_order_sent():
 def test_a_long_poll_answers_when_a_newer_version_is_published_or_the_board_closes():
     board, t = WeightsBoard(), LocalTransport()
     board.publish(Weights(0, 0, {}))
-    poll = t.call(board.local_actor(), "wait_weights", 0)
+    poll = t.call(board.local_actor(), "wait_newer_weights_ref", 0)
     assert not t.done(poll)
     board.publish(Weights(1, 10, {}))
     assert t.done(poll) and t.get(poll)[0].version == 1
-    again = t.call(board.local_actor(), "wait_weights", 1)
+    again = t.call(board.local_actor(), "wait_newer_weights_ref", 1)
     board.closed = True
     assert t.done(again) and t.get(again) is None
 
@@ -62,7 +70,7 @@ def _parts(overrides: list[str]):
 def test_a_worker_stops_at_max_pushes_in_flight_until_the_replay_takes_them():
     cfg, _, store = _parts(["worker.max_pushes_in_flight=2"])
     open_ = {"yes": False}
-    replay = LocalActor(store, {"add": lambda batch: open_["yes"]})
+    replay = LocalActor(LocalReplay(store), {"add": lambda batch, worker: open_["yes"]})
     board, t = WeightsBoard(), LocalTransport()
     learner = Learner(cfg, 4, 2)
     board.publish(learner.publish())
@@ -120,27 +128,105 @@ def test_the_in_process_backend_runs_the_shared_loops():
     snap = backend.poll()
     assert sum(s.env_steps for s in snap.workers) >= 1000 and snap.learner["updates"] > 0
     assert min(s.weights_version for s in snap.workers) >= 1  # the workers adopted published weights
-    assert isinstance(local_replay(backend.replay), LocalActor)
+    # One replay behind every loop, the backend's own, and what the learner trained on came through the
+    # workers' pushes (whole chunks) into it.
+    loops = [*backend.worker_loops, backend.learner_loop]
+    assert all(loop.replay.obj.store is backend.replay for loop in loops)
+    assert backend.learner_loop.learner is backend.learner
+    assert snap.replay["inserted"] > 0 and snap.replay["inserted"] % cfg.worker.chunk_size == 0
+    assert snap.replay["sampled"] >= snap.learner["updates"] * cfg.learner.batch_size > 0
 
 
-def test_with_staleness_episode_a_worker_holds_new_weights_until_an_episode_ends():
+def test_the_local_replay_gates_adds_on_the_rate_limiter_and_takes_the_worker_index():
+    cfg, _, store = _parts([])
+    gate, t = local_replay(store), LocalTransport()
+    worker = EnvWorker(cfg, 0)
+    chunks = []
+    while not chunks:
+        worker.step()
+        chunks = worker.take_chunks()
+    store.limiter.can_insert = lambda: False  # the learner lags: inserts wait
+    pending = t.call(gate, "add", chunks[0], 0)
+    assert not t.done(pending) and store.inserted == 0
+    del store.limiter.can_insert
+    assert t.done(pending) and store.inserted == len(chunks[0])
+
+
+def test_with_staleness_episode_each_env_adopts_new_weights_at_its_own_episode_end():
+    """Before, all of a worker's envs switched when any one episode ended: three of four switched mid-episode."""
+    import numpy as np
+
     from a2cper_dist.runtime.loops import adopts_at_episode_end
 
-    cfg, _, store = _parts(["run.algo=reinforce", "baselines.staleness=episode", "worker.envs_per_worker=1",
+    cfg, _, store = _parts(["run.algo=reinforce", "baselines.staleness=episode", "worker.envs_per_worker=4",
                             "worker.chunk_size=1"])
     assert adopts_at_episode_end(cfg) and not adopts_at_episode_end(config.load(None, ["baselines.staleness=episode"]))
     board, t = WeightsBoard(), LocalTransport()
     board.publish(Weights(0, 0, Learner(cfg, 4, 2).publish().state))
-    loop = WorkerLoop(EnvWorker(cfg, 0), LocalActor(store), board.local_actor(), t, 100, budget=10_000,
+    loop = WorkerLoop(EnvWorker(cfg, 0), LocalActor(LocalReplay(store)), board.local_actor(), t, 100, budget=10_000,
                       at_episode_end=True)
     loop.start()
     loop.step()  # opens the long-poll
     board.publish(Weights(1, 5, board.ref.state))
     versions, ended = [], []
-    for _ in range(300):
+    for _ in range(300):  # step 0 takes the answer in, step 1 offers it to the envs
         loop.step()
-        versions.append(loop.worker.weights_version)
-        ended.append(bool(loop.worker.just_ended.any()))
-    first = versions.index(1)
-    assert first > 0 and ended[first - 1]  # adopted at the step after an episode ended, not before
-    assert not any(ended[:first - 1])
+        versions.append(loop.worker.env_versions().copy())
+        ended.append(loop.worker.just_ended.copy())
+    v, e = np.array(versions), np.array(ended)
+    switched = []
+    for env in range(4):
+        k = int(np.argmax(v[:, env] == 1))
+        assert v[k, env] == 1 and (v[k:, env] == 1).all()  # switched once, for good
+        if e[0, env]:
+            assert k == 1  # its episode had just ended when the weights came: at once
+        else:
+            assert e[k, env] and not e[1:k, env].any()  # at the end of the episode it was in, not before
+        switched.append(k)
+    assert len(set(switched)) > 1  # each env at its own time
+    assert loop.worker.weights_version == 1 and loop.worker.stats().weights_version == 1
+
+
+def test_envs_acting_with_two_versions_sample_each_from_its_own():
+    import numpy as np
+
+    cfg, info, _ = _parts(["run.algo=reinforce", "baselines.staleness=episode", "worker.envs_per_worker=4"])
+    w = EnvWorker(cfg, 0)
+    first = Learner(cfg, info.encoder.dim, info.num_actions).publish()
+    assert w.set_weights(first)
+    rng = np.random.default_rng(7)
+    other = {k: (a + rng.normal(0, 0.5, a.shape)).astype(a.dtype) for k, a in first.state.items()}
+    w.just_ended[:] = [True, False, True, False]
+    assert w.offer_at_episode_ends(Weights(5, 50, other))
+    v = first.version
+    assert w.env_versions().tolist() == [5, v, 5, v] and w.weights_version == v  # the lag counts the oldest
+    assert not w.offer_at_episode_ends(Weights(6, 60, other))  # a third version waits
+    _, mu = w._sample(w.obs)
+
+    np.testing.assert_allclose(mu[[0, 2]], w.policy.probs(w.obs[[0, 2]]), rtol=1e-6)
+    np.testing.assert_allclose(mu[[1, 3]], w.old_policy.probs(w.obs[[1, 3]]), rtol=1e-6)
+    assert not np.allclose(w.policy.probs(w.obs), w.old_policy.probs(w.obs))  # the two really differ
+    w.close()
+
+
+def test_an_exception_in_the_replay_s_priority_update_fails_the_learner_loop():
+    cfg, info, store = _parts(["learner.batches_per_call=1", "learner.compile=eager"])
+    worker = EnvWorker(cfg, 0)
+    while store.inserted < 200:
+        worker.step()
+        for chunk in worker.take_chunks():
+            store.add(chunk)
+
+    class BrokenPriorities:
+        def sample(self, k):
+            return store.sample(k)
+
+        def update_priorities(self, *args):
+            raise ValueError("priorities of the wrong shape")
+
+    replay = LocalActor(BrokenPriorities(), {"sample": lambda k: store.limiter.can_sample(k)})
+    loop = LearnerLoop(Learner(cfg, info.encoder.dim, info.num_actions), replay, LocalTransport(), 1, True,
+                       lambda weights: None)
+    with pytest.raises(ValueError, match="priorities of the wrong shape"):
+        for _ in range(5):  # before: every update trained on, the error never read
+            loop.step()
