@@ -6,8 +6,6 @@ moment, ``poll`` returns counters, ``latest_weights`` the newest actor.
 
 from __future__ import annotations
 
-import math
-import os
 import time
 import uuid
 from typing import Any, NamedTuple
@@ -16,6 +14,8 @@ from a2cper_dist.config import Config
 from a2cper_dist.persist.checkpoint import load_learner, save_learner
 from a2cper_dist.replay import store
 from a2cper_dist.replay.store import make_store
+from a2cper_dist.runtime import embedded
+from a2cper_dist.runtime.embedded import startup_concurrency  # noqa: F401  (its callers import it from here)
 from a2cper_dist.runtime.envs import EnvInfo
 from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.runtime.loops import (
@@ -66,12 +66,6 @@ class Resume(NamedTuple):
     replay: bytes
     env_steps: int
     resumes: int
-
-
-def startup_concurrency(cfg: Config) -> int | None:
-    """``worker.startup_concurrency`` for the embedded Ray, or None for Ray's default (the core count). On the
-    2-core machine, starting all at once was no faster: each worker's start is CPU (its imports), not waiting."""
-    return cfg.worker.startup_concurrency or None
 
 
 def segment(resume: Resume | None) -> int:
@@ -163,16 +157,12 @@ class RayBackend:
 
         self.ray = ray
         self.cfg = cfg
-        res = cfg.resources
-        self.owns_ray = not ray.is_initialized()
-        if not self.owns_ray:
-            pass  # a caller (a test, a notebook) already connected this process to a cluster
+        self.owns_ray = embedded.claim() or not ray.is_initialized()
+        if ray.is_initialized():
+            pass  # started early by launch (ours), or a caller (a test, a notebook) connected this process
         elif address is None:
-            need = res.learner_cpus + res.replay_cpus + cfg.worker.num_workers * res.worker_cpus
-            ray.init(address="local", _node_ip_address=node_ip, num_cpus=max(os.cpu_count() or 1, math.ceil(need)),
-                     include_dashboard=False, logging_level="warning", log_to_driver=True,
-                     _system_config=None if startup_concurrency(cfg) is None else
-                     {"worker_maximum_startup_concurrency": startup_concurrency(cfg)})
+            embedded.start(cfg, node_ip)
+            embedded.claim()
         else:
             ray.init(address=address, logging_level="warning", log_to_driver=True)
         Replay, Learner_, Worker = remote_classes(cfg)
