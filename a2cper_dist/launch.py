@@ -203,8 +203,10 @@ def check_checkpoint(checkpoint, cfg: Config, info) -> None:
 def start_ray_early(args: argparse.Namespace) -> None:
     """Starts a fresh run's embedded Ray before torch is imported, so that Ray's processes boot meanwhile.
 
-    Best effort: a config or env that fails here is reported by ``main``'s checks, and a Ray that
-    did not start here is started (and its failure reported) by the backend as before.
+    Best effort: a config, env or flag that fails here is reported by ``main``'s checks before Ray starts,
+    and a Ray that did not start here is started (and its failure reported) by the backend as before. The
+    network checks (``check_run``) need torch, so a network the env cannot have or this machine cannot hold
+    is refused after this Ray started: still one line and exit code 2, a few seconds later.
     """
     if args.resume or args.address or os.environ.get("A2CPER_EARLY_RAY") == "0":
         return
@@ -213,8 +215,9 @@ def start_ray_early(args: argparse.Namespace) -> None:
 
     try:
         cfg, _ = resolve_config(args)
-        if cfg.run.in_process:
-            return
+        if cfg.run.in_process or args.tensorboard or (args.metrics_port is not None
+                                                      and not 0 <= args.metrics_port <= 65535):
+            return  # the tensorboard check imports torch anyway; a bad port is refused before Ray, by main
         check_env(cfg.run.env_id)
         embedded.start(cfg, netaddr.node_ip(args.node_ip, embedded=True, echo=lambda line: None))
     except Exception:
