@@ -32,7 +32,8 @@ class RunConfig:
     env_id: str = "CartPole-v1"
     """Gymnasium id, or ``module:EnvId`` to import ``module`` first (it registers the env)."""
     algo: str = "a2cper"
-    """``a2cper``, or a baseline: ``dqn`` (double DQN, PER), ``reinforce``, ``ac`` (n-step A2C), ``acer``; each starts from its own defaults."""
+    """``a2cper``, or a baseline: ``dqn`` (double DQN, PER), ``reinforce``, ``ac`` (n-step A2C), ``acer``; each
+    starts from its own defaults."""
     seed: int = 0
     """Base seed: networks, env workers (``seed + worker index``), evaluation."""
     total_env_steps: int = 100_000
@@ -221,7 +222,8 @@ class Config:
     resources: ResourceConfig = ResourceConfig()
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
-        return {f.name: {k: _plain(v) for k, v in dataclasses.asdict(getattr(self, f.name)).items()} for f in fields(self)}
+        return {f.name: {k: _plain(v) for k, v in dataclasses.asdict(getattr(self, f.name)).items()}
+                for f in fields(self)}
 
 
 def _plain(v: Any) -> Any:
@@ -397,7 +399,8 @@ def validate(cfg: Config) -> None:
     _check(lr.max_grad_norm >= 0, f"learner.max_grad_norm must be >= 0 (0 disables), got {lr.max_grad_norm}")
     _check(lr.entropy_coef >= 0, f"learner.entropy_coef must be >= 0, got {lr.entropy_coef}")
     _check(lr.critic_loss in ("huber", "mse"), f"learner.critic_loss must be 'huber' or 'mse', got {lr.critic_loss!r}")
-    _check(lr.actor_loss in ("all_actions", "sampled"), f"learner.actor_loss must be 'all_actions' or 'sampled', got {lr.actor_loss!r}")
+    _check(lr.actor_loss in ("all_actions", "sampled"),
+           f"learner.actor_loss must be 'all_actions' or 'sampled', got {lr.actor_loss!r}")
     _check(lr.ratio_clip > 0, f"learner.ratio_clip must be > 0, got {lr.ratio_clip}")
     _check(lr.publish_every >= 1, f"learner.publish_every must be >= 1, got {lr.publish_every}")
     _check(lr.batches_per_call >= 1, f"learner.batches_per_call must be >= 1, got {lr.batches_per_call}")
@@ -411,15 +414,18 @@ def validate(cfg: Config) -> None:
     _check(rp.alpha >= 0, f"replay.alpha must be >= 0, got {rp.alpha}")
     _check(0.0 <= rp.beta0 <= 1.0, f"replay.beta0 must be in [0, 1], got {rp.beta0}")
     _check(rp.eps > 0, f"replay.eps must be > 0, got {rp.eps}")
-    _check(lr.batch_size <= rp.capacity, f"learner.batch_size ({lr.batch_size}) must be <= replay.capacity ({rp.capacity})")
+    _check(lr.batch_size <= rp.capacity,
+           f"learner.batch_size ({lr.batch_size}) must be <= replay.capacity ({rp.capacity})")
     _check(lr.batch_size <= rp.min_size <= rp.capacity,
-           f"replay.min_size ({rp.min_size}) must be in [learner.batch_size, replay.capacity] = [{lr.batch_size}, {rp.capacity}]")
+           f"replay.min_size ({rp.min_size}) must be in [learner.batch_size, replay.capacity] = "
+           f"[{lr.batch_size}, {rp.capacity}]")
     if not _on_policy(r.algo):
         _check(rp.min_size <= r.total_env_steps,
                f"replay.min_size ({rp.min_size}) must be <= run.total_env_steps ({r.total_env_steps}): the learner "
                "waits for min_size transitions, at most one per env step, so this run would end with no update")
     _check(rp.rate_tolerance >= lr.batches_per_call,
-           f"replay.rate_tolerance ({rp.rate_tolerance}) must be >= learner.batches_per_call ({lr.batches_per_call}), or both sides could wait")
+           f"replay.rate_tolerance ({rp.rate_tolerance}) must be >= learner.batches_per_call "
+           f"({lr.batches_per_call}), or both sides could wait")
     _check(w.num_workers >= 1, f"worker.num_workers (--workers) must be >= 1, got {w.num_workers}")
     _check(w.envs_per_worker >= 1, f"worker.envs_per_worker (--envs-per-worker) must be >= 1, got {w.envs_per_worker}")
     _check(w.n_step >= 1, f"worker.n_step must be >= 1, got {w.n_step}")

@@ -21,7 +21,8 @@ from a2cper_dist.telemetry.histogram import RETURN_BUCKETS, UPDATE_SECONDS_BUCKE
 
 # name: (kind, help). Counters are declared without their _total suffix (prometheus_client adds it).
 DESCRIPTIONS: dict[str, tuple[str, str]] = {
-    "a2cper_env_steps": ("counter", "Environment steps taken by all env workers (transitions, autoreset steps excluded)."),
+    "a2cper_env_steps": ("counter",
+                         "Environment steps taken by all env workers (transitions, autoreset steps excluded)."),
     "a2cper_episodes": ("counter", "Training episodes finished by all env workers."),
     "a2cper_episode_return_recent_mean": ("gauge", "Mean return of the last 100 training episodes."),
     "a2cper_episode_return": ("histogram", "Returns of finished training episodes."),
