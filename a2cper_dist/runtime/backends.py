@@ -175,7 +175,9 @@ class RayBackend:
         start = resume.env_steps if resume else 0
         n = cfg.worker.num_workers
         self.supervisor = Supervisor(n, cfg.run.total_env_steps - start, cfg.worker.unhealthy_after_s)
-        self.workers = [Worker.options(scheduling_strategy="SPREAD").remote(
+        # Inside a placement group (a tune trial's) the workers stay in it; SPREAD would take them out.
+        spread = "SPREAD" if ray.util.get_current_placement_group() is None else None
+        self.workers = [Worker.options(scheduling_strategy=spread).remote(
             cfg, i, replay_name, learner_name, self.supervisor.workers[i].share, segment(resume), start)
             for i in range(n)]
         self._wait_ready([self.replay, self.learner, *self.workers])
