@@ -1,11 +1,14 @@
-"""The pure parts of the search (``a2cper_dist.research.tune_space``): space file, objectives, penalty."""
+"""The parts of the search that need no Ray: space file, objectives, penalty (``tune_space``), what OUT holds
+(``tune_results``), a trial's config and placement group (``tune``)."""
 
+import json
 from pathlib import Path
 
 import pytest
 
 from a2cper_dist import config as config_mod
-from a2cper_dist.config import Config
+from a2cper_dist.config import Config, ConfigError
+from a2cper_dist.research import tune_results as tr
 from a2cper_dist.research import tune_space as ts
 from a2cper_dist.research.tune_space import SeedResult, SpaceError
 
@@ -128,3 +131,132 @@ def test_optuna_distributions():
     assert lr == FloatDistribution(1e-4, 1e-2, log=True)
     assert n == IntDistribution(1, 5)
     assert b == CategoricalDistribution([32, 64])
+
+
+# --- what OUT holds (a2cper_dist.research.tune_results), from hand-made records ---
+
+
+def record(trial, objective, status="complete", **settings):
+    seeds = [SeedResult(0, status == "complete", 5_000, 9.5), SeedResult(1, False, 20_000, 30.0)]
+    return tr.TrialRecord(trial, {"learner.actor_lr": 1e-3, "worker.n_step": 3, **settings}, seeds, objective, status)
+
+
+def test_ranked_puts_complete_trials_first_then_stopped_then_failed():
+    rs = [record(1, 30.0), record(2, 5.0, "stopped"), record(3, 12.0), record(4, None, "error")]
+    assert [r.trial for r in tr.ranked(rs, "seconds")] == [3, 1, 2, 4]
+    assert [r.trial for r in tr.ranked(rs, "auc")] == [1, 3, 2, 4]  # the larger area first
+    assert tr.best(rs, "seconds").trial == 3 and tr.best(rs, "auc").trial == 1
+    assert tr.best([record(1, 5.0, "stopped")], "seconds") is None  # only a trial that ran every seed wins
+
+
+def test_records_round_trip_and_a_cut_off_last_line_is_skipped(tmp_path):
+    rs = [record(1, 30.0, **{"learner.batch_size": 64}), record(2, 12.0)]
+    for r in rs:
+        tr.append_record(tmp_path, r)
+    with open(tmp_path / tr.RECORDS, "a") as f:
+        f.write('{"trial": 3, "settings": {')  # a kill in the middle of a write
+    assert tr.read_records(tmp_path) == rs
+    assert tr.read_records(tmp_path / "none") == []
+
+
+def test_progress_line_shows_what_differs_from_the_defaults():
+    defaults = {"learner.actor_lr": 1e-3, "worker.n_step": 3}
+    line = tr.progress_line(record(2, 12.0, **{"worker.n_step": 5}), 20, "seconds", record(1, 10.0), defaults)
+    assert line == "trial 2/20: worker.n_step=5 | median seconds to solve 12 (1/2 solved) | best 10 (trial 1)"
+    line = tr.progress_line(record(1, 12.0, "stopped"), 20, "env_steps", None, defaults)
+    assert line.startswith("trial 1/20: the env's config | median env steps to solve 12 (0/2 solved, stopped early)")
+    failed = tr.TrialRecord(3, dict(defaults), [], None, "error", "ConfigError: bad")
+    assert "failed: ConfigError: bad" in tr.progress_line(failed, 20, "seconds", None, defaults)
+
+
+def test_table_is_sorted_by_the_objective():
+    text = tr.table([record(1, 30.0), record(2, 12.0, **{"learner.actor_lr": 3e-4})], "seconds",
+                    {"learner.actor_lr": 1e-3, "worker.n_step": 3}, "Tuning X")
+    rows = [line for line in text.splitlines() if line.startswith("| 1 ") or line.startswith("| 2 ")]
+    assert rows[0].startswith("| 1 | 2 | complete | 12 | 0: 5,000 / 9.5 s; 1: 20,000 / 30.0 s x | "
+                              "learner.actor_lr=0.0003")
+    assert rows[1].startswith("| 2 | 1 | complete | 30 |") and rows[1].endswith("the env's config |")
+
+
+def test_best_yaml_loads_with_config_load(tmp_path):
+    base = {"run": {"env_id": "CartPole-v1", "total_env_steps": 50_000}, "learner": {"replay_ratio": 1.0}}
+    winner = record(4, 9.0, **{"learner.batch_size": 64, "replay.alpha": 0.5})
+    path = tmp_path / "best.yaml"
+    path.write_text(tr.best_yaml(base, winner, "Tuned by a test\nsecond line"))
+    assert path.read_text().startswith("# Tuned by a test\n# second line\n")
+    cfg = config_mod.load(path)
+    assert (cfg.run.env_id, cfg.run.total_env_steps, cfg.learner.replay_ratio) == ("CartPole-v1", 50_000, 1.0)
+    assert (cfg.learner.batch_size, cfg.replay.alpha, cfg.worker.n_step, cfg.learner.actor_lr) == (64, 0.5, 3, 1e-3)
+
+
+def test_importances_need_two_complete_trials():
+    pytest.importorskip("optuna")
+    params = ts.parse_space(space(learner__actor_lr={"loguniform": [1e-4, 1e-2]}, worker__n_step={"int": [1, 5]}), "x")
+    assert "needs two or more" in tr.importances([record(1, 3.0), record(2, 4.0, "stopped")], params, "seconds")["note"]
+    rs = [record(i, float(n), **{"worker.n_step": n, "learner.actor_lr": 1e-3 * (1 + i % 2)})
+          for i, n in enumerate([1, 2, 3, 4, 5, 1, 2, 3], 1)]
+    got = tr.importances(rs, params, "seconds")
+    assert set(got["importances"]) == {"learner.actor_lr", "worker.n_step"} and got["trials"] == 8
+    assert got["importances"]["worker.n_step"] > got["importances"]["learner.actor_lr"]  # the objective is n_step
+
+
+# --- the search's wiring that needs no Ray (a2cper_dist.research.tune) ---
+
+
+def test_bundles_follow_the_order_the_run_creates_its_actors():
+    from a2cper_dist.research.tune import DRIVER_CPUS, bundles
+
+    cfg = config_mod.load(None, ["worker.num_workers=3", "resources.learner_resources={GPU: 1}"])
+    assert bundles(cfg) == [{"CPU": DRIVER_CPUS}, {"CPU": 0.5}, {"CPU": 1.0, "GPU": 1.0},
+                            {"CPU": 0.25}, {"CPU": 0.25}, {"CPU": 0.25}]
+    zero = config_mod.load(None, ["resources.worker_cpus=0"])
+    assert bundles(zero) == [{"CPU": DRIVER_CPUS}, {"CPU": 0.5}, {"CPU": 1.0}]  # an empty bundle is left out
+
+
+def test_a_trial_config_layers_the_settings_on_the_env_config(tmp_path):
+    from a2cper_dist.research import tune as tune_mod
+
+    args = tune_mod.build_parser().parse_args(["--env", "CartPole-v1", "--out", str(tmp_path / "o"),
+                                               "--total-env-steps", "9000", "--set", "eval.episodes=3"])
+    search = tune_mod.resolve(args)
+    assert search.config_path == str(REPO / "configs" / "cartpole.yaml") and search.budget == 9000
+    cfg = search.config({"learner.batch_size": 64, "worker.n_step": 2}, seed=4)
+    assert (cfg.run.seed, cfg.run.total_env_steps, cfg.eval.episodes) == (4, 9000, 3)
+    assert (cfg.learner.batch_size, cfg.worker.n_step, cfg.learner.replay_ratio) == (64, 2, 1.0)
+    assert cfg.checkpoint.every_seconds == 0 and cfg.run.early_stop
+    assert tune_mod.base_sections(search) == {"run": {"env_id": "CartPole-v1", "total_env_steps": 9000},
+                                              "learner": {"replay_ratio": 1.0}, "eval": {"episodes": 3}}
+
+
+def test_a_killed_search_reopens_its_study_with_the_running_trial_failed(tmp_path):
+    optuna = pytest.importorskip("optuna")
+    from a2cper_dist.research import tune as tune_mod
+
+    args = tune_mod.build_parser().parse_args(["--env", "CartPole-v1", "--out", str(tmp_path)])
+    search = tune_mod.resolve(args)
+    _, study = tune_mod.open_study(search, "minimize")
+    dist = {"x": optuna.distributions.FloatDistribution(0.0, 1.0)}
+    done = study.ask(dist)
+    study.tell(done, 3.0)
+    study.ask(dist)  # running when the search was killed
+    _, again = tune_mod.open_study(search, "minimize")
+    assert [t.state.name for t in again.trials] == ["COMPLETE", "FAIL"]
+    assert again.best_value == 3.0 and (tmp_path / "optuna.journal").is_file()
+
+
+def test_a_rerun_must_ask_for_the_same_search(tmp_path):
+    from a2cper_dist.research import tune as tune_mod
+
+    def search(*extra):
+        return tune_mod.resolve(tune_mod.build_parser().parse_args(["--out", str(tmp_path / "o"), *extra]))
+
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "search.json").write_text(json.dumps(search().key()))
+    tune_mod.check_resume(search(), out)
+    with pytest.raises(ConfigError, match="differs in objective, penalty"):
+        tune_mod.check_resume(search("--objective", "auc", "--penalty", "2"), out)
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "file").write_text("x")
+    with pytest.raises(ConfigError, match="holds no search.json"):
+        tune_mod.check_resume(search(), tmp_path / "full")
