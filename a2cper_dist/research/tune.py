@@ -4,7 +4,7 @@
 
 Each trial is one setting of the search space (``configs/tune/a2cper.yaml``) run on every seed,
 one seed after the other, as one Ray Tune trial whose placement group holds what its runs need
-(the trial's driver, the learner, the replay and each env worker: one bundle each). Optuna's TPE
+(a bundle for the trial's driver, and one for the learner, the replay and the env workers). Optuna's TPE
 (``OptunaSearch``) proposes the settings; the first trial is the env's own config when it lies
 in the space. After each seed the trial reports its objective so far, and ASHA (or the median
 rule) stops a hopeless one before its other seeds. An embedded Ray runs one trial at a time, so
@@ -167,17 +167,19 @@ def resolve(args: argparse.Namespace) -> Search:
 
 
 def bundles(cfg: Config) -> list[dict[str, float]]:
-    """A trial's placement group: its driver, then one bundle per actor, as the actor asks.
+    """A trial's placement group: a bundle for the trial's driver, and one for all its run's actors.
 
-    The actors of a run take the first bundle they fit in, so the bundles are in the order the
-    run creates its actors (replay, learner, env workers): were the learner's before the replay's,
-    the replay would take part of it and leave the learner no bundle large enough.
+    One bundle holds the replay, the learner and every env worker (their ``resources.*`` added
+    up), because an actor created in a placement group takes whichever bundle Ray finds room in:
+    with a bundle per actor, the replay (0.5 CPU) was seen to take half of the learner's (1 CPU)
+    and leave the learner none large enough. So a trial's run sits on one node; trials spread.
     """
     res = cfg.resources
-    out = [{"CPU": DRIVER_CPUS}, {"CPU": res.replay_cpus, **res.replay_resources},
-           {"CPU": res.learner_cpus, **res.learner_resources},
-           *({"CPU": res.worker_cpus} for _ in range(cfg.worker.num_workers))]
-    return [{k: float(v) for k, v in b.items() if v} for b in out if any(b.values())]
+    run: dict[str, float] = {"CPU": res.learner_cpus + res.replay_cpus + cfg.worker.num_workers * res.worker_cpus}
+    for custom in (res.learner_resources, res.replay_resources):
+        for name, amount in custom.items():
+            run[name] = run.get(name, 0.0) + float(amount)
+    return [{"CPU": DRIVER_CPUS}, {k: float(v) for k, v in run.items() if v}]
 
 
 def run_seed(search: Search, settings: Mapping[str, Any], seed: int, run_dir: Path) -> SeedResult:

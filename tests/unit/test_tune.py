@@ -203,14 +203,15 @@ def test_importances_need_two_complete_trials():
 # --- the search's wiring that needs no Ray (a2cper_dist.research.tune) ---
 
 
-def test_bundles_follow_the_order_the_run_creates_its_actors():
+def test_bundles_hold_the_driver_and_all_of_the_run():
     from a2cper_dist.research.tune import DRIVER_CPUS, bundles
 
-    cfg = config_mod.load(None, ["worker.num_workers=3", "resources.learner_resources={GPU: 1}"])
-    assert bundles(cfg) == [{"CPU": DRIVER_CPUS}, {"CPU": 0.5}, {"CPU": 1.0, "GPU": 1.0},
-                            {"CPU": 0.25}, {"CPU": 0.25}, {"CPU": 0.25}]
-    zero = config_mod.load(None, ["resources.worker_cpus=0"])
-    assert bundles(zero) == [{"CPU": DRIVER_CPUS}, {"CPU": 0.5}, {"CPU": 1.0}]  # an empty bundle is left out
+    cfg = config_mod.load(None, ["worker.num_workers=3", "resources.learner_resources={GPU: 1}",
+                                 "resources.replay_resources={memory_node: 1}"])
+    assert bundles(cfg) == [{"CPU": DRIVER_CPUS}, {"CPU": 1.0 + 0.5 + 3 * 0.25, "GPU": 1.0, "memory_node": 1.0}]
+    zero = config_mod.load(None, ["resources.worker_cpus=0", "resources.replay_cpus=0", "resources.learner_cpus=0",
+                                  "resources.learner_resources={GPU: 0.5}"])
+    assert bundles(zero) == [{"CPU": DRIVER_CPUS}, {"GPU": 0.5}]  # a zero amount is left out of a bundle
 
 
 def test_a_trial_config_layers_the_settings_on_the_env_config(tmp_path):
