@@ -363,7 +363,8 @@ def run_search(search: Search, args: argparse.Namespace, records: list[tr.TrialR
     storage, study = open_study(search, "maximize" if mode == "max" else "minimize")
     first = [defaults] if not study.trials and all(p.contains(defaults[p.key]) for p in search.space) else None
     searcher = OptunaSearch({p.key: p.distribution() for p in search.space}, metric="objective", mode=mode,
-                            points_to_evaluate=first, study_name=STUDY, storage=storage, seed=args.sampler_seed)
+                            points_to_evaluate=first, study_name=STUDY, storage=storage,
+                            seed=args.sampler_seed + len(study.trials))  # a resumed search draws anew
     per_trial = bundles(search.config({}))
     if args.address is None:
         need = sum(b.get("CPU", 0.0) for b in per_trial)

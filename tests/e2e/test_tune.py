@@ -1,4 +1,5 @@
-"""The tune command end to end: a tiny search on an embedded Ray at 127.0.0.2, what OUT holds, and a rerun."""
+"""The tune command end to end: a tiny search on an embedded Ray at 127.0.0.2, continued by a second command,
+what OUT holds, and reruns."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from a2cper_dist import config as config_mod
 pytestmark = pytest.mark.e2e
 
 TINY = ["--env", "CartPole-v1", "--seeds", "0", "--total-env-steps", "2000", "--node-ip", "127.0.0.2",
-        "--set", "replay.min_size=500", "--set", "eval.every_env_steps=1000", "--set", "eval.episodes=3"]
+        "--set", "replay.min_size=500", "--set", "eval.every_env_steps=1000", "--set", "eval.episodes=3",
+        "--set", "worker.num_workers=1", "--set", "learner.compile=eager"]
 
 
 def tune(*args: str, cwd) -> subprocess.CompletedProcess:
@@ -25,10 +27,14 @@ def test_tiny_search_writes_every_result_and_a_loadable_best_config(tmp_path):
     pytest.importorskip("ray.tune")
     pytest.importorskip("optuna")
     out = tmp_path / "search"
+    first = tune("--trials", "1", "--out", str(out), *TINY, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-3000:]
+    # A second command with more trials continues the search: the first trial is kept, one more runs.
     proc = tune("--trials", "2", "--out", str(out), *TINY, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("trial ")]
-    assert [line.split(":")[0] for line in lines] == ["trial 1/2", "trial 2/2"], proc.stdout
+    assert "2 trials (1 already finished)" in proc.stdout, proc.stdout
+    lines = [line for text in (first.stdout, proc.stdout) for line in text.splitlines() if line.startswith("trial ")]
+    assert [line.split(":")[0] for line in lines] == ["trial 1/1", "trial 2/2"], proc.stdout
     assert "the env's config | median seconds to solve" in lines[0]  # the first trial is the env's own config
     assert all("| best " in line for line in lines)
 
@@ -53,7 +59,14 @@ def test_tiny_search_writes_every_result_and_a_loadable_best_config(tmp_path):
     assert (out / "objective.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     importances = json.loads((out / "importances.json").read_text())
     assert "importances" in importances or "note" in importances
-    assert (out / "optuna.journal").stat().st_size > 0
+    optuna = pytest.importorskip("optuna")
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    study = optuna.load_study(study_name="a2cper-tune",
+                              storage=JournalStorage(JournalFileBackend(str(out / "optuna.journal"))))
+    assert [t.state.name for t in study.trials] == ["COMPLETE", "COMPLETE"]  # one study over both commands
+    assert sorted(t.value for t in study.trials) == pytest.approx(sorted(r["objective"] for r in records))
 
     best = config_mod.load(out / "best.yaml")
     winner = ranked[0]["settings"]
