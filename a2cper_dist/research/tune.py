@@ -289,9 +289,12 @@ def scheduler(search: Search):
 
     if search.early_stop == "none" or len(search.seeds) < 2:
         return None
+    mode = ts.OBJECTIVES[search.objective][0]
     if search.early_stop == "median":
-        return MedianStoppingRule(time_attr="seeds_done", grace_period=1, min_samples_required=3)
-    return ASHAScheduler(time_attr="seeds_done", max_t=len(search.seeds), grace_period=1, reduction_factor=2)
+        return MedianStoppingRule(time_attr="seeds_done", metric="objective", mode=mode, grace_period=1,
+                                  min_samples_required=3)
+    return ASHAScheduler(time_attr="seeds_done", metric="objective", mode=mode, max_t=len(search.seeds),
+                         grace_period=1, reduction_factor=2)
 
 
 def check_resume(search: Search, out: Path) -> None:

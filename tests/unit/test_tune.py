@@ -261,3 +261,20 @@ def test_a_rerun_must_ask_for_the_same_search(tmp_path):
     (tmp_path / "full" / "file").write_text("x")
     with pytest.raises(ConfigError, match="holds no search.json"):
         tune_mod.check_resume(search(), tmp_path / "full")
+
+
+def test_the_early_stopping_rules_know_the_metric_and_the_seeds(tmp_path):
+    pytest.importorskip("ray.tune")
+    from ray.tune.schedulers import ASHAScheduler, MedianStoppingRule
+
+    from a2cper_dist.research import tune as tune_mod
+
+    def scheduler(*flags):
+        args = tune_mod.build_parser().parse_args(["--out", str(tmp_path), *flags])
+        return tune_mod.scheduler(tune_mod.resolve(args))
+
+    asha = scheduler("--seeds", "0,1,2", "--objective", "auc")
+    assert isinstance(asha, ASHAScheduler) and (asha._metric, asha._mode, asha._max_t) == ("objective", "max", 3)
+    median = scheduler("--early-stop", "median")
+    assert isinstance(median, MedianStoppingRule) and (median._metric, median._mode) == ("objective", "min")
+    assert scheduler("--seeds", "0") is None and scheduler("--early-stop", "none") is None
