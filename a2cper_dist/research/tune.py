@@ -6,8 +6,8 @@ Each trial is one setting of the search space (``configs/tune/a2cper.yaml``) run
 one seed after the other, as one Ray Tune trial whose placement group holds what its runs need
 (a bundle for the trial's driver, and one for the learner, the replay and the env workers). Optuna's TPE
 (``OptunaSearch``) proposes the settings; the first trial is the env's own config when it lies
-in the space. After each seed the trial reports its objective so far, and ASHA (or the median
-rule) stops a hopeless one before its other seeds. An embedded Ray runs one trial at a time, so
+in the space. After each seed the trial reports its objective so far, and the median rule (or
+ASHA) stops a hopeless one before its other seeds. An embedded Ray runs one trial at a time, so
 that no trial's seconds are another's; with ``--address`` the cluster runs as many side by side
 as it has room for (``--max-concurrent`` caps them).
 
@@ -109,8 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "auc: mean area under the greedy-eval curve")
     p.add_argument("--penalty", type=float, default=ts.DEFAULT_PENALTY,
                    help="an unsolved seed counts as its budget times 1 + PENALTY (default: 1.0)")
-    p.add_argument("--early-stop", default="asha", choices=["asha", "median", "none"],
-                   help="stop hopeless trials after a seed: ASHA (default), the median rule, or never")
+    p.add_argument("--early-stop", default="median", choices=["median", "asha", "none"],
+                   help="stop hopeless trials after a seed: the median rule (default: worse than the median of 3 or "
+                        "more trials at as many seeds), ASHA (the worse half at each rung: aggressive), or never")
     p.add_argument("--config", default=None, help="YAML config file (default: configs/<env>.yaml when it exists)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a config field in every trial (repeatable), as launch --set")

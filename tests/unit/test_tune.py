@@ -273,8 +273,8 @@ def test_the_early_stopping_rules_know_the_metric_and_the_seeds(tmp_path):
         args = tune_mod.build_parser().parse_args(["--out", str(tmp_path), *flags])
         return tune_mod.scheduler(tune_mod.resolve(args))
 
-    asha = scheduler("--seeds", "0,1,2", "--objective", "auc")
+    asha = scheduler("--seeds", "0,1,2", "--objective", "auc", "--early-stop", "asha")
     assert isinstance(asha, ASHAScheduler) and (asha._metric, asha._mode, asha._max_t) == ("objective", "max", 3)
-    median = scheduler("--early-stop", "median")
+    median = scheduler()  # the default
     assert isinstance(median, MedianStoppingRule) and (median._metric, median._mode) == ("objective", "min")
     assert scheduler("--seeds", "0") is None and scheduler("--early-stop", "none") is None
