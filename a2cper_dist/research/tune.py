@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import os
 import sys
@@ -29,7 +30,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from a2cper_dist import config as config_mod
 from a2cper_dist import launch
@@ -271,7 +272,7 @@ def make_callback(search: Search, total: int, records: list[tr.TrialRecord], def
     return Recorder()
 
 
-def open_study(search: Search, direction: str):
+def open_study(search: Search, direction: Literal["minimize", "maximize"]):
     """Optuna's study in OUT (a JSON-lines journal, no pickle); trials a kill left running are marked failed."""
     import optuna
     from optuna.storages import JournalStorage
@@ -373,10 +374,10 @@ def run_search(search: Search, args: argparse.Namespace, records: list[tr.TrialR
     if args.address is None:
         need = sum(b.get("CPU", 0.0) for b in per_trial)
         ray.init(address="local", _node_ip_address=node_ip, num_cpus=max(os.cpu_count() or 1, math.ceil(need)),
-                 include_dashboard=False, logging_level="warning", log_to_driver=False)
+                 include_dashboard=False, logging_level=logging.WARNING, log_to_driver=False)
         concurrent = 1
     else:
-        ray.init(address=args.address, logging_level="warning", log_to_driver=False)
+        ray.init(address=args.address, logging_level=logging.WARNING, log_to_driver=False)
         concurrent = args.max_concurrent
     session = sum(1 for _ in (out / "ray_tune").glob("session-*")) if (out / "ray_tune").is_dir() else 0
     try:

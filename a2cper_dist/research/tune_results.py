@@ -171,7 +171,7 @@ def plot(records: Sequence[TrialRecord], objective: str, path: Path) -> None:
     by_trial = sorted((r for r in records if r.objective is not None), key=lambda r: r.trial)
     for status, marker in (("complete", "o"), ("stopped", "x")):
         rs = [r for r in by_trial if r.status == status]
-        ax.scatter([r.trial for r in rs], [r.objective for r in rs], marker=marker, label=status)
+        ax.scatter([r.trial for r in rs], [float(r.objective or 0.0) for r in rs], marker=marker, label=status)
     xs, ys, current = [], [], None
     for r in by_trial:
         if r.status == "complete" and ts.is_better(r.objective, current, objective):  # type: ignore[arg-type]

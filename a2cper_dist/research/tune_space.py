@@ -14,6 +14,7 @@ A space file maps ``section.field`` config keys to one distribution each::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import statistics
 from collections.abc import Iterable, Mapping, Sequence
@@ -92,7 +93,7 @@ def _param(key: Any, spec: Any, origin: str) -> Param:
     section, dot, name = key.partition(".")
     if not dot or section not in config_mod.SECTIONS:
         raise SpaceError(f"{where}: unknown config section {section!r} (known: {', '.join(config_mod.SECTIONS)})")
-    known = {f for f in config_mod.SECTIONS[section].__dataclass_fields__}
+    known = {f.name for f in dataclasses.fields(config_mod.SECTIONS[section])}
     if name not in known:
         raise SpaceError(f"{where}: unknown config key (known in {section}: {', '.join(sorted(known))})")
     if section == "run":
