@@ -394,6 +394,10 @@ def run_search(search: Search, args: argparse.Namespace, records: list[tr.TrialR
         return 130
     finally:
         ray.shutdown()
+    if len(records) < args.trials:  # Tune ends fit() on Ctrl-C / SIGTERM, with what it had
+        print(f"interrupted after {len(records)} of {args.trials} trials; continue with the same command "
+              f"(--out {out})", file=sys.stderr)
+        return 130
     top = tr.best(records, search.objective)
     if top is None:
         print(f"no trial ran every seed; see {out / 'results.md'}")
