@@ -19,7 +19,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]  # the repository root (this file is a2cper_dist/research/docs_tables.py)
 FILES = ["README.md", "docs/*.md"]
 
 
@@ -85,12 +85,19 @@ def _export_flags() -> str:
     return flags_table(export.build_parser())
 
 
+def _tune_flags() -> str:
+    from a2cper_dist.research import tune
+
+    return flags_table(tune.build_parser())
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "metrics": metrics_table,
     "config": config_table,
     "launch-flags": _launch_flags,
     "evaluate-flags": _evaluate_flags,
     "export-flags": _export_flags,
+    "tune-flags": _tune_flags,
 }
 
 BLOCK = re.compile(r"(<!-- generated: (?P<name>[a-z-]+) -->\n)(?P<body>.*?)(<!-- end generated: (?P=name) -->)", re.DOTALL)
