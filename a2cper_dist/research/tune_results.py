@@ -142,9 +142,9 @@ def table(records: Sequence[TrialRecord], objective: str, defaults: Mapping[str,
 
 def importances(records: Sequence[TrialRecord], params: Sequence[Param], objective: str) -> dict[str, Any]:
     """Optuna's parameter importances (fANOVA) over the complete trials, or ``{"note": why not}``."""
-    complete = [r for r in records if r.status == "complete" and r.objective is not None]
+    complete = [r for r in records if r.status == "complete" and r.objective is not None and math.isfinite(r.objective)]
     if len(complete) < 2:
-        return {"note": f"needs two or more complete trials, has {len(complete)}"}
+        return {"note": f"needs two or more complete trials with a finite objective, has {len(complete)}"}
     try:
         import optuna
 

@@ -218,11 +218,13 @@ def seed_cost(result: SeedResult, objective: str, budget_env_steps: int, penalty
     """One seed's value for ``objective``: the time or steps it took to solve, or the budget plus the penalty.
 
     For ``seconds`` an unsolved seed's budget is the time it ran (it spent the whole env-step
-    budget unless it failed); ``auc`` has no penalty: an unsolved seed has a lower area already
-    (``NO_CURVE_AUC`` for a run with no evaluation).
+    budget); a run that failed counts as infinite (for ``auc``, as its area so far, or
+    ``NO_CURVE_AUC`` without an evaluation). ``auc`` has no penalty: an unsolved seed has a lower area already.
     """
     if objective == "auc":
         return float(result.auc) if result.auc is not None else NO_CURVE_AUC
+    if result.error is not None:
+        return math.inf  # a run that failed fast must not look fast: worse than any unsolved one
     if result.solved:
         return float(result.seconds if objective == "seconds" else result.env_steps)
     budget = result.seconds if objective == "seconds" else budget_env_steps

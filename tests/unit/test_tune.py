@@ -2,6 +2,7 @@
 (``tune_results``), a trial's config and placement group (``tune``)."""
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -97,6 +98,9 @@ def test_seed_cost_and_the_penalty():
     assert ts.seed_cost(unsolved, "auc", 50_000, 1.0) == 120.0  # no penalty: a lower area already
     failed = SeedResult(seed=2, solved=False, env_steps=0, seconds=3.0, error="boom")
     assert ts.seed_cost(failed, "auc", 50_000, 1.0) == ts.NO_CURVE_AUC
+    assert ts.seed_cost(failed, "seconds", 50_000, 1.0) == math.inf  # 3 s of a crash is not fast
+    assert ts.seed_cost(failed, "env_steps", 50_000, 1.0) == math.inf
+    assert ts.objective_value([solved, failed, unsolved], "seconds", 50_000, 1.0) == 160.0  # the median still ranks
 
 
 def test_objective_is_the_median_cost_or_the_mean_area():
