@@ -89,8 +89,9 @@ def ranked(records: Sequence[TrialRecord], objective: str) -> list[TrialRecord]:
 
 
 def best(records: Sequence[TrialRecord], objective: str) -> TrialRecord | None:
-    """The best complete trial (every seed run), or None."""
-    complete = [r for r in ranked(records, objective) if r.status == "complete" and r.objective is not None]
+    """The best complete trial (every seed run, none failed), or None."""
+    complete = [r for r in ranked(records, objective) if r.status == "complete" and r.objective is not None
+                and math.isfinite(r.objective) and not any(s.error for s in r.seeds)]
     return complete[0] if complete else None
 
 

@@ -151,6 +151,8 @@ def test_ranked_puts_complete_trials_first_then_stopped_then_failed():
     assert [r.trial for r in tr.ranked(rs, "auc")] == [1, 3, 2, 4]  # the larger area first
     assert tr.best(rs, "seconds").trial == 3 and tr.best(rs, "auc").trial == 1
     assert tr.best([record(1, 5.0, "stopped")], "seconds") is None  # only a trial that ran every seed wins
+    crashed = tr.TrialRecord(5, {}, [SeedResult(0, False, 0, 1.0, None, "boom")], 1.0, "complete")
+    assert tr.best([crashed], "auc") is None  # nor one whose run failed
 
 
 def test_records_round_trip_and_a_cut_off_last_line_is_skipped(tmp_path):
