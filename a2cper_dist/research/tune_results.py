@@ -97,7 +97,7 @@ def best(records: Sequence[TrialRecord], objective: str) -> TrialRecord | None:
 
 def _fmt(value: Any) -> str:
     if isinstance(value, float):
-        return f"{value:.4g}"
+        return f"{value:,.0f}" if math.isfinite(value) and abs(value) >= 1e4 else f"{value:.4g}"
     return str(value)
 
 

@@ -169,8 +169,9 @@ def test_progress_line_shows_what_differs_from_the_defaults():
     defaults = {"learner.actor_lr": 1e-3, "worker.n_step": 3}
     line = tr.progress_line(record(2, 12.0, **{"worker.n_step": 5}), 20, "seconds", record(1, 10.0), defaults)
     assert line == "trial 2/20: worker.n_step=5 | median seconds to solve 12 (1/2 solved) | best 10 (trial 1)"
-    line = tr.progress_line(record(1, 12.0, "stopped"), 20, "env_steps", None, defaults)
-    assert line.startswith("trial 1/20: the env's config | median env steps to solve 12 (0/2 solved, stopped early)")
+    line = tr.progress_line(record(1, 25_100.0, "stopped"), 20, "env_steps", None, defaults)
+    assert line.startswith("trial 1/20: the env's config | median env steps to solve 25,100 (0/2 solved, stopped "
+                           "early)")
     failed = tr.TrialRecord(3, dict(defaults), [], None, "error", "ConfigError: bad")
     assert "failed: ConfigError: bad" in tr.progress_line(failed, 20, "seconds", None, defaults)
 
