@@ -250,7 +250,7 @@ def field_docs(cls: type) -> dict[str, str]:
     docs: dict[str, str] = {}
     for node, nxt in zip(body, body[1:]):
         if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
-            docs[node.target.id] = " ".join(str(nxt.value.value).split())  # type: ignore[attr-defined]
+            docs[typing.cast(ast.Name, node.target).id] = " ".join(str(nxt.value.value).split())
     return docs
 
 
@@ -260,7 +260,7 @@ def describe() -> str:
     for name, cls in SECTIONS.items():
         docs = field_docs(cls)
         for f in fields(cls):
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]
             lines.append(f"  {name}.{f.name} = {_plain(default)!r}: {docs.get(f.name, '')}")
     return "\n".join(lines)
 

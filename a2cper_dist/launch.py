@@ -264,6 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     if path is not None:
         print(f"config: {path}")
     if changes:
+        assert checkpoint is not None  # --set changes come only with --resume, which found a checkpoint
         print(f"resume with --set: {', '.join(changes)} (from {checkpoint.path.name} on)")
     node_ip = netaddr.node_ip(args.node_ip, embedded=args.address is None and not cfg.run.in_process)
     try:

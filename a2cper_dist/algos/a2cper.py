@@ -18,7 +18,7 @@ from a2cper_dist.config import Config
 from a2cper_dist.nn import losses, stacked
 from a2cper_dist.nn.compiled import Compiled
 from a2cper_dist.nn.policy import build_actor, build_critic
-from a2cper_dist.runtime.types import TransitionBatch
+from a2cper_dist.runtime.types import TensorBatch
 
 
 class A2CPER(Algorithm):
@@ -33,7 +33,8 @@ class A2CPER(Algorithm):
         self.target = stacked.FlatStack([target_actor, target_critic], device, requires_grad=False)
         self.add_networks(actor=actor, critic=critic, target_actor=target_actor, target_critic=target_critic)
         self.actor, self.critic, self.target_actor, self.target_critic = actor, critic, target_actor, target_critic
-        self.optimizer = stacked.StackedAdam(self.online.flat, [cfg.learner.actor_lr, cfg.learner.critic_lr])
+        self.optimizer: stacked.StackedAdam = stacked.StackedAdam(self.online.flat,
+                                                                  [cfg.learner.actor_lr, cfg.learner.critic_lr])
         self.obs_dim = obs_dim
         self._loss = Compiled(self.loss_fn, "eager", device, "loss")
         self._targets = Compiled(self.targets_fn, "eager", device, "targets")
@@ -91,14 +92,14 @@ class A2CPER(Algorithm):
 
     # ------------------------------------------------------------------ the runtime's contract
     @torch.no_grad()
-    def precompute(self, data: TransitionBatch, first: int) -> torch.Tensor:
+    def precompute(self, data: TensorBatch, first: int) -> torch.Tensor:
         """Expected-SARSA targets from the target networks, for batches ``first..K-1`` in one pass."""
         next_obs = data.next_obs[first:]
         y = self._targets(self.target.flat, next_obs.reshape(-1, next_obs.shape[-1]), data.reward[first:].reshape(-1),
                           data.discount[first:].reshape(-1), data.terminated[first:].reshape(-1))
         return y.view(next_obs.shape[0], next_obs.shape[1])
 
-    def loss(self, b: TransitionBatch, w: torch.Tensor, y: torch.Tensor | None) -> Step:
+    def loss(self, b: TensorBatch, w: torch.Tensor, y: torch.Tensor | None) -> Step:
         assert y is not None
         return Step(*self._loss(self.online.flat, b.obs, b.action, b.behaviour_probs, y, w))
 

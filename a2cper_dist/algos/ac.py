@@ -12,7 +12,7 @@ from a2cper_dist.algos.defaults import DEFAULTS
 from a2cper_dist.config import Config
 from a2cper_dist.nn import losses
 from a2cper_dist.nn.policy import build_actor, build_value
-from a2cper_dist.runtime.types import TransitionBatch
+from a2cper_dist.runtime.types import TensorBatch
 
 
 def bootstrapped_returns(rewards: torch.Tensor, discounts: torch.Tensor, terminated: torch.Tensor,
@@ -64,7 +64,7 @@ class AC(Algorithm):
         self.actor, self.value = self.networks["actor"], self.networks["value"]
         self.make_optimizer([(self.actor, cfg.learner.actor_lr), (self.value, cfg.learner.critic_lr)])
 
-    def loss(self, b: TransitionBatch, w: torch.Tensor, targets: torch.Tensor | None) -> Step:
+    def loss(self, b: TensorBatch, w: torch.Tensor, targets: torch.Tensor | None) -> Step:
         values = self.value(torch.cat([b.obs, b.next_obs]))  # one pass for V(s) and V(s')
         v, v_next = values[: len(b.obs)], values[len(b.obs):]
         g = bootstrapped_returns(b.reward, b.discount, b.terminated, v_next.detach())

@@ -14,7 +14,7 @@ is the same for every algorithm. A plug-in says:
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
 import torch
@@ -24,7 +24,7 @@ from a2cper_dist.config import Config, NetworkConfig
 from a2cper_dist.nn import losses
 from a2cper_dist.nn.policy import build_actor, softmax_probs
 from a2cper_dist.runtime.envs import EnvInfo
-from a2cper_dist.runtime.types import TransitionBatch
+from a2cper_dist.runtime.types import TensorBatch
 
 Behaviour = Callable[[torch.Tensor, float], torch.Tensor]
 """(acting-network outputs [E, A], env steps done so far) -> action probabilities [E, A]."""
@@ -32,6 +32,18 @@ Behaviour = Callable[[torch.Tensor, float], torch.Tensor]
 
 def softmax_behaviour(outputs: torch.Tensor, env_steps: float) -> torch.Tensor:
     return softmax_probs(outputs)
+
+
+class Optimizer(Protocol):
+    """What ``apply`` and the checkpoint need of an optimizer: ``torch.optim.Optimizer`` or ``StackedAdam``."""
+
+    def zero_grad(self, set_to_none: bool = ...) -> None: ...
+
+    def step(self) -> object: ...
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state_dict: dict[str, Any], /) -> None: ...
 
 
 class Step(NamedTuple):
@@ -68,7 +80,7 @@ class Algorithm:
         """Every module a checkpoint holds, targets included."""
         self.param_groups: list[list[nn.Parameter]] = []
         """Parameter lists clipped separately (one per trained network)."""
-        self.optimizer: torch.optim.Optimizer | None = None
+        self.optimizer: Optimizer | None = None
         self.updates = 0
 
     # ------------------------------------------------------------------ acting (env workers, evaluation)
@@ -107,14 +119,14 @@ class Algorithm:
     def compile_status(self) -> str:
         return "eager"
 
-    def precompute(self, data: TransitionBatch, first: int) -> torch.Tensor | None:
+    def precompute(self, data: TensorBatch, first: int) -> torch.Tensor | None:
         """Targets [K - first, B] for batches ``first..K-1`` in one pass, or None to compute them per batch.
 
         Only valid while the networks they use do not change: ``after_step`` returning True drops them.
         """
         return None
 
-    def loss(self, batch: TransitionBatch, weights: torch.Tensor, targets: torch.Tensor | None) -> Step:
+    def loss(self, batch: TensorBatch, weights: torch.Tensor, targets: torch.Tensor | None) -> Step:
         """The loss of one batch ([B] tensors) with importance weights [B]."""
         raise NotImplementedError
 
@@ -122,15 +134,16 @@ class Algorithm:
         """Called after each applied update (``updates`` already counts it); True when precomputed targets are stale."""
         return False
 
-    def update(self, data: TransitionBatch, weights: torch.Tensor) -> UpdateResult:
+    def update(self, data: TensorBatch, weights: torch.Tensor) -> UpdateResult:
         """One gradient step per batch of ``data`` ([K, B, ...] tensors); ``weights`` [K, B]."""
         k_total = weights.shape[0]
+        sums: dict[str, torch.Tensor]
         deltas, sums, applied = [], {}, 0
         targets, first = None, 0
         for k in range(k_total):
             if targets is None:
                 targets, first = self.precompute(data, k), k
-            batch = TransitionBatch(*(a[k] for a in data))
+            batch = TensorBatch(*(a[k] for a in data))
             step = self.loss(batch, weights[k], None if targets is None else targets[k - first])
             if not self.apply(step.loss):  # never applied; NaN priorities are dropped by the replay
                 deltas.append(torch.full_like(step.delta, float("nan")))

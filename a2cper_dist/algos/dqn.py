@@ -16,7 +16,7 @@ from a2cper_dist.algos.defaults import DEFAULTS
 from a2cper_dist.config import Config, NetworkConfig
 from a2cper_dist.nn import losses
 from a2cper_dist.nn.policy import build_critic
-from a2cper_dist.runtime.types import TransitionBatch
+from a2cper_dist.runtime.types import TensorBatch
 
 
 def double_q_target(rewards: torch.Tensor, discounts: torch.Tensor, terminated: torch.Tensor,
@@ -68,7 +68,7 @@ class DQN(Algorithm):
     def acting(self) -> nn.Module:
         return self.q
 
-    def loss(self, b: TransitionBatch, w: torch.Tensor, targets: torch.Tensor | None) -> Step:
+    def loss(self, b: TensorBatch, w: torch.Tensor, targets: torch.Tensor | None) -> Step:
         with torch.no_grad():
             y = double_q_target(b.reward, b.discount, b.terminated, self.q(b.next_obs), self.target_q(b.next_obs))
         q_a = self.q(b.obs).gather(1, b.action.unsqueeze(1)).squeeze(1)

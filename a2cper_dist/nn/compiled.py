@@ -146,7 +146,7 @@ class Compiled:
         self._signature: tuple | None = None
         self._rows: int | None = None  # dim 0 of the last tensor argument the twin was compiled on
         self.cuda_graphs = device.type == "cuda" if cuda_graphs is None else cuda_graphs
-        self._options = {"mode": "reduce-overhead" if self.cuda_graphs else "default", "dynamic": False}
+        self._options: dict[str, Any] = {"mode": "reduce-overhead" if self.cuda_graphs else "default", "dynamic": False}
 
     def __call__(self, *args: Any) -> Any:
         twin = self.twin

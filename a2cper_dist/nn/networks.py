@@ -6,6 +6,7 @@ No Ray here. Shapes are written as ``[B, ...]`` (batch first).
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 from torch import nn
@@ -197,7 +198,7 @@ class DiscreteHead(nn.Module):
     def __init__(self, encoder: nn.Module, num_actions: int, out_gain: float) -> None:
         super().__init__()
         self.encoder = encoder
-        self.out = nn.Linear(encoder.out_dim, num_actions)
+        self.out = nn.Linear(cast(int, encoder.out_dim), num_actions)
         nn.init.orthogonal_(self.out.weight, gain=out_gain)
         nn.init.zeros_(self.out.bias)
 

@@ -152,6 +152,7 @@ class StackedAdam:
     @torch.no_grad()
     def step(self) -> None:
         grad = self.param.grad
+        assert grad is not None  # step() follows a backward
         b1, b2 = self.betas
         self.steps += 1
         self.exp_avg.lerp_(grad, 1.0 - b1)

@@ -30,6 +30,7 @@ READS = (2, LEARNER_STATE_VERSION)
 
 
 def learner_state(learner: Learner) -> dict[str, Any]:
+    assert learner.algo.optimizer is not None  # every algorithm makes one
     return {
         "kind": LEARNER_KIND, "schema": LEARNER_STATE_VERSION, "algo": learner.algo.name,
         "networks": {name: m.state_dict() for name, m in learner.algo.networks.items()},
@@ -77,6 +78,7 @@ def load_learner(learner: Learner, data: bytes, source: str = "<bytes>") -> None
             raise KeyError(f"networks {sorted(networks)}, expected {sorted(learner.algo.networks)}")
         for name, module in learner.algo.networks.items():
             module.load_state_dict(networks[name])
+        assert learner.algo.optimizer is not None  # every algorithm makes one
         learner.algo.optimizer.load_state_dict(state["optimizer"])
         learner.algo.updates, learner.weights_version = int(state["updates"]), int(state["weights_version"])
         learner.busy_seconds, learner.skipped_updates = float(state["busy_seconds"]), int(state["skipped_updates"])

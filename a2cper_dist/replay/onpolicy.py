@@ -9,6 +9,7 @@ batches ahead of the learner (the data's staleness, in updates).
 from __future__ import annotations
 
 import collections
+from typing import cast
 
 import numpy as np
 
@@ -110,7 +111,7 @@ def from_bytes(data: bytes, queue: OnPolicyQueue, max_bytes: int, source: str = 
         if state.get(key) != want:
             raise bad(f"has {key} {state.get(key)!r}, expected {want}")
     counters = {name: state.get(name) for name in _COUNTERS}
-    limiter = state.get("limiter") if isinstance(state.get("limiter"), dict) else {}
+    limiter = cast(dict, state.get("limiter") if isinstance(state.get("limiter"), dict) else {})
     counters_l = {name: limiter.get(name) for name in _LIMITER_COUNTERS}
     for name, v in {**counters, **counters_l}.items():
         if not isinstance(v, int) or isinstance(v, bool) or v < 0:

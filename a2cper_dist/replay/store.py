@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 from a2cper_dist import algos
 from a2cper_dist.config import Config
 from a2cper_dist.replay import onpolicy
@@ -33,7 +35,8 @@ def from_bytes(data: bytes, cfg: Config, obs_dim: int, num_actions: int, source:
     replay: ``replay.snapshot.restore``; the on-policy queue is built from this config).
     """
     if algos.get(cfg.run.algo).on_policy:
-        return onpolicy.from_bytes(data, make_store(cfg, obs_dim, num_actions), cfg.checkpoint.max_bytes, source)
+        queue = cast(OnPolicyQueue, make_store(cfg, obs_dim, num_actions))  # on-policy: make_store built the queue
+        return onpolicy.from_bytes(data, queue, cfg.checkpoint.max_bytes, source)
     return replay_snapshot.from_bytes(data, cfg.replay, cfg.checkpoint.max_bytes, obs_dim=obs_dim,
                                       num_actions=num_actions, batch_size=cfg.learner.batch_size,
                                       replay_ratio=cfg.learner.replay_ratio,

@@ -241,11 +241,14 @@ def claims(rows: list[dict[str, Any]], envs: list[str]) -> list[str]:
                        f"({mine['solved']}/{mine['seeds']} seeds solved). **{'Holds' if holds else 'Does not hold'}** "
                        f"(criterion: at most {CLAIM_SLACK:g} x {iters} episodes)."
                        + (f" The others' medians, in episodes: {theirs}." if others else ""))
+        faster: list[str]
+        slower: list[str]
         faster, slower = [], []
         for r in others:
-            theirs = r["steps_quantiles"][1] if r["steps_quantiles"] else math.inf
-            (faster if med_steps < theirs else slower).append(
-                f"{r['variant']} ({theirs / 1000:.1f}k)" if math.isfinite(theirs) else f"{r['variant']} (not solved)")
+            their_steps = r["steps_quantiles"][1] if r["steps_quantiles"] else math.inf
+            (faster if med_steps < their_steps else slower).append(
+                f"{r['variant']} ({their_steps / 1000:.1f}k)" if math.isfinite(their_steps)
+                else f"{r['variant']} (not solved)")
         if others:
             ours = f"{med_steps / 1000:.1f}k" if math.isfinite(med_steps) else "not solved"
             verdict = "Holds" if not slower else "Does not hold"

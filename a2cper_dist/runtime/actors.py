@@ -280,12 +280,16 @@ memory grew for the whole 20-minute soak benchmark; the run's own metrics cover 
 def remote_classes(cfg: Config) -> tuple[Any, Any, Any]:
     """The three shells as Ray actor classes with the configured resources."""
     res = cfg.resources
-    replay = ray.remote(num_cpus=res.replay_cpus, resources=dict(res.replay_resources) or None, max_concurrency=1000,
-                        enable_task_events=TASK_EVENTS)(ReplayShell)
+    # The ignores below: Ray's stub for ray.remote lacks the actor options max_concurrency and
+    # enable_task_events, which ray.remote accepts.
+    replay = ray.remote(  # type: ignore[call-overload]
+        num_cpus=res.replay_cpus, resources=dict(res.replay_resources) or None, max_concurrency=1000,
+        enable_task_events=TASK_EVENTS)(ReplayShell)
     custom = dict(res.learner_resources)
     gpus = custom.pop("GPU", 0.0)
-    learner = ray.remote(num_cpus=res.learner_cpus, num_gpus=gpus, resources=custom or None,
-                         max_concurrency=cfg.worker.num_workers + 4, enable_task_events=TASK_EVENTS)(LearnerShell)
-    worker = ray.remote(num_cpus=res.worker_cpus, max_restarts=cfg.worker.max_restarts,
-                        enable_task_events=TASK_EVENTS)(EnvWorkerShell)
+    learner = ray.remote(  # type: ignore[call-overload]
+        num_cpus=res.learner_cpus, num_gpus=gpus, resources=custom or None,
+        max_concurrency=cfg.worker.num_workers + 4, enable_task_events=TASK_EVENTS)(LearnerShell)
+    worker = ray.remote(  # type: ignore[call-overload]
+        num_cpus=res.worker_cpus, max_restarts=cfg.worker.max_restarts, enable_task_events=TASK_EVENTS)(EnvWorkerShell)
     return replay, learner, worker

@@ -164,7 +164,8 @@ class RayBackend:
             embedded.start(cfg, node_ip)
             embedded.claim()
         else:
-            ray.init(address=address, logging_level="warning", log_to_driver=True)
+            ray.init(address=address, logging_level="warning",  # type: ignore[arg-type]  # Ray's stub: int only
+                     log_to_driver=True)
         Replay, Learner_, Worker = remote_classes(cfg)
         dim = info.encoder.dim
         run_id = uuid.uuid4().hex[:12]

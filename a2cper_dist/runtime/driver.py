@@ -129,9 +129,9 @@ class Driver:
         try:
             if server:
                 self.echo(f"metrics: http://{server.host}:{server.port}/metrics")
-            resumed = f", resumed from {self.resume.path.name}" if self.resume else ""
+            resumed_note = f", resumed from {self.resume.path.name}" if self.resume else ""
             self.echo(f"a2cper_dist: {cfg.run.env_id}, {backend.describe()}, budget {cfg.run.total_env_steps:,} "
-                      f"env steps, run dir {self.run_dir.path}{resumed}")
+                      f"env steps, run dir {self.run_dir.path}{resumed_note}")
             summary = {"placement": backend.placement(), **self._train(backend)}
             status = "solved" if summary["solved"] else "budget spent"
         except (KeyboardInterrupt, SystemExit) as exc:

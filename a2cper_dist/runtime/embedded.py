@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import math
 import os
+from typing import Any
 
 from a2cper_dist.config import Config
 
-RAY_INIT_OPTIONS: dict[str, object] = {"include_dashboard": False}
+RAY_INIT_OPTIONS: dict[str, Any] = {"include_dashboard": False}
 """What the embedded Ray leaves off (a run serves its own metrics and needs no dashboard); ``bench.startup``
 starts its bare-Ray reference with the same options."""
 
@@ -34,7 +35,7 @@ def start(cfg: Config, node_ip: str) -> None:
     need = res.learner_cpus + res.replay_cpus + cfg.worker.num_workers * res.worker_cpus
     concurrency = startup_concurrency(cfg)
     ray.init(address="local", _node_ip_address=node_ip, num_cpus=max(os.cpu_count() or 1, math.ceil(need)),
-             logging_level="warning", log_to_driver=True,
+             logging_level="warning", log_to_driver=True,  # type: ignore[arg-type]  # Ray's stub: int only
              _system_config=None if concurrency is None else {"worker_maximum_startup_concurrency": concurrency},
              **RAY_INIT_OPTIONS)
     _started_here = True

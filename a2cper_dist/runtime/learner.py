@@ -12,7 +12,7 @@ from a2cper_dist.algos.base import Algorithm, priorities_or_none
 from a2cper_dist.config import Config
 from a2cper_dist.nn.policy import state_to_numpy
 from a2cper_dist.runtime import seeding
-from a2cper_dist.runtime.types import SampledBatch, TransitionBatch, Weights
+from a2cper_dist.runtime.types import SampledBatch, TensorBatch, TransitionBatch, Weights
 from a2cper_dist.telemetry import heap
 from a2cper_dist.telemetry.histogram import UPDATE_SECONDS_BUCKETS, Histogram
 
@@ -48,8 +48,8 @@ class Learner:
     def updates(self) -> int:
         return self.algo.updates
 
-    def _tensors(self, data: TransitionBatch) -> TransitionBatch:
-        return TransitionBatch(*(torch.tensor(a, device=self.device) for a in data))  # copies: Ray arrays are read-only
+    def _tensors(self, data: TransitionBatch) -> TensorBatch:
+        return TensorBatch(*(torch.tensor(a, device=self.device) for a in data))  # copies: Ray arrays are read-only
 
     def update(self, sampled: SampledBatch) -> np.ndarray | None:
         """Runs one update per batch in ``sampled``; returns new priorities [K, B] (None when on-policy).

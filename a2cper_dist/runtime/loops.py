@@ -118,6 +118,9 @@ class WeightsBoard:
     condition around it); in-process everything runs in one thread.
     """
 
+    ref: Any
+    """What ``put`` made of the newest weights (None before the first ``publish``)."""
+
     def __init__(self, put: Callable[[Weights], Any] = lambda w: w) -> None:
         self.put = put
         self.version, self.updates, self.ref = -1, 0, None

@@ -15,6 +15,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import cast
 
 from a2cper_dist.runtime.types import EpisodeStats
 
@@ -125,7 +126,7 @@ class Supervisor:
         for i, w in enumerate(self.workers):
             if w.retired or asked_since[i] is None:
                 continue
-            silent = min(now - asked_since[i], now - w.last_seen)
+            silent = min(now - cast(float, asked_since[i]), now - w.last_seen)  # not None: skipped above
             if silent > self.retire_after_s and w.restarted_from == w.incarnation:  # the restart did not help
                 self._retire(i, f"retired after {w.restarts} restart(s): not answering for {silent:.0f} s"
                                 + (f" (it was restarted because: {w.cause})" if w.cause else ""))

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import torch
 
 
 class TransitionBatch(NamedTuple):
@@ -37,6 +40,21 @@ class TransitionBatch(NamedTuple):
 
     def slice(self, start: int, stop: int) -> TransitionBatch:
         return TransitionBatch(*(a[start:stop] for a in self))
+
+
+if TYPE_CHECKING:
+    class TensorBatch(NamedTuple):
+        """For the type checker: a ``TransitionBatch`` whose fields are torch tensors (on the learner)."""
+
+        obs: torch.Tensor
+        action: torch.Tensor
+        reward: torch.Tensor
+        next_obs: torch.Tensor
+        discount: torch.Tensor
+        terminated: torch.Tensor
+        behaviour_probs: torch.Tensor
+else:
+    TensorBatch = TransitionBatch  # one class at run time: the learner fills it with tensors
 
 
 class SampledBatch(NamedTuple):

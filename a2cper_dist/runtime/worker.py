@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from typing import cast
 
 import numpy as np
 import torch
@@ -54,7 +55,7 @@ class EnvWorker:
         self.old_policy: ActingPolicy | None = None
         """``staleness=episode``: the weights the envs still in an episode begun before ``policy`` act with."""
         self.builder = NStepBuilder(e, info.encoder.dim, algo.n_step(cfg, info), cfg.learner.gamma, info.num_actions)
-        raw, _ = self.envs.reset(seed=env_seeds)
+        raw, _ = self.envs.reset(seed=cast("list[int | None]", env_seeds))
         self.obs = self.encode(raw)
         self.just_ended = np.zeros(e, bool)
         self.episode_return = np.zeros(e)

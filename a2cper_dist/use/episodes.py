@@ -10,7 +10,7 @@ result counts the episodes cut there (``capped``), so a caller can say so.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -23,6 +23,12 @@ ActFn = Callable[[np.ndarray], np.ndarray]
 """Encoded observations [E, F] float32 -> action indices [E] (0-based, before ``action_start``)."""
 ObserveFn = Callable[[np.ndarray, np.ndarray], None]
 """Called with (episode indices [E], their encoded observations [E, F]) before each batched action."""
+
+
+class GreedyPolicy(Protocol):
+    """What ``Evaluator.run`` needs of a policy besides an ``ActingPolicy`` (``reference``'s SB3 wrapper)."""
+
+    def greedy(self, obs: np.ndarray) -> np.ndarray: ...
 
 
 class EvalResult(NamedTuple):
@@ -112,7 +118,7 @@ class Evaluator:
         if len(self.seeds) != episodes:
             raise ValueError(f"{episodes} episodes need as many seeds, got {len(self.seeds)}")
 
-    def run(self, policy: ActingPolicy) -> EvalResult:
+    def run(self, policy: ActingPolicy | GreedyPolicy) -> EvalResult:
         return run_episodes(self.info, self.envs, self.seeds, policy.greedy, max_steps=self.cap)
 
     def close(self) -> None:
