@@ -15,20 +15,27 @@ RELEVANT = (2, 5)
 NUM_FEATURES = 8
 
 
-class XorOfEight(gym.Env):
-    """8 features, 2 of which decide the rewarded action through the sign of their product."""
+class _RandomFeatures(gym.Env):
+    """Each step draws ``width`` independent uniform features in [-1, 1]; reward 1 when the action is
+    ``rule(x[a], x[b])`` for the two ``relevant`` features, else 0; episodes of ``length`` steps."""
 
     metadata = {"render_modes": []}
-    observation_space = gym.spaces.Box(-1.0, 1.0, (NUM_FEATURES,), np.float32)
     action_space = gym.spaces.Discrete(2)
+    width: int
+    relevant: tuple[int, int]
 
     def __init__(self, length: int = 20) -> None:
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (self.width,), np.float32)
         self.length = length
         self.t = 0
-        self.obs = np.zeros(NUM_FEATURES, np.float32)
+        self.obs = np.zeros(self.width, np.float32)
+
+    @staticmethod
+    def rule(x: float, y: float) -> bool:
+        raise NotImplementedError
 
     def _draw(self) -> np.ndarray:
-        self.obs = self.np_random.uniform(-1.0, 1.0, NUM_FEATURES).astype(np.float32)
+        self.obs = self.np_random.uniform(-1.0, 1.0, self.width).astype(np.float32)
         return self.obs
 
     def reset(self, *, seed=None, options=None):
@@ -37,10 +44,20 @@ class XorOfEight(gym.Env):
         return self._draw(), {}
 
     def step(self, action):
-        a, b = RELEVANT
-        reward = float(int(action) == int(self.obs[a] * self.obs[b] > 0))
+        a, b = self.relevant
+        reward = float(int(action) == int(self.rule(self.obs[a], self.obs[b])))
         self.t += 1
         return self._draw(), reward, self.t >= self.length, False, {}
+
+
+class XorOfEight(_RandomFeatures):
+    """8 features, 2 of which decide the rewarded action through the sign of their product."""
+
+    width, relevant = NUM_FEATURES, RELEVANT
+
+    @staticmethod
+    def rule(x: float, y: float) -> bool:
+        return x * y > 0
 
 
 gym.register("XorOfEight-v0", entry_point=XorOfEight, reward_threshold=19.0)
@@ -50,7 +67,7 @@ WIDE_FEATURES = 64
 WIDE_RELEVANT = (10, 41)
 
 
-class WideSparse(gym.Env):
+class WideSparse(_RandomFeatures):
     """64 features, 2 of which decide the rewarded action: 1 when ``x[10] + x[41] > 0``, else 0.
 
     The two features sit in different groups of neighbouring features (at the default
@@ -58,29 +75,11 @@ class WideSparse(gym.Env):
     against the other 6 and ignore 62 features of noise. Reward 1 when right, episodes of 20 steps.
     """
 
-    metadata = {"render_modes": []}
-    observation_space = gym.spaces.Box(-1.0, 1.0, (WIDE_FEATURES,), np.float32)
-    action_space = gym.spaces.Discrete(2)
+    width, relevant = WIDE_FEATURES, WIDE_RELEVANT
 
-    def __init__(self, length: int = 20) -> None:
-        self.length = length
-        self.t = 0
-        self.obs = np.zeros(WIDE_FEATURES, np.float32)
-
-    def _draw(self) -> np.ndarray:
-        self.obs = self.np_random.uniform(-1.0, 1.0, WIDE_FEATURES).astype(np.float32)
-        return self.obs
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.t = 0
-        return self._draw(), {}
-
-    def step(self, action):
-        a, b = WIDE_RELEVANT
-        reward = float(int(action) == int(self.obs[a] + self.obs[b] > 0))
-        self.t += 1
-        return self._draw(), reward, self.t >= self.length, False, {}
+    @staticmethod
+    def rule(x: float, y: float) -> bool:
+        return x + y > 0
 
 
 gym.register("WideSparse-v0", entry_point=WideSparse, reward_threshold=19.0)
