@@ -5,10 +5,13 @@
     python -m a2cper_dist.experiment --envs CartPole-v1 --algos a2cper,dqn --seeds 3 --budget 30000 --out runs/x
 
 Each run is the real launcher in a subprocess (``--in-process`` by default: deterministic, and
-``--jobs`` runs side by side; ``--ray`` uses Ray with 2 env workers instead), never stopped
-early, so every curve covers its whole budget. A finished run leaves ``experiment.json`` with
-its command; rerunning the same grid skips those and reruns the rest (a run cut off half way
-starts again). Then the report (``a2cper_dist.research.report``) is written to OUT/report.
+``--jobs`` runs side by side; ``--ray`` uses an embedded Ray with 2 env workers instead, one run
+at a time; ``--address`` runs each on that Ray cluster with 2 env workers, ``--jobs`` of them side
+by side, the cluster placing their actors), never stopped early, so every curve covers its whole
+budget. Run directories stay on this machine; the SB3 reference runs here too. A finished run
+leaves ``experiment.json`` with its command; rerunning the same grid skips those (on any cluster)
+and reruns the rest (a run cut off half way starts again). Then the report
+(``a2cper_dist.research.report``) is written to OUT/report.
 """
 
 from __future__ import annotations
@@ -173,7 +176,13 @@ def load_suite(args: argparse.Namespace) -> Suite:
     return suite_from_dict(doc, origin)
 
 
-def plan(suite: Suite, use_ray: bool) -> list[Job]:
+def plan(suite: Suite, use_ray: bool, address: str | None = None) -> list[Job]:
+    """The jobs of the grid: ``--in-process`` runs, or Ray runs with 2 env workers (embedded Ray, or the cluster at
+    ``address``)."""
+    if address is not None:
+        where = ["--workers", "2", "--address", address]
+    else:
+        where = ["--workers", "2"] if use_ray else ["--in-process"]
     jobs = []
     # Env by env, the main comparison before the ablations: a grid cut short has its first envs whole.
     for env_id in suite.envs:
@@ -191,12 +200,23 @@ def plan(suite: Suite, use_ray: bool) -> list[Job]:
                     cmd = [sys.executable, "-m", "a2cper_dist.launch", "--env", env_id, "--algo", v.algo,
                            "--seed", str(seed), "--total-env-steps", str(budget), "--no-early-stop",
                            "--metrics-port", "0", "--run-dir", str(run_dir),
-                           *(["--workers", "2"] if use_ray else ["--in-process"]),
+                           *where,
                            "--set", f"eval.every_env_steps={suite.eval_every}",
                            "--set", f"eval.episodes={suite.eval_episodes}", "--set", "checkpoint.every_seconds=0",
                            *[x for o in v.overrides for x in ("--set", o)]]
                 jobs.append(Job(env_id, v, seed, budget, run_dir, cmd))
     return jobs
+
+
+def _without_address(command: list[str]) -> list[str]:
+    """The command less ``--address A``: a run done on one cluster is done on another."""
+    out, skip = [], False
+    for arg in command:
+        if skip or arg == "--address":
+            skip = not skip
+            continue
+        out.append(arg)
+    return out
 
 
 def is_done(job: Job) -> bool:
@@ -205,7 +225,8 @@ def is_done(job: Job) -> bool:
         done = json.loads(marker.read_text())
     except (OSError, ValueError):
         return False
-    return done.get("command") == job.command[1:] and done.get("returncode") == 0
+    return (isinstance(done.get("command"), list) and done.get("returncode") == 0
+            and _without_address(done["command"]) == _without_address(job.command[1:]))
 
 
 def run_job(job: Job) -> dict[str, Any]:
@@ -247,7 +268,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output directory: runs under OUT/runs, the report under OUT/report")
     p.add_argument("--jobs", type=int, default=1,
                    help="runs side by side (in-process runs use one core each; default 1)")
-    p.add_argument("--ray", action="store_true", help="run each job on Ray with 2 env workers (one job at a time)")
+    p.add_argument("--ray", action="store_true",
+                   help="run each job on an embedded Ray with 2 env workers (one job at a time)")
+    p.add_argument("--address", help="run each job on the Ray cluster at ADDRESS (host:port) with 2 env workers, "
+                                     "--jobs of them side by side; run dirs stay on this machine")
     p.add_argument("--reference", action="store_true",
                    help=f"add {SB3_VARIANT} (needs pip install stable-baselines3; skipped with a note otherwise)")
     p.add_argument("--report-only", action="store_true", help="write the report from the runs already in OUT")
@@ -260,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
         suite = load_suite(args)
         if args.jobs < 1:
             raise ExperimentError(f"--jobs must be >= 1, got {args.jobs}")
+        if args.ray and args.address:
+            raise ExperimentError("--ray starts a Ray of its own; --address uses a cluster's: give one of them")
     except ExperimentError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -268,11 +294,11 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         suite = dataclasses.replace(suite, variants=[v for v in suite.variants if v.name != SB3_VARIANT],
                                     reference=False)
-    jobs = plan(suite, args.ray)
+    jobs = plan(suite, args.ray, args.address)
     suite.out.mkdir(parents=True, exist_ok=True)
     (suite.out / "suite.json").write_text(json.dumps(suite_to_dict(suite), indent=2) + "\n")
     if not args.report_only:
-        run_grid(jobs, 1 if args.ray else args.jobs)
+        run_grid(jobs, 1 if args.ray and not args.address else args.jobs)
     from a2cper_dist.research import report
 
     path = report.write_report(suite.out, suite_to_dict(suite))

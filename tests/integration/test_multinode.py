@@ -42,3 +42,35 @@ def test_training_spreads_over_two_nodes(two_nodes, tmp_path):
     assert placement["learner"] == learner_node
     assert summary["env_steps"] >= 3000 and summary["updates"] > 0
     assert "2 env workers on 2 node(s)" in proc.stdout
+
+
+@pytest.fixture
+def one_head(tmp_path):
+    cluster = LocalCluster(tmp_path)
+    try:
+        cluster.start_head(num_cpus=4)
+        cluster.nodes = cluster.wait_for_nodes(1)
+        yield cluster
+    finally:
+        cluster.stop()
+
+
+def test_experiment_runs_its_jobs_on_the_cluster(one_head, tmp_path):
+    """``experiment --address``: two jobs side by side on the cluster (2 CPUs each, the head has 4), their actors
+    placed there (the summary names the cluster's node), the run dirs and the report here; a rerun skips both."""
+    out = tmp_path / "grid"
+    cmd = [sys.executable, "-m", "a2cper_dist.experiment", "--envs", "CartPole-v1", "--algos", "a2cper,dqn",
+           "--seeds", "1", "--budget", "1200", "--jobs", "2", "--address", one_head.address, "--out", str(out)]
+    proc = subprocess.run(cmd, cwd=REPO, env=one_head.env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "2 runs, 0 already done, 2 to run (2 at a time)" in proc.stdout
+    head = one_head.nodes[0]["id"]
+    for algo in ("a2cper", "dqn"):
+        run = out / "runs" / "CartPole-v1" / algo / "seed-0"
+        summary = json.loads((run / "summary.json").read_text())
+        assert summary["env_steps"] >= 1200
+        assert summary["placement"]["learner"] == head and set(summary["placement"]["workers"]) == {head}
+        assert "--address" in json.loads((run / "experiment.json").read_text())["command"]
+    assert (out / "report" / "report.md").stat().st_size > 0
+    again = subprocess.run(cmd, cwd=REPO, env=one_head.env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and "2 runs, 2 already done, 0 to run" in again.stdout, again.stderr[-2000:]

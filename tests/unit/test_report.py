@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
 
 import pytest
@@ -66,6 +67,22 @@ def test_plan_goes_env_by_env_main_comparison_first() -> None:
     reinforce_cartpole = next(j for j in jobs if j.variant.name == "reinforce" and j.env_id == "CartPole-v1")
     assert reinforce_cartpole.budget == 200_000 and "--no-early-stop" in reinforce_cartpole.command
     assert len({j.run_dir for j in jobs}) == len(jobs)
+
+
+def test_cluster_jobs_carry_the_address_and_stay_done_on_another_cluster(tmp_path) -> None:
+    suite = experiment.load_suite(args(envs="CartPole-v1", algos="a2cper", budget=1000, seeds=1,
+                                       out=str(tmp_path)))
+    (job,) = experiment.plan(suite, use_ray=False, address="10.0.0.5:6379")
+    assert job.command[job.command.index("--address") + 1] == "10.0.0.5:6379" and "--in-process" not in job.command
+    job.run_dir.mkdir(parents=True)
+    marker = {"command": job.command[1:], "returncode": 0}
+    (job.run_dir / "experiment.json").write_text(json.dumps(marker))
+    (moved,) = experiment.plan(suite, use_ray=False, address="10.0.0.9:6379")
+    assert experiment.is_done(moved)  # the same run, on another cluster
+    (local,) = experiment.plan(suite, use_ray=False)
+    assert not experiment.is_done(local)  # in-process is another run
+    assert experiment.main(["--envs", "CartPole-v1", "--algos", "a2cper", "--budget", "10", "--ray",
+                            "--address", "h:1"]) == 2
 
 
 def test_curves_are_interpolated_onto_a_common_grid() -> None:
