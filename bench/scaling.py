@@ -12,8 +12,11 @@ command (or, for a wide point, its env copies times the 1-worker rate per copy),
 process used per env step (/proc), the learner's busy share, the weights' adoption lag
 (publication to a worker acting with it), then each worker's CPU and memory while idle (its
 budget set to 0). ``--wide WxE`` points run W workers of E async env copies each
-(``worker.vector_env=async``). JSON to bench/results/scaling-<timestamp>.json; ``--plot`` draws
-docs/img/scaling.png. See bench/README.md and docs/scaling.md.
+(``worker.vector_env=async``). ``--rllib 1,4,16`` adds the peer: RLlib's DQN with that many env runners of 4
+copies each on the same env, its learner kept as far from the limit (``bench/peers/rllib_dqn.py throughput``,
+needs ``ray[rllib]``), beside our point with as many workers. JSON to
+bench/results/scaling-<timestamp>.json; ``--plot`` draws docs/img/scaling.png. See bench/README.md and
+docs/scaling.md.
 """
 
 from __future__ import annotations
@@ -245,6 +248,37 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
 # -- the sweep ------------------------------------------------------------------------------------------
 
 
+def run_rllib(runners: int, seconds: float) -> dict[str, Any]:
+    """The peer's throughput with ``runners`` env runners, in a subprocess of its own (it starts its own Ray)."""
+    import subprocess
+
+    cmd = [sys.executable, str(BENCH_DIR / "peers" / "rllib_dqn.py"), "throughput", "--runners", str(runners),
+           "--seconds", str(seconds)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=STARTUP_TIMEOUT_S + 10 * seconds)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
+    if proc.returncode or not lines:
+        raise RuntimeError(f"rllib peer exited {proc.returncode}: {proc.stderr.strip().splitlines()[-1:]}")
+    return json.loads(lines[-1])
+
+
+def peer_table(points: list[dict[str, Any]], peers: list[dict[str, Any]]) -> str:
+    """RLlib's env steps/s at N env runners beside ours at N workers (4 env copies each on both sides)."""
+    ours = {p["workers"]: p["env_steps_per_second"] for p in points
+            if p["vector_env"] == "sync" and "env_steps_per_second" in p and not p.get("repeat")}
+    lines = ["| N | ours: env steps/s (N workers) | RLlib DQN: env steps/s (N env runners) | ours / RLlib | "
+             "RLlib start-up s |", "|---|---|---|---|---|"]
+    for q in peers:
+        n = q["runners"]
+        if "error" in q:
+            lines.append(f"| {n} | {ours.get(n, 0):,.0f} | failed: {q['error']} | | |")
+            continue
+        mine = ours.get(n)
+        ratio = f"{mine / q['env_steps_per_s']:.2f}x" if mine and q["env_steps_per_s"] else ""
+        lines.append(f"| {n} | {f'{mine:,.0f}' if mine else 'not run'} | {q['env_steps_per_s']:,.0f} | {ratio} | "
+                     f"{q['startup_s']} |")
+    return "\n".join(lines)
+
+
 def linear_refs(points: list[dict[str, Any]]) -> None:
     """Each point's reference: linear scaling from the 1-worker point of the same command, per stream of waits.
 
@@ -339,6 +373,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--startup", default="2,16", help="worker counts also started with every process at once "
                     "(worker.startup_concurrency = N + 2) beside Ray's default (the core count); empty: none")
     ap.add_argument("--no-startup", action="store_true", help="skip the start-up comparison")
+    ap.add_argument("--rllib", default="", help="env-runner counts of the RLlib DQN peer, run after our points "
+                    "(e.g. 1,4,16; needs pip install 'ray[rllib]'); empty: no peer")
     ap.add_argument("--set", action="append", default=[], help="extra config overrides for every point")
     ap.add_argument("--worker-niceness", type=int, default=None,
                     help="nice value of Ray's worker processes (Ray's default: 15, so on a machine others load, the "
@@ -353,7 +389,8 @@ def main(argv: list[str] | None = None) -> int:
         narrow = [int(x) for x in args.workers.split(",") if x]
         wide = parse_wide(args.wide)
         startup = [] if args.no_startup else [int(x) for x in args.startup.split(",") if x]
-        if any(n < 1 for n in narrow + startup) or args.seconds <= 0:
+        rllib = [int(x) for x in args.rllib.split(",") if x]
+        if any(n < 1 for n in narrow + startup + rllib) or args.seconds <= 0:
             raise ValueError("worker counts must be >= 1 and --seconds > 0")
         config_mod.load(None, args.set)
     except (ValueError, config_mod.ConfigError) as exc:
@@ -380,8 +417,18 @@ def main(argv: list[str] | None = None) -> int:
                      f"{str(exc)[:300]}", **tags}
         points.append(point)
         print(json.dumps(point), flush=True)
+    peers: list[dict[str, Any]] = []
+    for runners in rllib:
+        try:
+            peer = run_rllib(runners, args.seconds)
+        except Exception as exc:  # the peer failing (not installed, a start-up past the timeout) keeps our points
+            peer = {"runners": runners, "error": f"{type(exc).__name__}: {str(exc)[:300]}"}
+        peers.append(peer)
+        print(json.dumps(peer), flush=True)
     linear_refs(points)
     print(table(points))
+    if peers:
+        print(peer_table(points, peers))
     out = args.out or BENCH_DIR / "results" / f"scaling-{time.strftime('%Y%m%d-%H%M%S')}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"env": ENV, "step_seconds": latency_env.STEP_SECONDS, "base_overrides": BASE, "extra": args.set,
@@ -389,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
             "ray": __import__("ray").__version__, "wall_seconds": round(time.time() - started, 1),
             "worker_niceness": os.environ.get("RAY_worker_niceness", "15 (Ray's default)"),
             "note": "shared 2-core machine: other users' load shows in machine_cpu_busy_cores; compare ratios"}
-    out.write_text(json.dumps({"meta": meta, "points": points}, indent=1) + "\n")
+    out.write_text(json.dumps({"meta": meta, "points": points, "rllib": peers}, indent=1) + "\n")
     print(f"wrote {out}")
     if args.plot:
         plot(points, args.plot)

@@ -150,3 +150,19 @@ def test_the_endpoint_shows_per_worker_rates_and_the_adoption_lag_histogram():
     buckets = {s.labels.get("le"): s.value for s in families["a2cper_weights_adoption_lag_seconds"].samples
                if s.name.endswith("_bucket")}
     assert buckets["0.002"] == 0 and buckets["0.005"] == 1 and buckets["0.05"] == 2 and buckets["+Inf"] == 2
+
+
+def test_the_peer_table_sets_rllib_beside_our_point_with_as_many_workers():
+    from bench.scaling import peer_table
+
+    ours = [{"workers": 1, "vector_env": "sync", "env_steps_per_second": 200.0},
+            {"workers": 4, "vector_env": "sync", "env_steps_per_second": 800.0},
+            {"workers": 1, "vector_env": "sync", "env_steps_per_second": 150.0, "repeat": True},
+            {"workers": 1, "vector_env": "async", "env_steps_per_second": 999.0}]
+    peers = [{"runners": 4, "env_steps_per_s": 400.0, "startup_s": 9.5},
+             {"runners": 16, "env_steps_per_s": 500.0, "startup_s": 30.0},
+             {"runners": 1, "error": "RuntimeError: rllib peer exited 1"}]
+    rows = peer_table(ours, peers).splitlines()[2:]
+    assert rows[0] == "| 4 | 800 | 400 | 2.00x | 9.5 |"
+    assert rows[1].startswith("| 16 | not run | 500 |")
+    assert rows[2] == "| 1 | 200 | failed: RuntimeError: rllib peer exited 1 | | |"  # not the repeat, not async
