@@ -2,10 +2,15 @@
 
     python -m bench.solve                                   # CartPole, Acrobot, MountainCar x seeds 0 1 2
     python -m bench.solve --envs CartPole-v1 --seeds 0,1,2 --out bench/results/solve.json
+    python -m bench.solve --envs a2cper_dist.research.latency_env:LatencyCartPole-v1 --workers 1,4,16 \
+        --config configs/cartpole.yaml --set learner.replay_ratio=0.25   # wall time to solve against workers
 
-Each run is ``python -m a2cper_dist.launch --env ENV --seed S --workers 2`` in a subprocess, with
-the env's config file; the table reads the runs' summary.json. Runs go one at a time, so each
-has the machine to itself. Prints a table and writes JSON (every summary, plus the medians).
+Each run is ``python -m a2cper_dist.launch --env ENV --seed S --workers N`` in a subprocess, with
+the env's config file (or ``--config``); the table reads the runs' summary.json. Runs go one at a
+time, so each has the machine to itself: seed by seed and, within a seed, every worker count in
+turn (so a drift in the machine's load shifts every count alike). With several ``--workers``, each
+row also gives its median seconds and env steps to solve as ratios to the first count's row.
+Prints a table and writes JSON (every summary, plus the medians).
 """
 
 from __future__ import annotations
@@ -42,29 +47,39 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.solve", description=__doc__.splitlines()[0])
     p.add_argument("--envs", default=",".join(TARGETS), help="comma-separated env ids")
     p.add_argument("--seeds", default="0,1,2", help="comma-separated seeds")
-    p.add_argument("--workers", type=int, default=2, help="env workers (default 2)")
+    p.add_argument("--workers", default="2", help="env workers: a count, or comma-separated counts (default 2)")
+    p.add_argument("--config", default=None, help="config file for every run (default: the env's own)")
     p.add_argument("--set", dest="overrides", action="append", default=[], help="passed to the launcher")
     p.add_argument("--out", default=None, help="JSON path (default bench/results/solve-<timestamp>.json)")
     args = p.parse_args(argv)
-    extra = [x for o in args.overrides for x in ("--set", o)]
+    extra = [*(["--config", args.config] if args.config else []), *(x for o in args.overrides for x in ("--set", o))]
+    try:
+        counts = [int(w) for w in args.workers.split(",")]
+        seeds = [int(s) for s in args.seeds.split(",")]
+        if min(counts) < 1:
+            raise ValueError
+    except ValueError:
+        p.error(f"--workers and --seeds take comma-separated integers (workers >= 1), got {args.workers!r}, "
+                f"{args.seeds!r}")
     out = Path(args.out) if args.out else BENCH_DIR / "results" / f"solve-{time.strftime('%Y%m%d-%H%M%S')}.json"
     runs, rows = [], []
     with tempfile.TemporaryDirectory(prefix="a2cper-solve-") as tmp:
         for env_id in args.envs.split(","):
-            for seed in [int(s) for s in args.seeds.split(",")]:
-                s = run_one(env_id, seed, args.workers, Path(tmp) / f"{env_id}-{seed}", extra)
+            for seed, workers in ((s, w) for s in seeds for w in counts):
+                s = {**run_one(env_id, seed, workers, Path(tmp) / f"{env_id}-{seed}-{workers}", extra),
+                     "workers": workers}
                 runs.append(s)
-                line = (f"{env_id:16s} seed {seed}  solved {str(s.get('solved')):5s}  "
+                line = (f"{env_id:16s} seed {seed}  workers {workers}  solved {str(s.get('solved')):5s}  "
                         f"steps {s.get('solved_at_env_steps')}  seconds {s.get('solved_at_seconds')}  "
                         f"eval {s.get('eval_return_mean')}  steps/s {s.get('env_steps_per_second')}  "
                         f"updates/s {s.get('updates_per_second')}")
                 print(line, file=sys.stderr, flush=True)
-    for env_id in args.envs.split(","):
-        env_runs = [r for r in runs if r["env_id"] == env_id]
+    for env_id, workers in ((e, w) for e in args.envs.split(",") for w in counts):
+        env_runs = [r for r in runs if r["env_id"] == env_id and r["workers"] == workers]
         solved = [r for r in env_runs if r.get("solved")]
         steps_target, seconds_target = TARGETS.get(env_id, (None, None))
         rows.append({
-            "env_id": env_id, "seeds": len(env_runs), "solved": len(solved),
+            "env_id": env_id, "workers": workers, "seeds": len(env_runs), "solved": len(solved),
             "median_steps": (median([r["solved_at_env_steps"] for r in solved])
                              if len(solved) == len(env_runs) else None),
             "median_seconds": (median([r["solved_at_seconds"] for r in solved])
@@ -76,15 +91,28 @@ def main(argv: list[str] | None = None) -> int:
                                             if "env_steps_per_second" in r]),
             "updates_per_second": median([r["updates_per_second"] for r in env_runs if "updates_per_second" in r]),
         })
-    print(f"{'env':16s} {'solved':>7s} {'median steps':>13s} {'median s':>9s} {'per seed (steps / s)':s}")
+    relative_to_first(rows)
+    print(f"{'env':16s} {'workers':>7s} {'solved':>7s} {'median steps':>13s} {'median s':>9s} {'s ratio':>8s} "
+          f"{'steps ratio':>11s} {'per seed (steps / s)':s}")
     for r in rows:
         per_seed = ", ".join(f"{st} / {se}" for st, se in zip(r["steps"], r["seconds"]))
-        print(f"{r['env_id']:16s} {r['solved']}/{r['seeds']:<5d} {str(r['median_steps']):>13s} "
-              f"{str(r['median_seconds']):>9s} {per_seed}")
+        print(f"{r['env_id'][-16:]:16s} {r['workers']:>7d} {r['solved']}/{r['seeds']:<5d} "
+              f"{str(r['median_steps']):>13s} {str(r['median_seconds']):>9s} "
+              f"{str(r.get('seconds_ratio')):>8s} {str(r.get('steps_ratio')):>11s} {per_seed}")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"command": " ".join(sys.argv), "rows": rows, "runs": runs}, indent=2) + "\n")
     print(f"results: {out}")
     return 0
+
+
+def relative_to_first(rows: list[dict]) -> None:
+    """Each row's median seconds and env steps to solve as ratios to its env's first worker count (None where
+    either side has an unsolved seed)."""
+    first: dict[str, dict] = {}
+    for r in rows:
+        base = first.setdefault(r["env_id"], r)
+        for key, ratio in (("median_seconds", "seconds_ratio"), ("median_steps", "steps_ratio")):
+            r[ratio] = round(r[key] / base[key], 3) if r[key] and base[key] else None
 
 
 if __name__ == "__main__":

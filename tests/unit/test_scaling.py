@@ -166,3 +166,15 @@ def test_the_peer_table_sets_rllib_beside_our_point_with_as_many_workers():
     assert rows[0] == "| 4 | 800 | 400 | 2.00x | 9.5 |"
     assert rows[1].startswith("| 16 | not run | 500 |")
     assert rows[2] == "| 1 | 200 | failed: RuntimeError: rllib peer exited 1 | | |"  # not the repeat, not async
+
+
+def test_solve_rows_are_ratios_to_the_first_worker_count_of_their_env():
+    from bench.solve import relative_to_first
+
+    rows = [{"env_id": "E", "workers": 1, "median_seconds": 100.0, "median_steps": 20_000},
+            {"env_id": "E", "workers": 16, "median_seconds": 20.0, "median_steps": 30_000},
+            {"env_id": "E", "workers": 4, "median_seconds": None, "median_steps": None},  # a seed unsolved
+            {"env_id": "F", "workers": 1, "median_seconds": 10.0, "median_steps": 1_000}]
+    relative_to_first(rows)
+    assert (rows[1]["seconds_ratio"], rows[1]["steps_ratio"]) == (0.2, 1.5)
+    assert rows[2]["seconds_ratio"] is None and rows[3]["seconds_ratio"] == 1.0
