@@ -31,21 +31,21 @@ gym.register("NaNCartPole-v0", entry_point=lambda: NonFinite(gym.make("CartPole-
 gym.register("AlwaysNaNCartPole-v0", entry_point=lambda: NonFinite(gym.make("CartPole-v1"), every=1))
 
 
-class DictObservation(gym.Env):
-    """An env whose observation space the encoder cannot turn into features."""
+class TextInDict(gym.Env):
+    """An env with a Dict observation one of whose keys (a Text) the encoder cannot turn into features."""
 
-    observation_space = gym.spaces.Dict({"a": gym.spaces.Discrete(3)})
+    observation_space = gym.spaces.Dict({"a": gym.spaces.Discrete(3), "mission": gym.spaces.Text(8)})
     action_space = gym.spaces.Discrete(2)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        return {"a": 0}, {}
+        return {"a": 0, "mission": "go"}, {}
 
     def step(self, action):
-        return {"a": 0}, 0.0, True, False, {}
+        return {"a": 0, "mission": "go"}, 0.0, True, False, {}
 
 
-gym.register("DictObservation-v0", entry_point=DictObservation)
+gym.register("TextInDict-v0", entry_point=TextInDict)
 
 
 class Crashing(gym.Wrapper):

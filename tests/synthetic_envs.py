@@ -2,6 +2,9 @@
 
 ``WideSparse-v0``: 64 features of which 2 decide the rewarded action (see ``WideSparse``).
 
+``CueAndSign-v0``: a Dict observation (a Box part and a Discrete part) whose right action only their
+combination says (see ``CueAndSign``).
+
 ``XorOfEight-v0``: each step shows 8 independent uniform features in [-1, 1]; the rewarded
 action is 1 when features 2 and 5 have the same sign, else 0 (reward 1 when right, episodes
 of 20 steps). Only features 2 and 5 matter, and only together (a sum of per-feature terms
@@ -83,3 +86,45 @@ class WideSparse(_RandomFeatures):
 
 
 gym.register("WideSparse-v0", entry_point=WideSparse, reward_threshold=19.0)
+
+
+CUE_FEATURES = 4
+
+
+class CueAndSign(gym.Env):
+    """A Dict observation: ``x``, 4 uniform features in [-1, 1], and ``cue``, a fair coin (Discrete(2)). The rewarded
+    action is 1 when ``x[0] > 0`` equals ``cue == 1``, else 0 (reward 1 when right, episodes of 20 steps), so
+    neither part alone says it (each alone: 10 of 20, as random acting), and no sum of a term per part does either:
+    the encoder must weigh the two parts together. It has no rendering."""
+
+    metadata = {"render_modes": []}
+    action_space = gym.spaces.Discrete(2)
+    observation_space = gym.spaces.Dict({"cue": gym.spaces.Discrete(2),
+                                         "x": gym.spaces.Box(-1.0, 1.0, (CUE_FEATURES,), np.float32)})
+
+    def __init__(self, length: int = 20) -> None:
+        self.length = length
+        self.t = 0
+        self.obs: dict = {}
+
+    @staticmethod
+    def right_action(obs: dict) -> int:
+        return int((obs["x"][0] > 0) == (int(obs["cue"]) == 1))
+
+    def _draw(self) -> dict:
+        self.obs = {"cue": int(self.np_random.integers(2)),
+                    "x": self.np_random.uniform(-1.0, 1.0, CUE_FEATURES).astype(np.float32)}
+        return self.obs
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._draw(), {}
+
+    def step(self, action):
+        reward = float(int(action) == self.right_action(self.obs))
+        self.t += 1
+        return self._draw(), reward, self.t >= self.length, False, {}
+
+
+gym.register("CueAndSign-v0", entry_point=CueAndSign, reward_threshold=19.0)

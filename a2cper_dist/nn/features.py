@@ -1,30 +1,66 @@
-"""How many features an observation encodes to, and whether they are categorical (no torch: envs use it)."""
+"""How many features an observation encodes to, whether they are categorical, and its parts (no torch: envs use it)."""
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 
 class Features(int):
-    """A feature count that also says the features are categorical: ``cardinalities[k]`` values for feature k.
+    """A feature count that also says the features are categorical, or made of parts.
 
-    What ``runtime/envs.ObsEncoder`` gives for a ``Discrete`` (one feature) or ``MultiDiscrete``
-    (one per component) observation. Feature k then holds ``offsets[k] + value``, its value's row
-    in one embedding table of ``sum(cardinalities)`` rows, as a float32 (exact below 2^24). It is
-    an ``int`` everywhere else (array shapes, checkpoints, the wire).
+    ``cardinalities[k]``: feature k is categorical with that many values. What
+    ``runtime/envs.ObsEncoder`` gives for a ``Discrete`` (one feature) or ``MultiDiscrete`` (one
+    per component) observation. Feature k then holds ``offsets[k] + value``, its value's row in one
+    embedding table of ``sum(cardinalities)`` rows, as a float32 (exact below 2^24).
+
+    ``parts``: a ``Dict`` or ``Tuple`` observation, one ``Part`` per leaf space (nested spaces are
+    flattened in a fixed key order), laid side by side in the row; each part is real or categorical
+    as it would be alone. Such a ``Features`` has no cardinalities of its own.
+
+    It is an ``int`` everywhere else (array shapes, checkpoints, the wire).
     """
 
     cardinalities: tuple[int, ...]
+    parts: tuple[Part, ...]
 
-    def __new__(cls, count: int, cardinalities: tuple[int, ...] = ()) -> Features:
+    def __new__(cls, count: int, cardinalities: tuple[int, ...] = (), parts: tuple[Part, ...] = ()) -> Features:
         self = super().__new__(cls, count)
         if cardinalities and len(cardinalities) != count:
             raise ValueError(f"{len(cardinalities)} cardinalities for {count} features")
+        if cardinalities and parts:
+            raise ValueError("features with parts have their cardinalities in the parts")
+        if parts and (sum(p.width for p in parts) != count
+                      or [p.offset for p in parts] != [sum(q.width for q in parts[:i]) for i in range(len(parts))]):
+            raise ValueError(f"parts {[(p.offset, p.width) for p in parts]} do not tile {count} features")
         self.cardinalities = tuple(int(n) for n in cardinalities)
+        self.parts = tuple(Part(str(p.key), int(p.offset), int(p.width), p.features) for p in parts)
         return self
 
     def __reduce__(self):
-        return Features, (int(self), self.cardinalities)
+        return Features, (int(self), self.cardinalities, self.parts)
+
+
+class Part(NamedTuple):
+    """One leaf of a ``Dict`` or ``Tuple`` observation: its columns ``[offset, offset + width)`` of the row."""
+
+    key: str
+    """Its path in the observation: ``image``, ``pos.x``, ``[1]`` (a Tuple's element)."""
+    offset: int
+    width: int
+    features: int
+    """What it encodes to alone: an int (real features) or a categorical ``Features``."""
 
 
 def cardinalities(num_features: int) -> tuple[int, ...]:
     """The cardinalities of categorical features (``Features``), or () for real-valued ones."""
     return getattr(num_features, "cardinalities", ())
+
+
+def parts(num_features: int) -> tuple[Part, ...]:
+    """The parts of a ``Dict`` or ``Tuple`` observation's features, or () for one space."""
+    return getattr(num_features, "parts", ())
+
+
+def categorical(num_features: int) -> bool:
+    """Whether the features (or a part of them) are categorical: one embedded token may then stand alone."""
+    return bool(cardinalities(num_features)) or any(categorical(p.features) for p in parts(num_features))

@@ -27,6 +27,7 @@ leading N dimension; ``FUSED`` groups may stand in for their members.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -88,6 +89,10 @@ class _Torch:
         return torch.stack(xs, axis)
 
     @staticmethod
+    def concat(xs: list, axis: int) -> Any:
+        return torch.cat(xs, axis)
+
+    @staticmethod
     def ones_like(x: Any) -> Any:
         return torch.ones_like(x)
 
@@ -134,6 +139,10 @@ class _Numpy:
         return np.stack(xs, axis)
 
     @staticmethod
+    def concat(xs: list, axis: int) -> Any:
+        return np.concatenate(xs, axis)
+
+    @staticmethod
     def ones_like(x: Any) -> Any:
         return np.ones_like(x)
 
@@ -147,10 +156,26 @@ Params = Mapping[str, Any]
 
 
 def choose_form(p: Params, num_features: int) -> str:
-    """``bilinear`` for feature tokens up to ``BILINEAR_MAX_TOKENS``, else ``textbook`` (always for grouped tokens)."""
-    if "tokens.proj" in p or "tokens.embed" in p or num_features > BILINEAR_MAX_TOKENS:
+    """``bilinear`` for feature tokens up to ``BILINEAR_MAX_TOKENS``, else ``textbook`` (always for grouped,
+    embedded and parts' tokens)."""
+    if "tokens.proj" in p or "tokens.embed" in p or num_features > BILINEAR_MAX_TOKENS or part_params(p, "tokens."):
         return "textbook"
     return "bilinear"
+
+
+def part_params(p: Params, prefix: str) -> list[tuple[int, int, dict[str, Any]]]:
+    """A Dict or Tuple observation's parts under ``prefix`` (``tokens.`` or ``net.0.``), in order: (offset, width, the
+    part's parameters named as a lone layer's: ``prefix`` + its own names); [] for one space.
+
+    ``networks.PartsTokenizer`` and ``PartsLinear`` name each part ``p<index>_<offset>_<width>``
+    (``networks.part_name``), so the parameters alone say which columns of the row a part reads."""
+    pattern = re.compile(rf"^{re.escape(prefix)}parts\.p(\d+)_(\d+)_(\d+)\.(.+)$")
+    found: dict[int, tuple[int, int, dict[str, Any]]] = {}
+    for name, t in p.items():
+        m = pattern.match(name)
+        if m:
+            found.setdefault(int(m[1]), (int(m[2]), int(m[3]), {}))[2][prefix + m[4]] = t
+    return [found[i] for i in sorted(found)]
 
 
 def _token_weight_bias(p: Params) -> tuple[Any, Any]:
@@ -174,9 +199,12 @@ def _in_projection(p: Params) -> tuple[Any, Any]:
 # ----------------------------------------------------------------------------- textbook form
 
 def tokens(xp: Any, x: Any, p: Params) -> Any:
-    """``networks.FeatureTokenizer``, ``GroupTokenizer`` or ``EmbeddingTokenizer`` for N networks.
+    """``networks.FeatureTokenizer``, ``GroupTokenizer``, ``EmbeddingTokenizer`` or ``PartsTokenizer`` for N networks.
 
     [B, F] -> [N, B, T, D]."""
+    layout = part_params(p, "tokens.")
+    if layout:
+        return xp.concat([tokens(xp, x[:, o:o + w], sub) for o, w, sub in layout], 2)
     if "tokens.embed" in p:
         return p["tokens.embed"][:, xp.index(x)] + p["tokens.pos"][:, None]
     if "tokens.proj" in p:
@@ -296,12 +324,20 @@ def attention_encoder(xp: Any, x: Any, p: Params, num_heads: int, form: str | No
     return xp.relu(xp.linear(pooled, p["head.0.weight"], p["head.0.bias"])), probs if want_probs else None
 
 
+def first_layer(xp: Any, x: Any, p: Params) -> Any:
+    """``networks.first_layer`` (before its ReLU) for N networks: [B, F] -> [N, B, hidden]."""
+    layout = part_params(p, "net.0.")
+    if layout:  # networks.PartsLinear
+        outs = [first_layer(xp, x[:, o:o + w], sub) for o, w, sub in layout]
+        return xp.stack(outs, 0).sum(0)
+    if "net.0.embed" in p:  # networks.CategoricalLinear
+        return p["net.0.embed"][:, xp.index(x)].sum(2) + p["net.0.bias"][:, None]
+    return xp.linear(x, p["net.0.weight"], p["net.0.bias"])
+
+
 def mlp_encoder(xp: Any, x: Any, p: Params) -> Any:
     """``networks.MLPEncoder`` for N networks: [B, F] -> [N, B, hidden]."""
-    if "net.0.embed" in p:  # networks.CategoricalLinear
-        hidden = xp.relu(p["net.0.embed"][:, xp.index(x)].sum(2) + p["net.0.bias"][:, None])
-    else:
-        hidden = xp.relu(xp.linear(x, p["net.0.weight"], p["net.0.bias"]))
+    hidden = xp.relu(first_layer(xp, x, p))
     return xp.relu(xp.linear(hidden, p["net.2.weight"], p["net.2.bias"]))
 
 

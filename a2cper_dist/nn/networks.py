@@ -11,9 +11,9 @@ from typing import cast
 import torch
 from torch import nn
 
-from a2cper_dist.nn.features import Features, cardinalities
+from a2cper_dist.nn.features import Features, Part, cardinalities, categorical, parts
 
-__all__ = ["Features", "cardinalities"]  # re-exported: the networks take them
+__all__ = ["Features", "Part", "cardinalities", "categorical", "parts"]  # re-exported: the networks take them
 
 
 class FeatureTokenizer(nn.Module):
@@ -95,6 +95,51 @@ def group_size(num_features: int, max_tokens: int) -> int:
     return 1 if num_features <= max_tokens else -(-num_features // max_tokens)
 
 
+def make_tokenizer(features: int, d_model: int, max_tokens: int) -> nn.Module:
+    """The tokenizer an observation's features get: embedded categorical tokens (``EmbeddingTokenizer``), one
+    token per feature (``FeatureTokenizer``) up to ``max_tokens`` features, one per group beyond
+    (``GroupTokenizer``), and for a Dict or Tuple observation each part's own (``PartsTokenizer``)."""
+    if parts(features):
+        return PartsTokenizer(parts(features), d_model, max_tokens)
+    cards = cardinalities(features)
+    if cards:
+        return EmbeddingTokenizer(cards, d_model)
+    size = group_size(features, max_tokens)
+    return FeatureTokenizer(features, d_model) if size == 1 else GroupTokenizer(features, size, d_model)
+
+
+def num_tokens(features: int, max_tokens: int) -> int:
+    """Tokens ``make_tokenizer`` makes of these features."""
+    if parts(features):
+        return sum(num_tokens(p.features, max_tokens) for p in parts(features))
+    if cardinalities(features):
+        return int(features)
+    return -(-features // group_size(features, max_tokens))
+
+
+def part_name(index: int, part: Part) -> str:
+    """A part's module name, which says where its columns sit: ``p<index>_<offset>_<width>``, so its parameters'
+    names alone tell ``forms`` (the learner's, the workers' and the export's) which slice of the row it reads."""
+    return f"p{index}_{part.offset}_{part.width}"
+
+
+class PartsTokenizer(nn.Module):
+    """A Dict or Tuple observation's tokens: each part's slice of the row through the tokenizer that part would get
+    alone (``make_tokenizer``, at most ``max_tokens`` tokens per part), concatenated, so the attention weighs the parts
+    against each other. Every part's tokenizer has biases (positions) of its own, so the attention tells parts and
+    their tokens apart. [B, F] -> [B, T, d_model], T the sum of the parts' tokens."""
+
+    def __init__(self, layout: tuple[Part, ...], d_model: int, max_tokens: int) -> None:
+        super().__init__()
+        self.layout = layout
+        self.parts = nn.ModuleDict({part_name(i, p): make_tokenizer(p.features, d_model, max_tokens)
+                                    for i, p in enumerate(layout)})
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.cat([tok(x[:, p.offset:p.offset + p.width]) for p, tok in zip(self.layout, self.parts.values())],
+                         dim=1)
+
+
 class SelfAttention(nn.Module):
     """Multi-head scaled dot-product self-attention, Xavier-initialised (paper eq. 2-3).
 
@@ -136,22 +181,18 @@ class AttentionEncoder(nn.Module):
     per group of neighbouring features (``GroupTokenizer``), so the cost stays bounded in F.
     Categorical features (``Features`` with cardinalities) get one embedded token each
     (``EmbeddingTokenizer``); a single one (a ``Discrete`` observation) is one token, whose
-    attention is trivially 1: its embedding, values and head carry what the state means.
+    attention is trivially 1: its embedding, values and head carry what the state means. A Dict or
+    Tuple observation's parts each get their own tokens (``PartsTokenizer``). ``make_tokenizer``
+    makes the choice.
     """
 
     def __init__(self, num_features: int, d_model: int, num_heads: int, hidden: int, max_tokens: int = 8) -> None:
         super().__init__()
-        cards = cardinalities(num_features)
-        if num_features < 2 and not cards:
+        if num_features < 2 and not categorical(num_features):
             raise ValueError("attention needs at least two tokens; use encoder 'mlp' for 1-d observations")
         if max_tokens < 2:
             raise ValueError(f"max_tokens={max_tokens}: attention needs at least two tokens")
-        size = group_size(num_features, max_tokens)
-        if cards:
-            self.tokens: nn.Module = EmbeddingTokenizer(cards, d_model)
-        else:
-            self.tokens = FeatureTokenizer(num_features, d_model) if size == 1 else GroupTokenizer(
-                num_features, size, d_model)
+        self.tokens = make_tokenizer(num_features, d_model, max_tokens)
         self.attention = SelfAttention(d_model, num_heads)
         self.norm = nn.LayerNorm(d_model)
         self.head = nn.Sequential(nn.Linear(d_model, hidden), nn.ReLU())
@@ -164,9 +205,33 @@ class AttentionEncoder(nn.Module):
         return self.head(t.mean(dim=1))
 
     def attention_weights(self, x: torch.Tensor) -> torch.Tensor:
-        """[B, F] -> [B, H, T, T] (T tokens: F, or the groups), the reference for the fast forms' maps."""
+        """[B, F] -> [B, H, T, T] (T tokens: F, groups or parts' tokens), the reference for the fast forms' maps."""
         _, w = self.attention(self.tokens(x), return_weights=True)
         return w
+
+
+class PartsLinear(nn.Module):
+    """``nn.Linear`` over a Dict or Tuple observation with categorical parts: each part's first layer on its slice
+    (``nn.Linear`` or ``CategoricalLinear``, as alone), summed (the mlp encoder's first layer): [B, F] -> [B, out]."""
+
+    def __init__(self, layout: tuple[Part, ...], out: int) -> None:
+        super().__init__()
+        self.layout = layout
+        self.parts = nn.ModuleDict({part_name(i, p): first_layer(p.features, out) for i, p in enumerate(layout)})
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.stack([layer(x[:, p.offset:p.offset + p.width])
+                            for p, layer in zip(self.layout, self.parts.values())]).sum(0)
+
+
+def first_layer(features: int, out: int) -> nn.Module:
+    """The mlp encoder's first layer: one ``nn.Linear`` over real features (all parts real too, as the sum of
+    per-part layers is one linear layer), else embedding rows for the categorical ones."""
+    layout = parts(features)
+    if layout and any(cardinalities(p.features) for p in layout):
+        return PartsLinear(layout, out)
+    cards = cardinalities(features)
+    return CategoricalLinear(cards, out) if cards else nn.Linear(features, out)
 
 
 class MLPEncoder(nn.Module):
@@ -174,9 +239,7 @@ class MLPEncoder(nn.Module):
 
     def __init__(self, num_features: int, hidden: int) -> None:
         super().__init__()
-        cards = cardinalities(num_features)
-        first = CategoricalLinear(cards, hidden) if cards else nn.Linear(num_features, hidden)
-        self.net = nn.Sequential(first, nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+        self.net = nn.Sequential(first_layer(num_features, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
         self.out_dim = hidden
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -18,9 +18,10 @@ from a2cper_dist.nn.networks import (
     MLPEncoder,
     QCritic,
     ValueCritic,
-    cardinalities,
-    group_size,
+    categorical,
     make_encoder,
+    num_tokens,
+    parts,
 )
 from a2cper_dist.nn.numpy_net import NumpyNetwork, softmax
 
@@ -40,7 +41,7 @@ def build_value(cfg: NetworkConfig, obs_dim: int) -> ValueCritic:
 
 def _encoder(cfg: NetworkConfig, obs_dim: int) -> torch.nn.Module:
     kind = cfg.encoder
-    if kind == "attention" and obs_dim < 2 and not cardinalities(obs_dim):
+    if kind == "attention" and obs_dim < 2 and not categorical(obs_dim):
         raise ValueError("the attention encoder needs at least 2 observation features; set network.encoder=mlp")
     return make_encoder(kind, obs_dim, cfg.d_model, cfg.num_heads, cfg.hidden, cfg.max_tokens)
 
@@ -58,8 +59,8 @@ def encoder_floats(net: NetworkConfig, obs_dim: int) -> tuple[int, int]:
     if net.encoder != "attention":
         return 4 * net.hidden + obs_dim, 0
     d, h = net.d_model, net.num_heads
-    t = -(-obs_dim // group_size(obs_dim, net.max_tokens))
-    if t == obs_dim and obs_dim <= forms.BILINEAR_MAX_TOKENS:  # the bilinear form
+    t = num_tokens(obs_dim, net.max_tokens)
+    if t == obs_dim and obs_dim <= forms.BILINEAR_MAX_TOKENS and not parts(obs_dim):  # the bilinear form
         return (obs_dim + 1) ** 2 + 4 * obs_dim * obs_dim * h + 4 * obs_dim * d + 2 * net.hidden, \
             3 * (obs_dim + 1) ** 2 * obs_dim * obs_dim * h
     return 10 * t * d + 3 * h * t * t + obs_dim + 2 * net.hidden, 3 * obs_dim * d
@@ -94,7 +95,7 @@ def check_network(cfg: Config, obs_dim: int, num_actions: int, available: int | 
         ConfigError: one line naming the shape, the need and the fields to change.
     """
     net = cfg.network
-    if net.encoder == "attention" and obs_dim < 2 and not cardinalities(obs_dim):
+    if net.encoder == "attention" and obs_dim < 2 and not categorical(obs_dim):
         raise ConfigError(f"{cfg.run.env_id} has a single observation feature; attention needs two or more tokens: "
                           f"{mlp_hint}")
     available = machine_bytes() if available is None else available

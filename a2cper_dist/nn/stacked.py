@@ -26,7 +26,7 @@ from torch import nn
 from a2cper_dist.config import NetworkConfig
 from a2cper_dist.nn import forms
 from a2cper_dist.nn.forms import FUSED
-from a2cper_dist.nn.networks import group_size
+from a2cper_dist.nn.networks import group_size, parts
 
 Params = Mapping[str, torch.Tensor]
 """State-dict names of one network -> tensors with a leading N dimension."""
@@ -46,7 +46,7 @@ def forward(x: torch.Tensor, p: Params, encoder: str, num_heads: int, form: str 
 
 def warm_up(obs_dim: int, net: NetworkConfig) -> None:
     """Builds the bilinear form's constant index when that form will run, so a compile finds it made."""
-    if net.encoder == "attention" and group_size(obs_dim, net.max_tokens) == 1 \
+    if net.encoder == "attention" and not parts(obs_dim) and group_size(obs_dim, net.max_tokens) == 1 \
             and obs_dim <= forms.BILINEAR_MAX_TOKENS:
         forms.score_index(obs_dim, net.num_heads)
 

@@ -86,7 +86,7 @@ def run_episodes(info: EnvInfo, envs: Sequence[gym.Env], seeds: Sequence[int], a
     capped = 0
     while active.any():
         idx = np.flatnonzero(active)
-        x = info.encoder(np.stack([obs[i] for i in idx]))
+        x = info.encoder.encode_list([obs[i] for i in idx])
         if observe is not None:
             observe(idx, x)
         actions = act(x)

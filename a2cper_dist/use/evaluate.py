@@ -91,6 +91,9 @@ def parse_state(text: str, policy: trained.TrainedPolicy) -> np.ndarray:
     except ValueError:
         raise ConfigError(f"--attention-state {text!r}: expected comma-separated numbers") from None
     space = policy.observation_space
+    if policy.info.encoder.leaves:
+        raise ConfigError(f"--attention-state takes the numbers of one Box or Discrete observation; {policy.env_id} "
+                          f"observations are a {type(space).__name__}: use --attention over episodes")
     shape = tuple(getattr(space, "shape", ()) or ())
     if values.size == 1 and shape == ():
         return values.reshape(()).astype(np.int64)
@@ -174,7 +177,7 @@ def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
         doc["video"] = {"path": str(path), "frames": len(frames), "fps": fps, "episodes": recorded}
         echo(f"video: {path} ({len(frames)} frames, {recorded} episode(s))")
     if args.attention:
-        names = attention_map.feature_names(info.env_id, info.encoder.dim)
+        names = attention_map.feature_names(info.env_id, info.encoder.dim, loaded.cfg.network.max_tokens)
         if state is not None:
             mean = policy.attention(state)
             title, states = f"{info.env_id}: attention at one state", 1

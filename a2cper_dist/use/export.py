@@ -4,7 +4,8 @@ The graph is the one that acts: the workers' form of the network (``nn/forms.py`
 bilinear or the textbook attention from the same constants), traced from torch; any other
 network is traced as its module. The file runs without this package (``onnxruntime`` is
 enough). Its input ``obs`` is [B, F] float32, the encoded observation (a Box observation
-flattened; a Discrete or MultiDiscrete one its rows of the embedding table, see
+flattened; a Discrete or MultiDiscrete one its rows of the embedding table; a Dict or Tuple one
+its parts side by side, which the metadata's ``observation_parts`` lists: see
 ``runtime/envs.ObsEncoder``); its output [B, A] is the actor's logits (``logits``) or, for
 DQN, the Q-values (``q_values``). The greedy action is ``argmax + action_start``. The file's
 metadata (``onnx.load(path).metadata_props``) records env_id, algo, action_start, the feature
@@ -14,6 +15,7 @@ count and the checkpoint it came from. Needs the ``export`` extra (``pip install
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 import warnings
@@ -22,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from a2cper_dist.nn.features import cardinalities, parts
 from a2cper_dist.nn.policy import ActingForm, has_fast_form
 from a2cper_dist.persist.checkpoint import CheckpointError
 from a2cper_dist.runtime.envs import EnvError
@@ -66,7 +69,10 @@ def export_onnx(loaded: trained.Loaded, path: str | Path) -> Path:
                           output_names=[output_name(loaded.cfg.run.algo)],
                           dynamic_shapes={"obs": {0: torch.export.Dim("batch")}}, dynamo=True, verbose=False)
     model = onnx.load(str(out))
+    layout = [{"key": p.key, "offset": p.offset, "width": p.width, "cardinalities": list(cardinalities(p.features))}
+              for p in parts(info.encoder.dim)]
     onnx.helper.set_model_props(model, {
+        **({"observation_parts": json.dumps(layout)} if layout else {}),
         "env_id": info.env_id, "algo": loaded.cfg.run.algo, "action_start": str(info.action_start),
         "num_features": str(info.encoder.dim), "num_actions": str(info.num_actions),
         "observation_encoding": info.encoder.kind, "checkpoint": str(loaded.source),

@@ -239,16 +239,13 @@ class TrainedPolicy:
         return self.loaded.source
 
     def features(self, obs: Any) -> tuple[np.ndarray, bool]:
-        """Observation(s) -> (encoded features [B, F] float32, whether ``obs`` was a single observation)."""
-        a = np.asarray(obs)
-        space = self.observation_space
-        shape = () if isinstance(space, gym.spaces.Discrete) else tuple(space.shape or ())
-        if a.shape == shape:
-            return self.info.encoder(a[None]), True
-        if a.ndim == len(shape) + 1 and a.shape[1:] == shape:
-            return self.info.encoder(a), False
-        raise ValueError(f"observation of shape {a.shape}: {self.env_id} observations have shape {shape} "
-                         f"(or [batch, *{shape}] for a batch)")
+        """Observation(s) -> (encoded features [B, F] float32, whether ``obs`` was a single observation).
+
+        A Dict or Tuple observation is its structure of arrays (of [batch, ...] arrays for a batch)."""
+        try:
+            return self.info.encoder.encode(obs)
+        except ValueError as exc:
+            raise ValueError(f"{self.env_id}: {exc}") from None
 
     def act(self, obs: Any, deterministic: bool = True) -> Any:
         """The action for one observation (an int) or the actions for a batch ([B] int64).

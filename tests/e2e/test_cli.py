@@ -61,7 +61,8 @@ def test_short_run_writes_the_run_directory(tmp_path):
     (["--config", "/nonexistent/file.yaml"], "config file not found"),
     (["--set", "gamma"], "expected section.field=value"),
     (["--address", "nope"], "expected HOST:PORT"),
-    (["--env", "tests.hostile_envs:DictObservation-v0"], "cannot encode observation space"),
+    (["--env", "tests.hostile_envs:TextInDict-v0"], "observation key 'mission': Text("),
+    (["--env", "tests.hostile_envs:TextInDict-v0"], "is not supported; drop it with env wrapper FilterObservation"),
     (["--metrics-port", "70000"], "--metrics-port"),
 ])
 def test_bad_input_is_one_line_error(args, message):

@@ -183,3 +183,81 @@ def test_categorical_features_in_each_way_give_the_modules_outputs(encoder: str,
         assert w.shape == (21, 2, int(features), int(features))
         with torch.no_grad():
             np.testing.assert_allclose(w, actor.encoder.attention_weights(x).numpy(), rtol=1e-4, atol=1e-6)
+
+
+def _dict_features():
+    """A nested Dict: an embedded Discrete, a wide Box (grouped), a narrow one (feature tokens), a MultiDiscrete."""
+    import gymnasium as gym
+
+    from a2cper_dist.runtime.envs import ObsEncoder
+
+    space = gym.spaces.Dict({"direction": gym.spaces.Discrete(4),
+                             "image": gym.spaces.Box(0, 10, (3, 3, 2), np.uint8),
+                             "pos": gym.spaces.Tuple((gym.spaces.Box(-1, 1, (2,)), gym.spaces.MultiDiscrete([3, 2])))})
+    space.seed(0)
+    return ObsEncoder(space).dim, space
+
+
+def _dict_x(b: int) -> torch.Tensor:
+    from a2cper_dist.runtime.envs import ObsEncoder
+
+    features, space = _dict_features()
+    return torch.from_numpy(ObsEncoder(space).encode_list([space.sample() for _ in range(b)]))
+
+
+@pytest.mark.parametrize("encoder", ["attention", "mlp"])
+@pytest.mark.parametrize("way", WAYS)
+def test_dict_observations_in_each_way_give_the_modules_outputs(encoder: str, way: str) -> None:
+    features, _ = _dict_features()
+    assert [p.key for p in features.parts] == ["direction", "image", "pos[0]", "pos[1]"]
+    torch.manual_seed(5)
+    net = NetworkConfig(encoder=encoder, d_model=16, num_heads=2, hidden=24, max_tokens=4)
+    actor, critic = build_actor(net, features, 3), build_critic(net, features, 3)
+    with torch.no_grad():
+        for m in (actor, critic):
+            for p in m.parameters():
+                p.add_(torch.randn_like(p) * 0.3)
+    x = _dict_x(19)
+    heads = 2 if encoder == "attention" else 1
+    with torch.no_grad():
+        want = torch.stack([actor(x), critic(x)]).numpy()
+        if way == "learner":
+            got = stacked.forward(x, stacked.FlatStack([actor, critic], CPU, requires_grad=False).params(), encoder,
+                                  heads).numpy()
+        elif way == "export":
+            got = np.stack([ActingForm(m, int(features))(x).numpy() for m in (actor, critic)])
+        else:
+            got = np.stack([ActingPolicy(m, seed=0).outputs(x.numpy()) for m in (actor, critic)])
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+    assert len({tuple(r) for r in want[0].round(4)}) > 1
+
+
+def test_dict_observations_get_each_parts_tokens_and_the_modules_attention_and_gradients() -> None:
+    from a2cper_dist.nn.networks import EmbeddingTokenizer, PartsTokenizer
+
+    features, _ = _dict_features()
+    actor, critic = _nets(features, 4)
+    tokens = actor.encoder.tokens
+    assert isinstance(tokens, PartsTokenizer)
+    kinds = [type(t) for t in tokens.parts.values()]
+    assert kinds == [EmbeddingTokenizer, GroupTokenizer, FeatureTokenizer, EmbeddingTokenizer]
+    x = _dict_x(9)
+    with torch.no_grad():
+        want = actor.encoder.attention_weights(x).numpy()
+    assert want.shape == (9, 2, 1 + 4 + 2 + 2, 1 + 4 + 2 + 2)  # direction, 4 groups of the image, 2 + 2
+    for xp, arrays in ((forms.TORCH, lambda t: t), (forms.NUMPY, lambda t: t.numpy())):
+        p = {k: arrays(v) for k, v in forms.encoder_params(prepared_params(actor, int(features))).items()}
+        with torch.no_grad():
+            _, probs = forms.attention_encoder(xp, arrays(x), p, 2, want_probs=True)
+        np.testing.assert_allclose(np.asarray(probs[0]), want, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(ActingPolicy(actor, seed=0).attention(x.numpy()), want, rtol=1e-4, atol=1e-6)
+    (actor(x).pow(2).sum() + critic(x).sum()).backward()
+    grads = torch.stack([torch.cat([p.grad.reshape(-1) for p in m.parameters()]) for m in (actor, critic)])
+    names = [n for n, _ in actor.named_parameters()]
+    stack = stacked.FlatStack([actor, critic], CPU, requires_grad=True)
+    out = stacked.forward(x, stack.params(), "attention", 2)
+    (out[0].pow(2).sum() + out[1].sum()).backward()
+    order = {n: i for i, n in enumerate(stack.names)}
+    offsets = np.cumsum([0, *stack.sizes])
+    got = torch.cat([stack.flat.grad[:, offsets[order[n]]:offsets[order[n] + 1]] for n in names], 1)
+    torch.testing.assert_close(got, grads, rtol=1e-4, atol=1e-5)

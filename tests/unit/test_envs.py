@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -55,11 +56,61 @@ def test_box_is_flattened_to_float32() -> None:
     np.testing.assert_array_equal(out[1], [6, 7, 8, 9, 10, 11])
 
 
-def test_unsupported_spaces() -> None:
-    with pytest.raises(EnvError, match="only Box, Discrete and MultiDiscrete"):
-        ObsEncoder(gym.spaces.Tuple((gym.spaces.Discrete(2), gym.spaces.Discrete(3))))
-    with pytest.raises(EnvError, match="features"):
-        ObsEncoder(gym.spaces.Box(0, 1, shape=(100, 100)))
+def test_dict_and_tuple_are_their_leaves_side_by_side_in_key_order() -> None:
+    space = gym.spaces.Dict({"pos": gym.spaces.Box(-1, 1, (2,)), "dir": gym.spaces.Discrete(4, start=1),
+                             "more": gym.spaces.Tuple((gym.spaces.MultiDiscrete([3, 2]), gym.spaces.Box(0, 1, (1,))))})
+    enc = ObsEncoder(space)
+    parts = enc.dim.parts
+    assert [(p.key, p.offset, p.width) for p in parts] == [("dir", 0, 1), ("more[0]", 1, 2), ("more[1]", 3, 1),
+                                                           ("pos", 4, 2)]  # gymnasium sorts a Dict's keys
+    assert enc.dim == 6 and enc.dim.cardinalities == ()
+    assert parts[0].features.cardinalities == (4,) and parts[1].features.cardinalities == (3, 2)
+    assert parts[3].features == 2 and not hasattr(parts[3].features, "cardinalities")
+    one = {"pos": np.array([0.5, -0.25], np.float32), "dir": 3, "more": (np.array([2, 1]), np.array([0.75]))}
+    # each categorical part has its own table: "dir" 3 - start 1 = row 2; "more[0]" rows 2 and 3 + 1
+    want = [[2, 2, 4, 0.75, 0.5, -0.25]]
+    np.testing.assert_array_equal(enc.encode_list([one]), want)
+    batch = {"pos": np.array([[0.5, -0.25]] * 2, np.float32), "dir": np.array([3, 3]),
+             "more": (np.array([[2, 1]] * 2), np.array([[0.75]] * 2))}  # what a vector env returns
+    np.testing.assert_array_equal(enc(batch), want * 2)
+    x, single = enc.encode(one)
+    assert single and x.shape == (1, 6)
+    x, single = enc.encode(batch)
+    assert not single and x.shape == (2, 6)
+    with pytest.raises(ValueError, match="part 'dir'"):
+        enc.encode({"dir": np.zeros((2, 2)), "pos": 0, "more": 0})
+    import pickle
+
+    assert pickle.loads(pickle.dumps(enc.dim)).parts == parts  # it reaches Ray actors whole
+
+
+@pytest.mark.parametrize("space, message", [
+    (gym.spaces.Dict({"image": gym.spaces.Box(0, 1, (2, 2)), "mission": gym.spaces.Text(8)}),
+     "observation key 'mission': Text(1, 8, charset=*) is not supported; drop it with env wrapper FilterObservation"),
+    (gym.spaces.Dict({"a": gym.spaces.Dict({"g": gym.spaces.Graph(gym.spaces.Box(0, 1, (2,)), None)})}),
+     "observation key 'a.g': Graph("),
+    (gym.spaces.Tuple((gym.spaces.Discrete(2), gym.spaces.Sequence(gym.spaces.Discrete(2)))),
+     "observation key '[1]': Sequence(Discrete(2), stack=False) is not supported; drop it with an observation wrapper"),
+    (gym.spaces.Dict({"video": gym.spaces.Box(0, 255, (2, 3, 3, 3), np.uint8)}),
+     "observation key 'video': Box(0, 255, (2, 3, 3, 3), uint8) of rank 4 is not supported (at most 3)"),
+    (gym.spaces.Box(0, 1, (2, 2, 2, 2)), "observation space Box(0.0, 1.0, (2, 2, 2, 2), float32) of rank 4"),
+    (gym.spaces.Text(5), "observation space Text(1, 5, charset=*) is not supported; supported: Box (up to rank 3), "
+                         "Discrete, MultiDiscrete, MultiBinary, and Dict and Tuple of them"),
+    (gym.spaces.Box(0, 1, shape=(100, 100)), "encodes to 10000 features"),
+    (gym.spaces.Dict({"big": gym.spaces.Box(0, 1, (3000,)), "more": gym.spaces.Box(0, 1, (3000,))}),
+     "encodes to 6000 features"),
+])
+def test_unsupported_spaces_are_one_line_errors_naming_the_space_and_key(space: gym.Space, message: str) -> None:
+    """``*`` stands for a Text space's charset (its order varies)."""
+    with pytest.raises(EnvError) as err:
+        ObsEncoder(space)
+    text = re.sub(r"charset=[^)]*\)", "charset=*)", str(err.value))
+    assert message in text and "\n" not in text
+
+
+def test_a_float_box_of_rank_3_in_a_dict_is_features() -> None:
+    enc = ObsEncoder(gym.spaces.Dict({"grid": gym.spaces.Box(0, 1, (2, 3, 4)), "d": gym.spaces.Discrete(2)}))
+    assert [(p.key, p.width) for p in enc.dim.parts] == [("d", 1), ("grid", 24)]
 
 
 # --- check_env ----------------------------------------------------------------------------

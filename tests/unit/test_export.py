@@ -73,3 +73,23 @@ def test_a_discrete_observation_exports_as_its_embedding(tmp_path, env_id, encod
     want = policy.act(states)
     assert len(set(want.tolist())) > 1
     assert np.array_equal(export.onnx_actions(path, features) + policy.info.action_start, want)
+
+
+def test_a_dict_observation_exports_as_its_parts_side_by_side(tmp_path):
+    import gymnasium as gym
+    import onnx
+
+    import tests.synthetic_envs  # noqa: F401  (registers the env)
+
+    run, _ = make_run(tmp_path / "run", "tests.synthetic_envs:CueAndSign-v0", seed=2)  # a seed whose actions vary
+    loaded = trained.load(run)
+    path = export.export_onnx(loaded, tmp_path / "actor.onnx")
+    props = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert json.loads(props["observation_parts"]) == [
+        {"key": "cue", "offset": 0, "width": 1, "cardinalities": [2]},
+        {"key": "x", "offset": 1, "width": 4, "cardinalities": []}]
+    env = gym.make("CueAndSign-v0")
+    obs = [env.reset(seed=i)[0] for i in range(200)]
+    want = load_policy(run).act({"cue": np.array([o["cue"] for o in obs]), "x": np.stack([o["x"] for o in obs])})
+    assert len(set(want.tolist())) > 1
+    assert np.array_equal(export.onnx_actions(path, loaded.info.encoder.encode_list(obs)), want)

@@ -312,3 +312,25 @@ def test_a_module_already_imported_runs_nothing_new_and_is_used(foreign_run, mon
     monkeypatch.setitem(sys.modules, "evil_mod", type(sys)("evil_mod"))
     assert trained.env_to_import("evil_mod:CartPole-v1") == "evil_mod:CartPole-v1"
     assert load_policy(path).env_id == "CartPole-v1" and not marker.exists()
+
+
+def test_a_dict_observation_acts_one_at_a_time_or_as_a_batch(tmp_path):
+    """CueAndSign's observation is a Dict (a Discrete ``cue`` and a Box ``x``): one dict, or a dict of batches."""
+    import gymnasium as gym
+
+    import tests.synthetic_envs  # noqa: F401  (registers the env)
+
+    path, _ = make_run(tmp_path / "cue", "tests.synthetic_envs:CueAndSign-v0", seed=2)  # a seed whose actions vary
+    policy = load_policy(path)
+    env = gym.make("CueAndSign-v0")
+    obs = [env.reset(seed=i)[0] for i in range(64)]
+    batch = {"cue": np.array([o["cue"] for o in obs]), "x": np.stack([o["x"] for o in obs])}
+    features = np.concatenate([batch["cue"][:, None], batch["x"]], 1).astype(np.float32)  # "cue" sorts first
+    with torch.no_grad():
+        want = policy.network(torch.from_numpy(features)).argmax(-1).numpy()
+    assert len(set(want.tolist())) > 1
+    assert np.array_equal(policy.act(batch), want)
+    assert [policy.act(o) for o in obs] == want.tolist()
+    assert policy.attention(obs[0]).shape == (4, 5, 5)  # the cue's token and the 4 features of x
+    with pytest.raises(ValueError, match="part 'cue'"):
+        policy.act({"cue": np.zeros((2, 2)), "x": np.zeros(4)})
