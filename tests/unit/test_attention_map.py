@@ -32,3 +32,19 @@ def test_plot_writes_one_panel_per_head(tmp_path):
     image = matplotlib.image.imread(path)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert image.shape[1] > 2 * image.shape[0]  # four heads side by side
+
+
+def test_a_dict_observations_tokens_are_named_by_their_parts():
+    import gymnasium as gym
+
+    from a2cper_dist.nn.networks import num_tokens
+    from a2cper_dist.runtime.envs import ObsEncoder
+
+    space = gym.spaces.Dict({"image": gym.spaces.Box(0, 10, (3, 3, 2), np.uint8), "direction": gym.spaces.Discrete(4),
+                             "pos": gym.spaces.Tuple((gym.spaces.Box(-1, 1, (2,)), gym.spaces.MultiDiscrete([3, 2])))})
+    features = ObsEncoder(space).dim
+    names = attention_map.feature_names("MiniGrid-Like-v0", features, max_tokens=4)
+    assert names == ["direction", "image[0..4]", "image[5..9]", "image[10..14]", "image[15..17]", "pos[0][0]",
+                     "pos[0][1]", "pos[1][0]", "pos[1][1]"]
+    assert len(names) == num_tokens(features, 4)
+    assert attention_map.token_names(names, len(names)) == names  # the plot keeps them

@@ -334,3 +334,15 @@ def test_a_dict_observation_acts_one_at_a_time_or_as_a_batch(tmp_path):
     assert policy.attention(obs[0]).shape == (4, 5, 5)  # the cue's token and the 4 features of x
     with pytest.raises(ValueError, match="part 'cue'"):
         policy.act({"cue": np.zeros((2, 2)), "x": np.zeros(4)})
+
+
+def test_evaluate_draws_a_dict_observations_attention_over_its_parts_tokens(tmp_path):
+    from a2cper_dist.use import evaluate
+
+    path, _ = make_run(tmp_path / "cue", "tests.synthetic_envs:CueAndSign-v0", seed=2)
+    out = tmp_path / "attention.png"
+    assert evaluate.main([str(path), "--episodes", "2", "--attention", str(out),
+                          "--env", "tests.synthetic_envs:CueAndSign-v0"]) == 0
+    doc = json.loads(max(path.glob("eval-*.json")).read_text())
+    assert doc["attention"]["features"] == ["cue", "x[0]", "x[1]", "x[2]", "x[3]"] and out.stat().st_size > 0
+    assert np.asarray(doc["attention"]["mean"]).shape == (4, 5, 5) and len(doc["returns"]) == 2
