@@ -169,13 +169,24 @@ def part_params(p: Params, prefix: str) -> list[tuple[int, int, dict[str, Any]]]
 
     ``networks.PartsTokenizer`` and ``PartsLinear`` name each part ``p<index>_<offset>_<width>``
     (``networks.part_name``), so the parameters alone say which columns of the row a part reads."""
+    return [(o, w, {own: p[name] for own, name in names}) for o, w, names in _layout(tuple(p), prefix)]
+
+
+_LAYOUTS: dict[tuple[tuple[str, ...], str], tuple] = {}
+
+
+def _layout(names: tuple[str, ...], prefix: str) -> tuple[tuple[int, int, tuple[tuple[str, str], ...]], ...]:
+    """``part_params``'s parse of the names, once per set of names (a worker's every step asks again)."""
+    if (names, prefix) in _LAYOUTS:
+        return _LAYOUTS[names, prefix]
     pattern = re.compile(rf"^{re.escape(prefix)}parts\.p(\d+)_(\d+)_(\d+)\.(.+)$")
-    found: dict[int, tuple[int, int, dict[str, Any]]] = {}
-    for name, t in p.items():
+    found: dict[int, tuple[int, int, list[tuple[str, str]]]] = {}
+    for name in names:
         m = pattern.match(name)
         if m:
-            found.setdefault(int(m[1]), (int(m[2]), int(m[3]), {}))[2][prefix + m[4]] = t
-    return [found[i] for i in sorted(found)]
+            found.setdefault(int(m[1]), (int(m[2]), int(m[3]), []))[2].append((prefix + m[4], name))
+    _LAYOUTS[names, prefix] = tuple((o, w, tuple(sub)) for o, w, sub in (found[i] for i in sorted(found)))
+    return _LAYOUTS[names, prefix]
 
 
 def _token_weight_bias(p: Params) -> tuple[Any, Any]:
