@@ -6,7 +6,8 @@ cue alone (a = cue) 10.08 ± 2.31, of x alone (a = [x[0] > 0]) 10.19 ± 2.19, th
 uses both parts together. After this short fixed-seed in-process run (4,000 env steps, gamma 0.5 as for the other
 contextual bandits here) the greedy mean over 10 episodes was 15.8 with the attention encoder (the rule for
 cue 1, action 0 for cue 0: 75% of random states right; 15.8 still after 8,000 env steps) and 19.8 with the mlp
-encoder (measured 2026-12-20).
+encoder. On Ray (``launch --workers 2``, gamma 0.5) the attention encoder reached 19.8, the threshold 19, at the
+first evaluation, 1,512 env steps (all measured 2026-12-20).
 """
 
 import numpy as np
