@@ -15,7 +15,8 @@ run:
   total_env_steps: 150000
 baselines:
   # A longer decay than DQN's 8k: at 8k, with a target update every 8 updates and 3-step returns, seed 0's greedy
-  # evaluation was still -139 after 90k env steps (train -161); with these settings, -118 at 98k (train -128).
+  # evaluation was still -139 after 90k env steps (train -161); with these settings, -118 after the
+  # 150k budget (train -106; seeds 1 and 2 at -200 and -248 when stopped at 71k and 69k).
   epsilon_decay_steps: 20000
 learner:
   target_update_period: 100
