@@ -346,11 +346,16 @@ def bench_wide(report: Report, timing: Timing, widths: tuple[int, ...] = WIDE_FE
 # ----------------------------------------------------------------------------- 3. worker
 
 def worker_rate(width: int, timing: Timing) -> float:
-    """Env steps per second (every env.step call, autoreset steps included) of EnvWorker."""
+    """Env steps per second (every env.step call, autoreset steps included) of EnvWorker, acting with a
+    learner's published weights (as in a run)."""
+    from a2cper_dist.runtime.envs import check_env
+    from a2cper_dist.runtime.learner import Learner
     from a2cper_dist.runtime.worker import EnvWorker
 
-    cfg = cfg_with(f"run.env_id={ENV_ID}", f"worker.envs_per_worker={width}")
+    cfg = cfg_with(f"run.env_id={ENV_ID}", f"worker.envs_per_worker={width}", "learner.compile=eager")
+    info = check_env(ENV_ID)
     worker = EnvWorker(cfg, 0)
+    worker.set_weights(Learner(cfg, info.encoder.dim, info.num_actions).publish())
 
     def step() -> None:
         worker.step()

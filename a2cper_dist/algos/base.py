@@ -3,17 +3,18 @@
 The runtime (env workers, replay or on-policy queue, learner shell, checkpoints)
 is the same for every algorithm. A plug-in says:
 
-- which network the env workers act with (``build_acting``) and how its outputs
-  become the behaviour policy (``behaviour``);
+- which network the env workers act with (``build_acting``); how its outputs
+  become the behaviour policy and the n of its returns are in ``acting`` (no
+  torch: the workers' processes never import it);
 - what data it learns from: replayed n-step transitions, or fresh ones used
-  once in arrival order (``on_policy``), and the n of its returns (``n_step``);
+  once in arrival order (``on_policy``);
 - its networks, optimizer and loss (``loss``), and whether its targets can be
   computed once for several batches (``precompute``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from typing import Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
@@ -21,17 +22,9 @@ import torch
 from torch import nn
 
 from a2cper_dist.config import Config, NetworkConfig
-from a2cper_dist.nn import losses
-from a2cper_dist.nn.policy import build_actor, softmax_probs
-from a2cper_dist.runtime.envs import EnvInfo
+from a2cper_dist.nn import losses, numpy_maths
+from a2cper_dist.nn.policy import build_actor
 from a2cper_dist.runtime.types import TensorBatch
-
-Behaviour = Callable[[torch.Tensor, float], torch.Tensor]
-"""(acting-network outputs [E, A], env steps done so far) -> action probabilities [E, A]."""
-
-
-def softmax_behaviour(outputs: torch.Tensor, env_steps: float) -> torch.Tensor:
-    return softmax_probs(outputs)
 
 
 class Optimizer(Protocol):
@@ -88,15 +81,6 @@ class Algorithm:
     def build_acting(net: NetworkConfig, obs_dim: int, num_actions: int) -> nn.Module:
         """The network env workers act with (by default an actor); ``acting`` is its trained copy."""
         return build_actor(net, obs_dim, num_actions)
-
-    @staticmethod
-    def behaviour(cfg: Config) -> Behaviour:
-        return softmax_behaviour
-
-    @staticmethod
-    def n_step(cfg: Config, info: EnvInfo) -> int:
-        """The n of the returns the env workers build."""
-        return cfg.worker.n_step
 
     @property
     def acting(self) -> nn.Module:
@@ -189,4 +173,4 @@ def priorities_or_none(algo: Algorithm, delta: np.ndarray) -> np.ndarray | None:
     if algo.on_policy:
         return None
     rc = algo.cfg.replay
-    return losses.priorities(delta, rc.eps, rc.alpha)
+    return numpy_maths.priorities(delta, rc.eps, rc.alpha)

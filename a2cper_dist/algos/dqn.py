@@ -1,7 +1,8 @@
 """Double DQN with a target network on n-step returns; with PER by default (Ape-X style).
 
 van Hasselt et al. 2016 (double Q-learning target), Horgan et al. 2018 (Ape-X: n-step returns,
-prioritized replay, many actors). Exploration is epsilon-greedy, annealed linearly.
+prioritized replay, many actors). Exploration is epsilon-greedy, annealed linearly (``acting.behaviour``:
+the env workers run it without torch).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import copy
 import torch
 from torch import nn
 
-from a2cper_dist.algos.base import Algorithm, Behaviour, Step
+from a2cper_dist.algos.base import Algorithm, Step
 from a2cper_dist.algos.defaults import DEFAULTS
 from a2cper_dist.config import Config, NetworkConfig
 from a2cper_dist.nn import losses
@@ -33,16 +34,6 @@ def double_q_target(rewards: torch.Tensor, discounts: torch.Tensor, terminated: 
     return (rewards + discounts * (1.0 - terminated) * next_v).detach()
 
 
-def epsilon_greedy_probs(q: torch.Tensor, epsilon: float) -> torch.Tensor:
-    """[E, A] values -> [E, A] probabilities: ``epsilon / A`` each, plus ``1 - epsilon`` on the argmax."""
-    probs = torch.full_like(q, epsilon / q.shape[-1])
-    return probs.scatter_add_(1, q.argmax(dim=-1, keepdim=True), torch.full_like(q[:, :1], 1.0 - epsilon))
-
-
-def epsilon_at(start: float, end: float, decay_steps: int, env_steps: float) -> float:
-    return losses.linear_schedule(start, end, decay_steps, env_steps)  # type: ignore[arg-type]
-
-
 class DQN(Algorithm):
     name = "dqn"
     defaults = DEFAULTS["dqn"]
@@ -57,12 +48,6 @@ class DQN(Algorithm):
     @staticmethod
     def build_acting(net: NetworkConfig, obs_dim: int, num_actions: int) -> nn.Module:
         return build_critic(net, obs_dim, num_actions)
-
-    @staticmethod
-    def behaviour(cfg: Config) -> Behaviour:
-        b = cfg.baselines
-        return lambda q, env_steps: epsilon_greedy_probs(
-            q, epsilon_at(b.epsilon_start, b.epsilon_end, b.epsilon_decay_steps, env_steps))
 
     @property
     def acting(self) -> nn.Module:

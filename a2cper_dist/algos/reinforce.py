@@ -2,7 +2,7 @@
 
 The same loss as ``ac`` (``policy_gradient_loss``); what differs is the return. Each
 transition's return runs to the end of its episode (the env workers' n is the env's time
-limit), so nothing is bootstrapped from V, except after a time-limit truncation, where the
+limit: ``acting.n_step``), so nothing is bootstrapped from V, except after a time-limit truncation, where the
 episode did not really end and ``V`` of the last state stands in for the rest.
 """
 
@@ -10,17 +10,8 @@ from __future__ import annotations
 
 from a2cper_dist.algos.ac import AC
 from a2cper_dist.algos.defaults import DEFAULTS
-from a2cper_dist.config import Config
-from a2cper_dist.runtime.envs import EnvError, EnvInfo
 
 
 class REINFORCE(AC):
     name = "reinforce"
     defaults = DEFAULTS["reinforce"]
-
-    @staticmethod
-    def n_step(cfg: Config, info: EnvInfo) -> int:
-        if info.max_episode_steps is None:
-            raise EnvError(f"{info.env_id} has no time limit; REINFORCE's Monte-Carlo returns need episodes that end "
-                           "(wrap it in a TimeLimit, or use --algo ac)")
-        return info.max_episode_steps

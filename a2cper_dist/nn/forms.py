@@ -16,7 +16,8 @@ one acting network with N = 1):
 ``bench.run`` measures), else the textbook one. Every function takes ``xp``, the array namespace
 (``TORCH`` for the learner, the ONNX export and the maps; ``NUMPY`` for the workers, where a step's
 forward is a few small arrays and torch's per-op dispatch would cost more than the maths), so the
-acting form, the learning form and the exported graph are the same code.
+acting form, the learning form and the exported graph are the same code. torch is imported only
+where it is used (``TORCH``'s first use, ``prepare``): importing this module does not.
 ``tests/unit/test_attention_forms.py`` checks each form, in each namespace, against the modules.
 
 Shapes: N = stacked networks, B = batch, F = features, T = tokens, D = d_model, H = heads, A = actions.
@@ -28,11 +29,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from torch.nn import functional as F
+
+if TYPE_CHECKING:
+    import torch
+    from torch.nn import functional as F
 
 BILINEAR_MAX_TOKENS = 8
 """Feature tokens up to which the bilinear form is faster than the textbook one (the learner's update on a CPU,
@@ -48,7 +51,11 @@ FUSED = {
 
 
 class _Torch:
-    """Array operations for torch tensors (differentiable; traced by torch.compile and the ONNX exporter)."""
+    """Array operations for torch tensors (differentiable; traced by torch.compile and the ONNX exporter).
+
+    Reached only through ``TORCH``, whose first use imports torch (``__getattr__``): the workers, which
+    use ``NUMPY`` alone, never import it.
+    """
 
     @staticmethod
     def linear(x: Any, weight: Any, bias: Any) -> Any:
@@ -142,8 +149,20 @@ class _Numpy:
         return x.astype(np.int64)
 
 
-TORCH, NUMPY = _Torch(), _Numpy()
+NUMPY = _Numpy()
+TORCH: _Torch  # made by ``__getattr__`` on first use
 Params = Mapping[str, Any]
+
+
+def __getattr__(name: str) -> Any:
+    """``TORCH``, made on first use, when torch is imported (the module's torch functions import it themselves)."""
+    if name != "TORCH":
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    global torch, F, TORCH
+    import torch
+    from torch.nn import functional as F
+    TORCH = _Torch()
+    return TORCH
 
 
 def choose_form(p: Params, num_features: int) -> str:
@@ -166,6 +185,8 @@ def _in_projection(p: Params) -> tuple[Any, Any]:
     """The query, key and value projections side by side: weight [N, 3D, D], bias [N, 3D]."""
     if "attention.in_weight" in p:
         return p["attention.in_weight"], p["attention.in_bias"]
+    import torch
+
     names = ("query", "key", "value")
     return (torch.cat([p[f"attention.{n}.weight"] for n in names], 1),
             torch.cat([p[f"attention.{n}.bias"] for n in names], 1))
@@ -215,6 +236,8 @@ def score_index(f: int, h: int) -> torch.Tensor:
     the query's slope) or ``p = F`` (a = 1, its offset), and likewise ``r`` with ``j`` and ``c``
     for the key; every other coefficient is 0 (index ``4 F F H``, a zero appended to ``g``).
     """
+    import torch
+
     if (f, h) in _SCORE_INDEX:
         return _SCORE_INDEX[f, h]
     if f > BILINEAR_MAX_TOKENS:
@@ -240,6 +263,8 @@ def bilinear_consts(p: Params, num_heads: int) -> dict[str, torch.Tensor]:
     [N, (F+1)^2, F*F*H] give all scores as one matmul with the outer product ``phi phi^T``. The
     values fold into the output projection the same way (``u`` [N, 2*F*H, D]).
     """
+    import torch
+
     w, b = _token_weight_bias(p)
     tok = torch.cat([w, b], 1)  # [N, 2F, D]: w_i rows, then b_i rows
     w_in, b_in = _in_projection(p)

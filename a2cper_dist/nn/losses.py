@@ -1,4 +1,5 @@
-"""A2CPER's maths as plain functions (DESIGN.md section 1). Pure torch, no state.
+"""A2CPER's maths as plain functions (DESIGN.md section 1). Pure torch, no state; the numpy part
+(priorities, importance weights, schedules, discounts) is ``numpy_maths``.
 
 Shapes: B = batch, A = number of actions.
 """
@@ -7,7 +8,6 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-import numpy as np
 import torch
 from torch.nn import functional as F
 
@@ -97,25 +97,6 @@ def actor_loss_sampled(
     return loss, ent.mean()
 
 
-def priorities(delta: np.ndarray, eps: float, alpha: float) -> np.ndarray:
-    """New priorities ``(|delta| + eps) ** alpha`` (paper eq. 4)."""
-    return (np.abs(delta) + eps) ** alpha
-
-
-def importance_weights(probabilities: np.ndarray, size: int, beta: float) -> np.ndarray:
-    """``w_i = (N * P(i)) ** -beta / max_j w_j`` over the sampled batch."""
-    w = (size * probabilities) ** (-beta)
-    return (w / w.max()).astype(np.float32)
-
-
-def linear_schedule(start: float, end: float, duration: int, t: int) -> float:
-    """Moves linearly from ``start`` to ``end`` over ``duration`` steps, then stays at ``end``."""
-    if duration <= 0:
-        return end
-    frac = min(max(t / duration, 0.0), 1.0)
-    return start + frac * (end - start)
-
-
 @torch.no_grad()
 def polyak_update(params: Iterable[torch.Tensor], target_params: Iterable[torch.Tensor], tau: float) -> None:
     """``theta_targ <- tau * theta + (1 - tau) * theta_targ`` in place (paper eq. 5)."""
@@ -124,8 +105,3 @@ def polyak_update(params: Iterable[torch.Tensor], target_params: Iterable[torch.
         torch._foreach_copy_(target_params, params)
     else:
         torch._foreach_lerp_(target_params, params, tau)
-
-
-def n_step_discounts(gamma: float, n: int) -> np.ndarray:
-    """[n + 1] powers of gamma, ``gamma ** k`` for k = 0..n."""
-    return gamma ** np.arange(n + 1, dtype=np.float64)

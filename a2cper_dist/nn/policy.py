@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
 from typing import TypeGuard
 
 import numpy as np
@@ -22,7 +21,7 @@ from a2cper_dist.nn.networks import (
     group_size,
     make_encoder,
 )
-from a2cper_dist.nn.numpy_net import NumpyNetwork, softmax
+from a2cper_dist.nn.numpy_net import NumpyNetwork, ProbsFn, Sampler
 
 
 def build_actor(cfg: NetworkConfig, obs_dim: int, num_actions: int) -> Actor:
@@ -117,14 +116,6 @@ def load_numpy_state(module: torch.nn.Module, state: dict[str, np.ndarray]) -> N
     module.load_state_dict({k: torch.tensor(v) for k, v in state.items()})  # copies: Ray arrays are read-only
 
 
-ProbsFn = Callable[[torch.Tensor], torch.Tensor]
-"""Maps the acting network's outputs [E, A] to action probabilities [E, A]."""
-
-
-def softmax_probs(outputs: torch.Tensor) -> torch.Tensor:
-    return outputs.softmax(dim=-1)
-
-
 def acting_params(module: DiscreteHead) -> dict[str, torch.Tensor]:
     """The module's parameters as ``forms`` takes them: a leading N = 1, each ``FUSED`` group as one tensor."""
     params = {k: v.detach().unsqueeze(0) for k, v in module.named_parameters()}
@@ -153,6 +144,14 @@ def prepared_params(module: DiscreteHead, num_features: int, form: str | None = 
         return forms.prepare(acting_params(module), encoder, heads, num_features, form)
 
 
+def numpy_form(module: torch.nn.Module, num_features: int) -> dict[str, np.ndarray] | None:
+    """``prepared_params`` as numpy copies: what ``numpy_net`` acts with, published with each weights version
+    (``Weights.acting``) so that the workers need no torch. None for a module ``forms`` does not know."""
+    if not has_fast_form(module):
+        return None
+    return {k: v.cpu().numpy().copy() for k, v in prepared_params(module, num_features).items()}  # not views of weights
+
+
 class ActingForm(torch.nn.Module):
     """The acting network as a torch module that runs ``forms``'s code from fixed constants: what the workers
     compute, traced for the ONNX export. [B, F] -> [B, A]."""
@@ -170,22 +169,17 @@ class ActingForm(torch.nn.Module):
         return forms.forward(forms.TORCH, obs, p, self.encoder, self.num_heads)[0]
 
 
-class ActingPolicy:
-    """A copy of the acting network for batched inference: samples actions or acts greedily.
+class ActingPolicy(Sampler):
+    """A torch acting network for batched inference: samples actions or acts greedily (``Sampler``).
 
-    ``probs_fn`` turns the network's outputs into the behaviour policy: by default (None) a
-    softmax over an actor's logits, or for example epsilon-greedy over a Q-network's values
-    (DQN). Greedy acting takes the argmax of the outputs either way. An actor or Q-network
-    (``DiscreteHead``) runs as numpy (``numpy_net``) from ``forms``'s constants, computed once
-    per weights version (``load``): the form the learner trains and the export writes. Any other
-    module runs through torch.
+    An actor or Q-network (``DiscreteHead``) runs as numpy (``numpy_net``) from ``forms``'s
+    constants, computed once per weights version (``load``): the form the learner trains, the
+    workers act with and the export writes. Any other module runs through torch.
     """
 
     def __init__(self, actor: torch.nn.Module, seed: int, probs_fn: ProbsFn | None = None) -> None:
+        super().__init__(seed, probs_fn)
         self.actor = actor.eval()
-        self.rng = np.random.default_rng(seed)
-        self.probs_fn = probs_fn
-        self._fast = has_fast_form(actor)
         self._head: DiscreteHead | None = actor if has_fast_form(actor) else None
         self._net: NumpyNetwork | None = None
 
@@ -195,8 +189,7 @@ class ActingPolicy:
         self._net = None
 
     def outputs(self, obs: np.ndarray) -> np.ndarray:
-        """[E, F] -> the network's outputs [E, A] (float32)."""
-        if not self._fast:
+        if self._head is None:
             with torch.inference_mode():
                 return self.actor(torch.from_numpy(obs)).numpy()
         return self._network(obs.shape[1])(obs)
@@ -204,9 +197,9 @@ class ActingPolicy:
     def _network(self, num_features: int) -> NumpyNetwork:
         if self._net is None:
             assert self._head is not None
-            encoder, heads = encoder_kind(self._head)
-            prepared = prepared_params(self._head, num_features)
-            self._net = NumpyNetwork({k: v.numpy() for k, v in prepared.items()}, encoder, heads)
+            prepared = numpy_form(self._head, num_features)
+            assert prepared is not None
+            self._net = NumpyNetwork(prepared, *encoder_kind(self._head))
         return self._net
 
     def attention(self, obs: np.ndarray) -> np.ndarray:
@@ -219,22 +212,3 @@ class ActingPolicy:
             raise ValueError("this network has no attention encoder (network.encoder is mlp): there is no attention "
                              "to show")
         return self._network(obs.shape[1]).attention(obs)
-
-    def probs(self, obs: np.ndarray) -> np.ndarray:
-        """[E, F] -> [E, A] float64 action probabilities."""
-        out = self.outputs(obs)
-        if self.probs_fn is None:
-            return softmax(out)
-        with torch.inference_mode():
-            return self.probs_fn(torch.from_numpy(out)).double().numpy()
-
-    def sample(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Returns actions [E] int64 and the behaviour distribution mu(.|s) [E, A] float32."""
-        p = self.probs(obs)
-        cum = np.cumsum(p, axis=1)
-        u = self.rng.random((p.shape[0], 1)) * cum[:, -1:]
-        actions = np.minimum((cum <= u).sum(axis=1), p.shape[1] - 1)
-        return actions, p.astype(np.float32)
-
-    def greedy(self, obs: np.ndarray) -> np.ndarray:
-        return self.outputs(obs).argmax(axis=-1)

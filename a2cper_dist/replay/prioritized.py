@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from a2cper_dist.config import ReplayConfig
-from a2cper_dist.nn.losses import importance_weights, linear_schedule
+from a2cper_dist.nn.numpy_maths import importance_weights, linear_schedule
 from a2cper_dist.replay.sumtree import SumTree
 from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import cast
 
-from a2cper_dist import algos
+from a2cper_dist.algos.defaults import ON_POLICY
 from a2cper_dist.config import Config
 from a2cper_dist.replay import onpolicy
 from a2cper_dist.replay import snapshot as replay_snapshot
@@ -15,7 +15,7 @@ Store = PrioritizedReplay | OnPolicyQueue
 
 
 def make_store(cfg: Config, obs_dim: int, num_actions: int) -> Store:
-    if algos.get(cfg.run.algo).on_policy:
+    if cfg.run.algo in ON_POLICY:
         return OnPolicyQueue(cfg.learner.batch_size, cfg.replay.rate_tolerance, obs_dim, num_actions)
     return PrioritizedReplay(cfg.replay, obs_dim, num_actions, cfg.learner.batch_size, cfg.learner.replay_ratio,
                              cfg.run.total_env_steps, seed=cfg.run.seed)
@@ -34,7 +34,7 @@ def from_bytes(data: bytes, cfg: Config, obs_dim: int, num_actions: int, source:
     not the checkpoint's: a resume with ``--set`` changes them from the checkpoint on (how, for the
     replay: ``replay.snapshot.restore``; the on-policy queue is built from this config).
     """
-    if algos.get(cfg.run.algo).on_policy:
+    if cfg.run.algo in ON_POLICY:
         queue = cast(OnPolicyQueue, make_store(cfg, obs_dim, num_actions))  # on-policy: make_store built the queue
         return onpolicy.from_bytes(data, queue, cfg.checkpoint.max_bytes, source)
     return replay_snapshot.from_bytes(data, cfg.replay, cfg.checkpoint.max_bytes, obs_dim=obs_dim,

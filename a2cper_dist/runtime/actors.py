@@ -3,6 +3,10 @@
 Each shell's long-running loop runs in a daemon thread started by its
 constructor, so a restarted actor (Ray re-runs ``__init__``) resumes by itself
 and the actor's methods stay free for stats and weight requests.
+
+Ray imports this module in every actor process. Only the learner needs torch, so the learner's
+modules are imported inside ``LearnerShell``: the replay's and the env workers' processes never
+import torch (``tests/unit/test_worker.py`` checks it), and start sooner.
 """
 
 from __future__ import annotations
@@ -13,19 +17,20 @@ import threading
 import time
 import uuid
 import warnings
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import ray
 
 from a2cper_dist.config import Config
-from a2cper_dist.persist.checkpoint import load_learner, save_learner
 from a2cper_dist.replay import store
 from a2cper_dist.replay.store import make_store
-from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.runtime.loops import LearnerLoop, WeightsBoard, WorkerLoop, adopts_at_episode_end
 from a2cper_dist.runtime.types import EpisodeStats, SampledBatch, TransitionBatch, Weights
 from a2cper_dist.runtime.worker import EnvWorker
+
+if TYPE_CHECKING:
+    from a2cper_dist.runtime.learner import Learner
 
 WAIT_SLICE_S = 0.5
 
@@ -135,8 +140,11 @@ class LearnerShell(_Placement):
     """
 
     def __init__(self, cfg: Config, obs_dim: int, num_actions: int, replay: Any, state: bytes | None = None) -> None:
+        from a2cper_dist.persist.learner_codec import load_learner
+        from a2cper_dist.runtime.learner import Learner
+
         self.cfg = cfg
-        self.learner = Learner(cfg, obs_dim, num_actions, auto_compile="background")
+        self.learner: Learner = Learner(cfg, obs_dim, num_actions, auto_compile="background")
         if state is not None:
             load_learner(self.learner, state, source="checkpoint learner.pt")
         self._lock = threading.Lock()  # an update and a checkpoint never interleave
@@ -167,6 +175,8 @@ class LearnerShell(_Placement):
 
     def checkpoint(self) -> bytes:
         """The learner's exact state, taken between two updates."""
+        from a2cper_dist.persist.learner_codec import save_learner
+
         with self._lock:
             return save_learner(self.learner)
 

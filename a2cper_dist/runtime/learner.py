@@ -10,7 +10,7 @@ import torch
 from a2cper_dist import algos
 from a2cper_dist.algos.base import Algorithm, priorities_or_none
 from a2cper_dist.config import Config
-from a2cper_dist.nn.policy import state_to_numpy
+from a2cper_dist.nn.policy import numpy_form, state_to_numpy
 from a2cper_dist.runtime import seeding
 from a2cper_dist.runtime.types import SampledBatch, TensorBatch, TransitionBatch, Weights
 from a2cper_dist.telemetry import heap
@@ -31,6 +31,7 @@ class Learner:
     def __init__(self, cfg: Config, obs_dim: int, num_actions: int, auto_compile: str = "eager") -> None:
         """``auto_compile`` is what ``learner.compile: auto`` means here (the Ray shell: ``background``)."""
         self.cfg = cfg
+        self.obs_dim = obs_dim
         torch.set_num_threads(cfg.learner.torch_threads)
         heap.fix_mmap_threshold(cfg.learner.malloc_mmap_threshold)
         torch.manual_seed(seeding.learner_seed(cfg.run.seed))
@@ -76,9 +77,12 @@ class Learner:
                 "update_seconds": self.update_seconds.to_dict(), **self.metrics}
 
     def publish(self) -> Weights:
-        """The acting network as a new weights version (CPU numpy arrays)."""
+        """The acting network as a new weights version (CPU numpy arrays): its state dict, and the form the
+        workers act with (``Weights.acting``)."""
         self.weights_version += 1
-        return Weights(self.weights_version, self.updates, state_to_numpy(self.algo.acting))
+        acting = self.algo.acting
+        return Weights(self.weights_version, self.updates, state_to_numpy(acting),
+                       acting=numpy_form(acting, self.obs_dim))
 
     def should_publish(self, updates_before: int) -> bool:
         every = self.cfg.learner.publish_every

@@ -20,13 +20,15 @@ import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from a2cper_dist.algos.defaults import ON_POLICY
 from a2cper_dist.config import Config
-from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.runtime.types import SampledBatch, Weights
 from a2cper_dist.runtime.worker import EnvWorker
+
+if TYPE_CHECKING:
+    from a2cper_dist.runtime.learner import Learner  # torch: the workers' processes import this module
 
 
 class Transport(Protocol):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from a2cper_dist.nn.losses import n_step_discounts
+from a2cper_dist.nn.numpy_maths import n_step_discounts
 from a2cper_dist.runtime.types import TransitionBatch
 
 

@@ -25,10 +25,14 @@ def learner_seed(run_seed: int) -> int:
     return seeds(run_seed, (LEARNER,), 1)[0]
 
 
-def worker_seeds(run_seed: int, worker: int, segment: int, incarnation: int, envs: int) -> tuple[int, int, list[int]]:
-    """(acting policy seed, torch seed, the first reset seed of each env) of one worker incarnation."""
-    policy, torch_seed, *env_seeds = seeds(run_seed, (WORKER, worker, segment, incarnation), 2 + envs)
-    return policy, torch_seed, env_seeds
+def worker_seeds(run_seed: int, worker: int, segment: int, incarnation: int, envs: int) -> tuple[int, list[int]]:
+    """(acting policy seed, the first reset seed of each env) of one worker incarnation.
+
+    The stream's second seed is skipped: it seeded the worker's own torch network, which workers
+    no longer build (they act with the learner's weights), and skipping it keeps the env seeds.
+    """
+    policy, _, *env_seeds = seeds(run_seed, (WORKER, worker, segment, incarnation), 2 + envs)
+    return policy, env_seeds
 
 
 def eval_seeds(run_seed: int, offset: int, episodes: int) -> list[int]:

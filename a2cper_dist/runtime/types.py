@@ -78,8 +78,13 @@ class Weights(NamedTuple):
     version: int
     updates: int
     state: dict[str, np.ndarray]
+    """The acting network's state dict (what the driver evaluates and checkpoints keep)."""
     published_at: float = 0.0
     """Wall-clock time (``time.time()``) it was published (0.0: never): the workers' adoption lag counts from it."""
+    acting: dict[str, np.ndarray] | None = None
+    """The same network as the workers run it: ``forms.prepare``'s arrays (``nn.policy.numpy_form``), computed
+    once per version by the learner, so that the workers act in numpy and never import torch. None: not
+    computed (a network ``forms`` does not know), which a worker refuses."""
 
 
 class EpisodeStats(NamedTuple):

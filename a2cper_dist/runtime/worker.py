@@ -1,4 +1,8 @@
-"""EnvWorker: steps a vector env with batched inference, emits n-step chunks. No Ray."""
+"""EnvWorker: steps a vector env with batched inference, emits n-step chunks. No Ray, no torch.
+
+It acts in numpy with the arrays each weights version carries (``Weights.acting``), so a worker's
+process never imports torch (``tests/unit/test_worker.py`` checks it): a run starts sooner.
+"""
 
 from __future__ import annotations
 
@@ -6,12 +10,10 @@ import time
 from typing import cast
 
 import numpy as np
-import torch
 
-from a2cper_dist import algos
-from a2cper_dist.algos.base import softmax_behaviour
+from a2cper_dist.algos import acting
 from a2cper_dist.config import Config
-from a2cper_dist.nn.policy import ActingPolicy
+from a2cper_dist.nn.numpy_net import NumpyPolicy
 from a2cper_dist.runtime import seeding
 from a2cper_dist.runtime.envs import check_env, make_vector_env
 from a2cper_dist.runtime.nstep import NStepBuilder
@@ -31,30 +33,26 @@ class EnvWorker:
         number) pick other seeds (``seeding``), so no resumed run or restarted worker replays earlier
         episodes; ``start_env_steps`` is how far the run already got (schedules such as DQN's epsilon go
         on from there)."""
-        torch.set_num_threads(1)
         self.cfg = cfg
         self.index = worker_index
         info = check_env(cfg.run.env_id)
         self.encode = info.encoder
         self.action_start = info.action_start
         e = cfg.worker.envs_per_worker
-        self.seed, torch_seed, env_seeds = seeding.worker_seeds(cfg.run.seed, worker_index, segment, incarnation, e)
+        self.seed, env_seeds = seeding.worker_seeds(cfg.run.seed, worker_index, segment, incarnation, e)
         self.envs = make_vector_env(cfg.run.env_id, e, cfg.worker.vector_env)
-        torch.manual_seed(torch_seed)
-        algo = algos.get(cfg.run.algo)
-        behaviour = algo.behaviour(cfg)
+        behaviour = acting.behaviour(cfg)
         self.start_env_steps = start_env_steps
-        probs_fn = None if behaviour is softmax_behaviour else (lambda out: behaviour(out, self.run_env_steps()))
+        probs_fn = None if behaviour is acting.softmax_behaviour else (lambda out: behaviour(out, self.run_env_steps()))
 
-        def make_policy(seed: int) -> ActingPolicy:
-            return ActingPolicy(algo.build_acting(cfg.network, info.encoder.dim, info.num_actions), seed,
-                                probs_fn=probs_fn)
+        def make_policy(seed: int) -> NumpyPolicy:
+            return NumpyPolicy(cfg.network.encoder, cfg.network.num_heads, info.num_actions, seed, probs_fn)
 
         self._make_policy = make_policy
         self.policy = make_policy(self.seed)
-        self.old_policy: ActingPolicy | None = None
+        self.old_policy: NumpyPolicy | None = None
         """``staleness=episode``: the weights the envs still in an episode begun before ``policy`` act with."""
-        self.builder = NStepBuilder(e, info.encoder.dim, algo.n_step(cfg, info), cfg.learner.gamma, info.num_actions)
+        self.builder = NStepBuilder(e, info.encoder.dim, acting.n_step(cfg, info), cfg.learner.gamma, info.num_actions)
         raw, _ = self.envs.reset(seed=cast("list[int | None]", env_seeds))
         self.obs = self.encode(raw)
         self.just_ended = np.zeros(e, bool)
@@ -85,7 +83,7 @@ class EnvWorker:
         """Adopts ``weights`` for every env if newer than the current ones; returns whether it did."""
         if weights.version <= self.newest_version:
             return False
-        self.policy.load(weights.state)
+        self.policy.load(acting_form(weights))
         self.newest_version, self.newest_updates = weights.version, weights.updates
         self.on_new[:] = True
         self._refresh_versions()
@@ -103,7 +101,7 @@ class EnvWorker:
         spare = self.old_policy if self.old_policy is not None else self._make_policy(self.seed + 1)
         self.old_policy, self.old_version, self.old_updates = self.policy, self.newest_version, self.newest_updates
         self.policy = spare
-        self.policy.load(weights.state)
+        self.policy.load(acting_form(weights))
         self.newest_version, self.newest_updates = weights.version, weights.updates
         self.on_new = self.just_ended.copy()
         self._refresh_versions()
@@ -199,3 +197,15 @@ class EnvWorker:
 
     def close(self) -> None:
         self.envs.close()
+
+
+def acting_form(weights: Weights) -> dict[str, np.ndarray]:
+    """The arrays a worker acts with, which the learner computed (``Weights.acting``).
+
+    Raises:
+        ValueError: weights published without them (an acting network ``nn.forms`` has no numpy form of).
+    """
+    if weights.acting is None:
+        raise ValueError(f"weights version {weights.version} carry no numpy acting form (Weights.acting): the env "
+                         "workers act only with networks that nn/forms.py knows (attention or mlp encoders)")
+    return weights.acting

@@ -24,6 +24,7 @@ import yaml
 
 from a2cper_dist import algos
 from a2cper_dist import config as config_mod
+from a2cper_dist.algos import acting as algo_acting
 from a2cper_dist.config import Config, ConfigError
 from a2cper_dist.nn.policy import ActingPolicy
 from a2cper_dist.persist.best import ACTING_FILE, ACTING_MAX_BYTES, BEST, best_dir, read_acting
@@ -222,7 +223,7 @@ class TrainedPolicy:
         self.observation_space: gym.Space = env.observation_space
         self.action_space: gym.Space = env.action_space
         env.close()
-        behaviour = algos.get(self.cfg.run.algo).behaviour(self.cfg)
+        behaviour = algo_acting.behaviour(self.cfg)
         end = float(self.cfg.run.total_env_steps)  # the behaviour policy at the end of training (DQN: epsilon_end)
         self._acting = ActingPolicy(self.network, seed, probs_fn=lambda out: behaviour(out, end))
 

@@ -9,9 +9,11 @@ import pytest
 import torch
 
 from a2cper_dist import algos, config
+from a2cper_dist.algos import acting
 from a2cper_dist.algos.ac import bootstrapped_returns, policy_gradient_loss
 from a2cper_dist.algos.acer import acer_actor_loss
-from a2cper_dist.algos.dqn import double_q_target, epsilon_at, epsilon_greedy_probs
+from a2cper_dist.algos.acting import epsilon_at, epsilon_greedy_probs
+from a2cper_dist.algos.dqn import double_q_target
 from a2cper_dist.persist.checkpoint import load_learner, save_learner
 from a2cper_dist.replay.store import make_store
 from a2cper_dist.runtime.envs import EnvError, check_env
@@ -52,9 +54,9 @@ def test_double_q_target_picks_with_online_and_values_with_target() -> None:
 
 
 def test_epsilon_greedy_probs_and_schedule() -> None:
-    p = epsilon_greedy_probs(t([[0.0, 2.0, 1.0]]), 0.3)
-    assert p[0].tolist() == pytest.approx([0.1, 0.8, 0.1])
-    assert epsilon_greedy_probs(t([[4.0, 1.0]]), 0.0)[0].tolist() == [1.0, 0.0]
+    p = epsilon_greedy_probs(np.array([[0.0, 2.0, 1.0], [5.0, 0.0, 1.0]]), 0.3)
+    np.testing.assert_allclose(p, [[0.1, 0.8, 0.1], [0.8, 0.1, 0.1]])
+    assert epsilon_greedy_probs(np.array([[4.0, 1.0]]), 0.0)[0].tolist() == [1.0, 0.0]
     assert epsilon_at(1.0, 0.1, 1000, 0) == 1.0
     assert epsilon_at(1.0, 0.1, 1000, 500) == pytest.approx(0.55)
     assert epsilon_at(1.0, 0.1, 1000, 5000) == pytest.approx(0.1)
@@ -114,12 +116,12 @@ def test_the_ratio_correction_weights_each_term_by_the_truncated_pi_over_mu() ->
 
 
 def test_reinforce_returns_run_to_the_time_limit() -> None:
-    cfg = config.load(None, ["run.algo=reinforce"])
-    assert algos.get("reinforce").n_step(cfg, check_env("CartPole-v1")) == 500
-    assert algos.get("ac").n_step(cfg, check_env("CartPole-v1")) == cfg.worker.n_step
+    cfg, ac = config.load(None, ["run.algo=reinforce"]), config.load(None, ["run.algo=ac"])
+    assert acting.n_step(cfg, check_env("CartPole-v1")) == 500
+    assert acting.n_step(ac, check_env("CartPole-v1")) == ac.worker.n_step
     no_limit = check_env("CartPole-v1")._replace(max_episode_steps=None)
     with pytest.raises(EnvError, match="time limit"):
-        algos.get("reinforce").n_step(cfg, no_limit)
+        acting.n_step(cfg, no_limit)
 
 
 # ----------------------------------------------------------------------------- acer

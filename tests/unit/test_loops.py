@@ -162,12 +162,12 @@ def test_with_staleness_episode_each_env_adopts_new_weights_at_its_own_episode_e
                             "worker.chunk_size=1"])
     assert adopts_at_episode_end(cfg) and not adopts_at_episode_end(config.load(None, ["baselines.staleness=episode"]))
     board, t = WeightsBoard(), LocalTransport()
-    board.publish(Weights(0, 0, Learner(cfg, 4, 2).publish().state))
+    board.publish(Learner(cfg, 4, 2).publish()._replace(version=0, updates=0))
     loop = WorkerLoop(EnvWorker(cfg, 0), LocalActor(LocalReplay(store)), board.local_actor(), t, 100, budget=10_000,
                       at_episode_end=True)
     loop.start()
     loop.step()  # opens the long-poll
-    board.publish(Weights(1, 5, board.ref.state))
+    board.publish(board.ref._replace(version=1, updates=5))
     versions, ended = [], []
     for _ in range(300):  # step 0 takes the answer in, step 1 offers it to the envs
         loop.step()
@@ -195,12 +195,13 @@ def test_envs_acting_with_two_versions_sample_each_from_its_own():
     first = Learner(cfg, info.encoder.dim, info.num_actions).publish()
     assert w.set_weights(first)
     rng = np.random.default_rng(7)
-    other = {k: (a + rng.normal(0, 0.5, a.shape)).astype(a.dtype) for k, a in first.state.items()}
+    assert first.acting is not None
+    other = {k: (a + rng.normal(0, 0.5, a.shape)).astype(a.dtype) for k, a in first.acting.items()}
     w.just_ended[:] = [True, False, True, False]
-    assert w.offer_at_episode_ends(Weights(5, 50, other))
+    assert w.offer_at_episode_ends(Weights(5, 50, first.state, acting=other))
     v = first.version
     assert w.env_versions().tolist() == [5, v, 5, v] and w.weights_version == v  # the lag counts the oldest
-    assert not w.offer_at_episode_ends(Weights(6, 60, other))  # a third version waits
+    assert not w.offer_at_episode_ends(Weights(6, 60, first.state, acting=other))  # a third version waits
     _, mu = w._sample(w.obs)
 
     np.testing.assert_allclose(mu[[0, 2]], w.policy.probs(w.obs[[0, 2]]), rtol=1e-6)

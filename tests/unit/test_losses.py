@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from a2cper_dist.nn import losses as L
+from a2cper_dist.nn import numpy_maths as M
 
 torch.set_num_threads(1)
 
@@ -170,33 +171,33 @@ def test_actor_loss_sampled_entropy_matches_entropy() -> None:
 
 def test_priorities_formula() -> None:
     delta = np.array([-3.0, 0.0, 0.999, 15.0])
-    p = L.priorities(delta, eps=1.0, alpha=0.5)
+    p = M.priorities(delta, eps=1.0, alpha=0.5)
     np.testing.assert_allclose(p, [2.0, 1.0, math.sqrt(1.999), 4.0])
-    np.testing.assert_allclose(L.priorities(np.array([2.0]), 0.0, 0.0), [1.0])  # alpha 0 = uniform
+    np.testing.assert_allclose(M.priorities(np.array([2.0]), 0.0, 0.0), [1.0])  # alpha 0 = uniform
 
 
 def test_importance_weights_hand_values() -> None:
     probs = np.array([0.1, 0.2, 0.4])
-    w = L.importance_weights(probs, size=5, beta=1.0)
+    w = M.importance_weights(probs, size=5, beta=1.0)
     # (5*P)^-1 = [2, 1, 0.5] ; / max = [1, 0.5, 0.25]
     np.testing.assert_allclose(w, [1.0, 0.5, 0.25], rtol=1e-6)
-    w = L.importance_weights(probs, size=5, beta=0.5)
+    w = M.importance_weights(probs, size=5, beta=0.5)
     np.testing.assert_allclose(w, [1.0, math.sqrt(0.5), 0.5], rtol=1e-6)
-    np.testing.assert_allclose(L.importance_weights(probs, 5, 0.0), [1.0, 1.0, 1.0])
+    np.testing.assert_allclose(M.importance_weights(probs, 5, 0.0), [1.0, 1.0, 1.0])
     assert w.dtype == np.float32
 
 
 @pytest.mark.parametrize("step, expected", [(-5, 0.4), (0, 0.4), (25, 0.55), (50, 0.7), (100, 1.0), (1000, 1.0)])
 def test_linear_schedule(step: int, expected: float) -> None:
-    assert L.linear_schedule(0.4, 1.0, 100, step) == pytest.approx(expected)
+    assert M.linear_schedule(0.4, 1.0, 100, step) == pytest.approx(expected)
 
 
 def test_linear_schedule_zero_duration_is_end() -> None:
-    assert L.linear_schedule(0.4, 1.0, 0, 0) == 1.0
+    assert M.linear_schedule(0.4, 1.0, 0, 0) == 1.0
 
 
 def test_n_step_discounts() -> None:
-    np.testing.assert_allclose(L.n_step_discounts(0.5, 3), [1.0, 0.5, 0.25, 0.125])
+    np.testing.assert_allclose(M.n_step_discounts(0.5, 3), [1.0, 0.5, 0.25, 0.125])
 
 
 # --- Polyak ---------------------------------------------------------------------------------

@@ -27,7 +27,7 @@ def test_load_replaces_the_cached_constants() -> None:
 
 def test_a_custom_probs_fn_sees_the_outputs() -> None:
     module = build_critic(NetworkConfig(encoder="mlp"), 4, 3)
-    policy = ActingPolicy(module, seed=0, probs_fn=lambda q: torch.nn.functional.one_hot(q.argmax(-1), 3).float())
+    policy = ActingPolicy(module, seed=0, probs_fn=lambda q: np.eye(3, dtype=np.float32)[q.argmax(-1)])
     x = np.random.default_rng(2).standard_normal((6, 4)).astype(np.float32)
     p = policy.probs(x)
     assert (p.argmax(-1) == policy.greedy(x)).all() and np.allclose(p.sum(-1), 1.0)

@@ -13,7 +13,7 @@ import torch
 from prometheus_client.parser import text_string_to_metric_families
 
 from a2cper_dist import config
-from a2cper_dist.nn.policy import build_actor, state_to_numpy
+from a2cper_dist.nn.policy import build_actor, numpy_form, state_to_numpy
 from a2cper_dist.research import latency_env
 from a2cper_dist.runtime.backends import startup_concurrency
 from a2cper_dist.runtime.envs import make_vector_env
@@ -104,10 +104,11 @@ def test_a_publication_is_one_put_stamped_with_its_time_whatever_the_number_of_l
 def test_a_worker_reports_each_adoption_with_its_lag_once():
     cfg = config.load(None, ["worker.envs_per_worker=2"])
     w = EnvWorker(cfg, worker_index=0)
-    state = state_to_numpy(build_actor(cfg.network, 4, 2))
-    assert w.set_weights(Weights(1, 0, state))  # never published (published_at 0): no lag to report
+    actor = build_actor(cfg.network, 4, 2)
+    state, acting = state_to_numpy(actor), numpy_form(actor, 4)
+    assert w.set_weights(Weights(1, 0, state, acting=acting))  # never published (published_at 0): no lag to report
     board, t = WeightsBoard(), LocalTransport()
-    board.publish(Weights(2, 5, state))
+    board.publish(Weights(2, 5, state, acting=acting))
     time.sleep(0.05)
     weights = t.get(t.call(board.local_actor(), "wait_newer_weights_ref", 1))[0]
     assert w.set_weights(weights)

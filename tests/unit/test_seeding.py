@@ -12,8 +12,8 @@ from a2cper_dist.runtime.worker import EnvWorker
 def test_neighbouring_run_seeds_and_workers_get_unrelated_seeds():
     streams = {}
     for run_seed, worker, segment, incarnation in itertools.product(range(4), range(4), range(3), (0, 12345)):
-        policy, torch_seed, envs = seeding.worker_seeds(run_seed, worker, segment, incarnation, 4)
-        streams[(run_seed, worker, segment, incarnation)] = (policy, torch_seed, *envs)
+        policy, envs = seeding.worker_seeds(run_seed, worker, segment, incarnation, 4)
+        streams[(run_seed, worker, segment, incarnation)] = (policy, *envs)
     everything = [s for seeds in streams.values() for s in seeds]
     assert len(set(everything)) == len(everything)  # run seed s worker 1 is not run seed s+1 worker 0, etc.
     evals = [s for run_seed in range(4) for s in seeding.eval_seeds(run_seed, 10_000, 20)]

@@ -17,7 +17,7 @@ import torch
 
 from a2cper_dist import config
 from a2cper_dist.config import NetworkConfig
-from a2cper_dist.nn import losses, stacked
+from a2cper_dist.nn import losses, numpy_maths, stacked
 from a2cper_dist.nn.policy import build_actor, build_critic
 from a2cper_dist.runtime.learner import Learner
 from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
@@ -172,7 +172,7 @@ def test_update_equals_the_module_update(encoder: str) -> None:
         sampled = _batch(4, 64, seed=call)
         want_stats, want_grads, want_delta = ref.update(sampled)
         got_prios = learner.update(sampled)
-        want_prios = losses.priorities(want_delta, cfg.replay.eps, cfg.replay.alpha)
+        want_prios = numpy_maths.priorities(want_delta, cfg.replay.eps, cfg.replay.alpha)
         np.testing.assert_allclose(got_prios, want_prios, rtol=1e-4, atol=1e-6)
         for k, grads in enumerate(want_grads):
             got = captured[call * 4 + k]

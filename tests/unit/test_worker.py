@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
 from a2cper_dist import config
-from a2cper_dist.nn.policy import build_actor, state_to_numpy
+from a2cper_dist.nn.policy import build_actor, numpy_form, state_to_numpy
 from a2cper_dist.runtime.types import TransitionBatch, Weights
 from a2cper_dist.runtime.worker import EnvWorker
 
@@ -141,27 +144,49 @@ def test_set_weights_adopts_only_newer_versions() -> None:
     w = EnvWorker(cfg, worker_index=0)
     assert w.weights_version == -1
     torch.manual_seed(123)
-    other = state_to_numpy(build_actor(cfg.network, 4, 2))
+    other = build_actor(cfg.network, 4, 2)
     torch.manual_seed(456)
-    third = state_to_numpy(build_actor(cfg.network, 4, 2))
+    third = build_actor(cfg.network, 4, 2)
 
-    def current():
-        return state_to_numpy(w.policy.actor)
+    def weights(version: int, updates: int, module: torch.nn.Module) -> Weights:
+        return Weights(version, updates, state_to_numpy(module), acting=numpy_form(module, 4))
 
-    assert w.set_weights(Weights(version=0, updates=10, state=other))
-    for k, v in current().items():
-        np.testing.assert_array_equal(v, other[k])
+    x = w.obs.copy()
+
+    def acts_as(module: torch.nn.Module) -> None:
+        with torch.no_grad():
+            want = module(torch.from_numpy(x)).softmax(-1).numpy()
+        np.testing.assert_allclose(w.policy.probs(x), want, rtol=1e-4, atol=1e-6)
+
+    assert w.set_weights(weights(0, 10, other))
+    acts_as(other)
     assert (w.weights_version, w.weights_updates) == (0, 10)
     # Same or older version: ignored, weights unchanged.
-    assert not w.set_weights(Weights(version=0, updates=20, state=third))
-    assert not w.set_weights(Weights(version=-5, updates=30, state=third))
-    for k, v in current().items():
-        np.testing.assert_array_equal(v, other[k])
+    assert not w.set_weights(weights(0, 20, third))
+    assert not w.set_weights(weights(-5, 30, third))
+    acts_as(other)
     assert (w.weights_version, w.weights_updates) == (0, 10)
     # Newer: adopted, and reported in stats.
-    assert w.set_weights(Weights(version=3, updates=40, state=third))
-    for k, v in current().items():
-        np.testing.assert_array_equal(v, third[k])
+    assert w.set_weights(weights(3, 40, third))
+    acts_as(third)
     st = w.stats()
     assert (st.weights_version, st.weights_updates) == (3, 40)
+    # Weights without the numpy form (a network nn/forms.py has none of): refused in one line.
+    with pytest.raises(ValueError, match="no numpy acting form"):
+        w.set_weights(Weights(4, 50, state_to_numpy(third)))
     w.close()
+
+
+def test_a_worker_acts_uniformly_until_its_first_weights() -> None:
+    w = EnvWorker(config.load(None, [f"worker.envs_per_worker={E}"]), worker_index=0)
+    np.testing.assert_allclose(w.policy.probs(w.obs), 0.5)
+    w.close()
+
+
+def test_the_worker_module_imports_no_torch() -> None:
+    """Ray imports ``runtime.actors`` in every actor process: the replay's and the env workers' start without
+    torch (issue 21: the import was most of a run's start-up beyond Ray's own)."""
+    code = ("import sys; import a2cper_dist.runtime.actors, a2cper_dist.runtime.worker; "
+            "print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    assert out.stdout.strip() == "False", out.stderr
