@@ -149,9 +149,10 @@ class WorkerConfig:
     ``async`` (each in a subprocess, all at once: for an env whose step waits, a simulator or a server; see
     docs/scaling.md)."""
     startup_concurrency: int = 0
-    """Ray worker processes the embedded cluster starts at once; 0 keeps Ray's default (the core count). Each worker
-    imports torch (about 2 s of CPU), so on a machine without idle cores a higher value starts them no faster
-    (docs/scaling.md); a joined cluster (``--address``) keeps its own setting."""
+    """Ray worker processes the embedded cluster starts at once; 0 keeps Ray's default (the core count). Each
+    process imports the package (the learner's also torch, about 2 s of CPU), so on a machine without idle
+    cores a higher value starts them no faster (docs/scaling.md); a joined cluster (``--address``) keeps its
+    own setting."""
 
 
 @dataclass(frozen=True)
@@ -183,6 +184,10 @@ class EvalConfig:
     max_episode_steps: int = 10_000
     """Cap on an evaluation episode's steps when the env has no time limit of its own (its
     ``max_episode_steps`` wins); episodes cut there are reported."""
+    stop_early: bool = True
+    """Stop an evaluation before the budget's end as soon as its mean can no longer reach the env's reward
+    threshold (envs with a known step-reward bound: ``use.episodes.MAX_STEP_REWARD``); its row then has
+    ``eval_stopped`` 1 and lower-bound ``eval_*`` values. "Solved" is always a whole evaluation's mean."""
 
 
 @dataclass(frozen=True)

@@ -453,7 +453,7 @@ def bench_system(report: Report, cfg: Config, standalone: float, worker_rates: d
     bare = bare_ray_startup()
     report.add("system", "start-up: Driver start to the first env step", summary.get("startup_seconds"), "s",
                bare, "fresh interpreter: ray.init + 4 empty actors ready (what Ray itself takes)",
-               note="the actors import torch, build envs and networks; the learner compiles in the background")
+               note="the actors build envs; the learner imports torch, builds networks, compiles in the background")
     keys = ("status", "env_steps", "updates", "train_seconds", "wall_seconds", "env_steps_per_second",
             "updates_per_second", "learner_busy_fraction", "learner_device", "eval_return_mean", "solved")
     return {"summary": {k: summary.get(k) for k in keys}, "progress_rows": rows, "bench_wall_seconds": wall}

@@ -18,8 +18,10 @@ from a2cper_dist.persist.serialization import write_atomic
 
 PROGRESS_FIELDS = [
     "env_steps", "updates", "wall_seconds", "eval_return_mean", "eval_return_std", "train_return_mean",
-    "env_steps_per_second", "updates_per_second", "policy_lag", "eval_length_mean", "episodes",
+    "env_steps_per_second", "updates_per_second", "policy_lag", "eval_length_mean", "episodes", "eval_stopped",
 ]
+"""``eval_stopped``: 1 when the evaluation stopped once its mean could no longer reach the threshold; its
+``eval_*`` values then count the episodes cut there with their returns so far (a lower bound)."""
 PACKAGES = ["a2cper_dist", "ray", "torch", "gymnasium", "numpy", "msgpack", "prometheus-client", "pyyaml"]
 
 

@@ -187,6 +187,7 @@ class Driver:
         last = (train_t0, self._base_steps, snap.learner["updates"])  # time, env_steps, updates of the previous row
         solved_at = tuple(st["solved_at"]) if st["solved_at"] else None
         first_step_at: float | None = None
+        eval_cpu, eval_steps = 0.0, 0  # what the evaluations cost this segment (CPU seconds of this thread)
         while True:
             backend.advance(schedule.next - self._base_steps)
             snap = backend.poll()
@@ -214,8 +215,12 @@ class Driver:
             if not schedule.due(env_steps):
                 continue
             weights = backend.latest_weights()
+            cpu = time.thread_time()
             self.eval_policy.load(weights.state)
-            result = self.evaluator.run(self.eval_policy)
+            # The budget's last evaluation runs whole: the run's summary reports a full mean.
+            result = self.evaluator.run(self.eval_policy, stop_early=cfg.eval.stop_early and env_steps < total)
+            eval_cpu += time.thread_time() - cpu
+            eval_steps += sum(result.lengths)
             if result.capped:
                 self.echo(f"[{self.elapsed():7.1f}s] {capped_line(result, self.evaluator.cap)}")
             self.metrics.set(a2cper_eval_return_mean=result.mean, a2cper_eval_return_std=result.std)
@@ -230,6 +235,7 @@ class Driver:
                 "updates_per_second": round((snap.learner["updates"] - last[2]) / dt, 1),
                 "policy_lag": round(lag, 1),
                 "eval_length_mean": float(np.mean(result.lengths)), "episodes": st["episodes"],
+                "eval_stopped": int(result.stopped),
             }
             last = (now, env_steps, snap.learner["updates"])
             try:
@@ -239,7 +245,8 @@ class Driver:
             self.echo(progress_line(row, snap.replay["size"]) + self._per_worker_text())
             if self.scalars is not None:
                 self.scalars.write(row, snap.learner)
-            self._keep_best(weights, result)
+            if not result.stopped:  # a stopped evaluation's mean is only a lower bound
+                self._keep_best(weights, result)
             schedule.evaluated(env_steps)
             if threshold is not None and result.mean >= threshold and solved_at is None:
                 solved_at = (env_steps, self.elapsed())
@@ -267,6 +274,7 @@ class Driver:
             "learner_device": snap.learner.get("device"),
             "learner_compile": snap.learner.get("compile"),
             "startup_seconds": round(first_step_at - self.t0, 2) if first_step_at and self.resume is None else None,
+            "eval_cpu_seconds": round(eval_cpu, 3), "eval_env_steps": eval_steps,
             "replay": snap.replay,
         }
 

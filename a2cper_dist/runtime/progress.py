@@ -35,11 +35,13 @@ class EvalSchedule:
 
 
 def progress_line(row: dict[str, Any], replay_size: int) -> str:
-    """The line printed at each evaluation, from its progress.csv row."""
+    """The line printed at each evaluation, from its progress.csv row (``eval >=`` for an evaluation stopped
+    once it could no longer reach the threshold: its mean is a lower bound)."""
+    at_least = ">=" if row.get("eval_stopped") else ""
     return (f"[{row['wall_seconds']:7.1f}s] env_steps {row['env_steps']:>8,}  updates {row['updates']:>7,}  "
             f"{row['env_steps_per_second']:>7.0f} steps/s  {row['updates_per_second']:>6.0f} upd/s  "
-            f"lag {row['policy_lag']:>5.1f}  eval {row['eval_return_mean']:8.2f} ± {row['eval_return_std']:6.2f}  "
-            f"train {row['train_return_mean']:8.2f}  replay {replay_size:,}")
+            f"lag {row['policy_lag']:>5.1f}  eval {at_least}{row['eval_return_mean']:8.2f} ± "
+            f"{row['eval_return_std']:6.2f}  train {row['train_return_mean']:8.2f}  replay {replay_size:,}")
 
 
 def policy_lag(snap: RunStatus) -> float:

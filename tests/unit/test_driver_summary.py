@@ -56,3 +56,5 @@ def test_the_progress_line_shows_the_row():
     assert line.startswith("[   12.3s] env_steps   25,000  updates   4,321")
     assert "988 steps/s" in line and "lag   2.2" in line and "eval   123.46 ±   7.50" in line
     assert line.endswith("replay 10,000")
+    stopped = progress_line({**row, "eval_stopped": 1}, 10_000)  # its mean is a lower bound
+    assert "eval >=  123.46 ±   7.50" in stopped
