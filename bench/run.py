@@ -346,11 +346,16 @@ def bench_wide(report: Report, timing: Timing, widths: tuple[int, ...] = WIDE_FE
 # ----------------------------------------------------------------------------- 3. worker
 
 def worker_rate(width: int, timing: Timing) -> float:
-    """Env steps per second (every env.step call, autoreset steps included) of EnvWorker."""
+    """Env steps per second (every env.step call, autoreset steps included) of EnvWorker, acting with a
+    learner's published weights (as in a run)."""
+    from a2cper_dist.runtime.envs import check_env
+    from a2cper_dist.runtime.learner import Learner
     from a2cper_dist.runtime.worker import EnvWorker
 
-    cfg = cfg_with(f"run.env_id={ENV_ID}", f"worker.envs_per_worker={width}")
+    cfg = cfg_with(f"run.env_id={ENV_ID}", f"worker.envs_per_worker={width}", "learner.compile=eager")
+    info = check_env(ENV_ID)
     worker = EnvWorker(cfg, 0)
+    worker.set_weights(Learner(cfg, info.encoder.dim, info.num_actions).publish())
 
     def step() -> None:
         worker.step()
@@ -448,7 +453,7 @@ def bench_system(report: Report, cfg: Config, standalone: float, worker_rates: d
     bare = bare_ray_startup()
     report.add("system", "start-up: Driver start to the first env step", summary.get("startup_seconds"), "s",
                bare, "fresh interpreter: ray.init + 4 empty actors ready (what Ray itself takes)",
-               note="the actors import torch, build envs and networks; the learner compiles in the background")
+               note="the actors build envs; the learner imports torch, builds networks, compiles in the background")
     keys = ("status", "env_steps", "updates", "train_seconds", "wall_seconds", "env_steps_per_second",
             "updates_per_second", "learner_busy_fraction", "learner_device", "eval_return_mean", "solved")
     return {"summary": {k: summary.get(k) for k in keys}, "progress_rows": rows, "bench_wall_seconds": wall}
