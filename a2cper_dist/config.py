@@ -45,6 +45,14 @@ class RunConfig:
 
 
 @dataclass(frozen=True)
+class EnvConfig:
+    image_layout: str = "auto"
+    """How an image observation (a rank-3 integer Box in [0, 255]) is laid out: ``hwc``, ``chw``, or ``auto``
+    (channels first only when the first axis is shorter than the last; a tie such as (10, 10, 10) is channels
+    last)."""
+
+
+@dataclass(frozen=True)
 class NetworkConfig:
     encoder: str = "attention"
     """``attention`` (feature tokens + self-attention) or ``mlp`` (the no-attention ablation)."""
@@ -59,6 +67,9 @@ class NetworkConfig:
     ``ceil(F / max_tokens)`` neighbouring features (a linear projection of each group), so the update's cost stays
     bounded in F. At 8 a 64-feature update costs about twice a 4-feature one; at 16 about four times (measured:
     docs/algorithms.md)."""
+    image_tokens: int = 36
+    """Most tokens of an image observation (>= 2): the cells of the convolutional stem's feature map, whose patch
+    is the smallest that keeps at most this many (10x10: 2x2 patches, 25 tokens; 24x24: 4x4, 36)."""
 
 
 @dataclass(frozen=True)
@@ -212,6 +223,7 @@ class ResourceConfig:
 @dataclass(frozen=True)
 class Config:
     run: RunConfig = RunConfig()
+    env: EnvConfig = EnvConfig()
     network: NetworkConfig = NetworkConfig()
     learner: LearnerConfig = LearnerConfig()
     replay: ReplayConfig = ReplayConfig()
@@ -232,6 +244,7 @@ def _plain(v: Any) -> Any:
 
 SECTIONS: dict[str, type] = {
     "run": RunConfig,
+    "env": EnvConfig,
     "network": NetworkConfig,
     "learner": LearnerConfig,
     "replay": ReplayConfig,
@@ -384,10 +397,13 @@ def validate(cfg: Config) -> None:
     r, n, lr, rp, w, e, res = cfg.run, cfg.network, cfg.learner, cfg.replay, cfg.worker, cfg.eval, cfg.resources
     _check(r.algo in ALGOS, f"run.algo (--algo) must be one of {', '.join(ALGOS)}; got {r.algo!r}")
     _check(r.total_env_steps >= 1, f"run.total_env_steps must be >= 1, got {r.total_env_steps}")
+    _check(cfg.env.image_layout in ("auto", "hwc", "chw"),
+           f"env.image_layout must be auto, hwc or chw, got {cfg.env.image_layout!r}")
     _check(n.encoder in ("attention", "mlp"), f"network.encoder must be 'attention' or 'mlp', got {n.encoder!r}")
     for name in ("d_model", "num_heads", "hidden"):
         _check(getattr(n, name) >= 1, f"network.{name} must be >= 1, got {getattr(n, name)}")
     _check(n.max_tokens >= 2, f"network.max_tokens must be >= 2 (attention needs two tokens), got {n.max_tokens}")
+    _check(n.image_tokens >= 2, f"network.image_tokens must be >= 2 (attention needs two tokens), got {n.image_tokens}")
     _check(n.d_model % n.num_heads == 0, f"network.num_heads ({n.num_heads}) must divide network.d_model ({n.d_model})")
     _check(0.0 <= lr.gamma <= 1.0, f"learner.gamma must be in [0, 1], got {lr.gamma}")
     _check(lr.actor_lr > 0, f"learner.actor_lr must be > 0, got {lr.actor_lr}")

@@ -218,7 +218,7 @@ def start_ray_early(args: argparse.Namespace) -> None:
         if cfg.run.in_process or args.tensorboard or (args.metrics_port is not None
                                                       and not 0 <= args.metrics_port <= 65535):
             return  # the tensorboard check imports torch anyway; a bad port is refused before Ray, by main
-        check_env(cfg.run.env_id)
+        check_env(cfg.run.env_id, cfg.env)
         embedded.start(cfg, netaddr.node_ip(args.node_ip, embedded=True, echo=lambda line: None))
     except Exception:
         return
@@ -242,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
             from a2cper_dist.use.trained import env_to_import
 
             env_to_import(cfg.run.env_id, None, args.trust_env_module, str(path))
-        info = check_env(cfg.run.env_id)
+        info = check_env(cfg.run.env_id, cfg.env)
         if args.metrics_port is not None and not 0 <= args.metrics_port <= 65535:
             raise ConfigError(f"--metrics-port must be in [0, 65535], got {args.metrics_port}")
         check_run(cfg, info, address=args.address, tensorboard=args.tensorboard)

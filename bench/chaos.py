@@ -92,7 +92,7 @@ def run_seed(seed: int, every: float, overrides: list[str], echo) -> dict[str, A
     with tempfile.TemporaryDirectory(prefix="a2cper-chaos-") as tmp:
         t = time.time()
         try:
-            summary = Driver(cfg, check_env(cfg.run.env_id), Path(tmp) / "run", echo=log, on_poll=killer).run()
+            summary = Driver(cfg, check_env(cfg.run.env_id, cfg.env), Path(tmp) / "run", echo=log, on_poll=killer).run()
             error = None
         except Exception as exc:  # a run that fails is a result too
             summary, error = (json.loads((Path(tmp) / "run" / "summary.json").read_text()),

@@ -172,7 +172,7 @@ def measure_ray(capacity: int, snapshot: tuple[bytes, bytes], echo: Callable[[st
     learner_bytes, replay_bytes = snapshot
     echo(f"Ray: starting a backend resumed from the {capacity:,} snapshot ...")
     t = time.perf_counter()
-    backend = RayBackend(cfg, check_env(cfg.run.env_id), None, "127.0.0.2",
+    backend = RayBackend(cfg, check_env(cfg.run.env_id, cfg.env), None, "127.0.0.2",
                          Resume(learner_bytes, replay_bytes, capacity, 1))
     startup = time.perf_counter() - t
     ray = backend.ray

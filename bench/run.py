@@ -405,7 +405,7 @@ def bench_system(report: Report, cfg: Config, standalone: float, worker_rates: d
     with tempfile.TemporaryDirectory(prefix="a2cper-bench-") as tmp:
         run_dir = Path(tmp) / "system"
         t0 = time.perf_counter()
-        summary = Driver(cfg, check_env(cfg.run.env_id), run_dir, echo=echo).run()
+        summary = Driver(cfg, check_env(cfg.run.env_id, cfg.env), run_dir, echo=echo).run()
         wall = time.perf_counter() - t0
         rows = progress_rows(run_dir)
     last = rows[-1] if rows else {}

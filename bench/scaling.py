@@ -145,7 +145,7 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
 
     cfg = config_mod.load(None, [*BASE, f"run.env_id={ENV}", f"worker.num_workers={workers}",
                                  f"worker.envs_per_worker={envs}", f"worker.vector_env={vector_env}", *extra])
-    info = check_env(cfg.run.env_id)
+    info = check_env(cfg.run.env_id, cfg.env)
     t0 = time.time()
     backend = RayBackend(cfg, info, None, NODE_IP)
     point: dict[str, Any] = {"workers": workers, "envs_per_worker": envs, "vector_env": vector_env,

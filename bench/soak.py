@@ -269,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     with tempfile.TemporaryDirectory(prefix="a2cper-soak-") as tmp:
         try:
-            Driver(cfg, check_env(cfg.run.env_id), Path(tmp) / "soak", echo=echo, on_poll=sampler).run()
+            Driver(cfg, check_env(cfg.run.env_id, cfg.env), Path(tmp) / "soak", echo=echo, on_poll=sampler).run()
             ended = "the run ended by itself (budget spent?)"
         except SoakDone:
             ended = "stopped after the given minutes"

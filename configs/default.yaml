@@ -10,12 +10,16 @@ run:
   early_stop: true  # Stop as soon as a greedy evaluation reaches the env's reward threshold.
   in_process: false  # Run the same wiring without Ray, in one process (debugging).
 
+env:
+  image_layout: auto  # How an image observation (a rank-3 integer Box in [0, 255]) is laid out: hwc, chw, or auto (channels first only when the first axis is shorter than the last; a tie such as (10, 10, 10) is channels last).
+
 network:
   encoder: attention  # attention (feature tokens + self-attention) or mlp (the no-attention ablation).
   d_model: 32  # Token width of the attention encoder.
   num_heads: 4  # Attention heads; must divide d_model.
   hidden: 64  # Width of the MLP head after pooling (and of the mlp encoder).
-  max_tokens: 8  # Most attention tokens; wider observations get one token per group of ceil(F / max_tokens) features.
+  max_tokens: 8  # Most tokens of the attention encoder (>= 2): an observation of more features gets one token per group of ceil(F / max_tokens) neighbouring features (a linear projection of each group), so the update's cost stays bounded in F. At 8 a 64-feature update costs about twice a 4-feature one; at 16 about four times (measured: docs/algorithms.md).
+  image_tokens: 36  # Most tokens of an image observation (>= 2): the cells of the convolutional stem's feature map, whose patch is the smallest that keeps at most this many (10x10: 2x2 patches, 25 tokens; 24x24: 4x4, 36).
 
 learner:
   gamma: 0.99  # Discount factor, in [0, 1].
@@ -56,20 +60,20 @@ worker:
   min_workers: 1  # The run stops with an error when fewer env workers than this are alive.
   unhealthy_after_s: 30.0  # A worker that has not answered the driver for this long is reported unhealthy (and not waited for).
   max_pushes_in_flight: 2  # Pushes a worker may have unacknowledged before it waits.
-  vector_env: sync  # How a worker steps its copies: sync (one after another) or async (each in a subprocess, all at once: for an env whose step waits).
-  startup_concurrency: 0  # Ray worker processes the embedded cluster starts at once; 0 keeps Ray's default (the core count).
+  vector_env: sync  # How a worker steps its envs_per_worker copies: sync (one after another, in the worker's process) or async (each in a subprocess, all at once: for an env whose step waits, a simulator or a server; see docs/scaling.md).
+  startup_concurrency: 0  # Ray worker processes the embedded cluster starts at once; 0 keeps Ray's default (the core count). Each worker imports torch (about 2 s of CPU), so on a machine without idle cores a higher value starts them no faster (docs/scaling.md); a joined cluster (--address) keeps its own setting.
 
 baselines:
   epsilon_start: 1.0  # dqn: exploration rate at the first env step, in [0, 1].
   epsilon_end: 0.04  # dqn: exploration rate after epsilon_decay_steps, in [0, 1].
   epsilon_decay_steps: 8000  # dqn: env steps (over all workers) of the linear decay from epsilon_start to epsilon_end.
   value_coef: 0.5  # reinforce, ac: weight of the value (baseline) loss (> 0).
-  staleness: none  # reinforce, ac on Ray: none (data counts as on-policy), ratio (truncated pi/mu weights) or episode (adopt new weights at episode ends).
+  staleness: none  # reinforce, ac, on Ray, where an episode spans many weight versions: none (the data counts as on-policy), ratio (each term weighted by min(learner.ratio_clip, pi/mu) from the behaviour probabilities each transition stores) or episode (each env of a worker adopts new weights at its own episode end).
 
 eval:
   episodes: 20  # Greedy episodes per evaluation.
   every_env_steps: 2500  # Env steps between evaluations.
-  seed_offset: 10000  # Eval episode i uses seed seed_offset + 100 * seed + i; far from the workers' seeds.
+  seed_offset: 10000  # Part of the evaluation stream's key: the episodes' seeds are seeding.eval_seeds(run.seed, seed_offset, episodes).
   max_episode_steps: 10000  # Cap on an evaluation episode's steps when the env has no time limit of its own (its max_episode_steps wins); episodes cut there are reported.
 
 checkpoint:

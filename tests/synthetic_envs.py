@@ -2,6 +2,8 @@
 
 ``WideSparse-v0``: 64 features of which 2 decide the rewarded action (see ``WideSparse``).
 
+``MarkedCell-v0``: a 10x10 two-channel uint8 image; the rewarded action is the marked cell's quadrant (``MarkedCell``).
+
 ``XorOfEight-v0``: each step shows 8 independent uniform features in [-1, 1]; the rewarded
 action is 1 when features 2 and 5 have the same sign, else 0 (reward 1 when right, episodes
 of 20 steps). Only features 2 and 5 matter, and only together (a sum of per-feature terms
@@ -83,3 +85,56 @@ class WideSparse(_RandomFeatures):
 
 
 gym.register("WideSparse-v0", entry_point=WideSparse, reward_threshold=19.0)
+
+
+GRID = 10
+"""``MarkedCell-v0``'s grid side."""
+
+
+class MarkedCell(gym.Env):
+    """A 10x10 image (uint8, two channels, 0 or 255) with one marked cell in channel 0 and 12 lit cells of noise in
+    channel 1; the rewarded action is the marked cell's quadrant (``2 * (row >= 5) + (col >= 5)``), reward 1 when
+    right, episodes of 20 steps, a fresh image each step.
+
+    Where the cell is, not what any one value is, decides the action: a token per image region (the conv stem's)
+    fits it, and the noise channel makes the image's values alone mislead (as many lit values in every quadrant).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    action_space = gym.spaces.Discrete(4)
+    observation_space = gym.spaces.Box(0, 255, (GRID, GRID, 2), np.uint8)
+
+    def __init__(self, length: int = 20, render_mode: str | None = None) -> None:
+        self.length, self.render_mode = length, render_mode
+        self.t = 0
+        self.cell = (0, 0)
+        self.obs = np.zeros((GRID, GRID, 2), np.uint8)
+
+    def _draw(self) -> np.ndarray:
+        self.obs = np.zeros((GRID, GRID, 2), np.uint8)
+        r, c = (int(v) for v in self.np_random.integers(0, GRID, 2))
+        self.cell = (r, c)
+        self.obs[r, c, 0] = 255
+        noise = self.np_random.choice(GRID * GRID, 12, replace=False)
+        self.obs[noise // GRID, noise % GRID, 1] = 255
+        return self.obs.copy()
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._draw(), {}
+
+    def step(self, action):
+        r, c = self.cell
+        reward = float(int(action) == 2 * (r >= GRID // 2) + (c >= GRID // 2))
+        self.t += 1
+        return self._draw(), reward, self.t >= self.length, False, {}
+
+    def render(self):
+        """The frame as RGB: the marked cell red, the noise green, 8 pixels a cell."""
+        rgb = np.zeros((GRID, GRID, 3), np.uint8)
+        rgb[..., 0], rgb[..., 1] = self.obs[..., 0], self.obs[..., 1] // 2
+        return np.kron(rgb, np.ones((8, 8, 1), np.uint8))
+
+
+gym.register("MarkedCell-v0", entry_point=MarkedCell, reward_threshold=19.0)

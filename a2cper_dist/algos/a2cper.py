@@ -17,6 +17,7 @@ from a2cper_dist.algos.base import Algorithm, Step
 from a2cper_dist.config import Config
 from a2cper_dist.nn import losses, stacked
 from a2cper_dist.nn.compiled import Compiled
+from a2cper_dist.nn.features import image_of
 from a2cper_dist.nn.policy import build_actor, build_critic
 from a2cper_dist.runtime.types import TensorBatch
 
@@ -36,6 +37,7 @@ class A2CPER(Algorithm):
         self.optimizer: stacked.StackedAdam = stacked.StackedAdam(self.online.flat,
                                                                   [cfg.learner.actor_lr, cfg.learner.critic_lr])
         self.obs_dim = obs_dim
+        self.image = image_of(obs_dim)
         self._loss = Compiled(self.loss_fn, "eager", device, "loss")
         self._targets = Compiled(self.targets_fn, "eager", device, "targets")
 
@@ -43,7 +45,7 @@ class A2CPER(Algorithm):
                      target: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """Actor logits [B, A] and Q-values [B, A] at ``obs`` [B, F], of the online or the target stack."""
         net, stack = self.cfg.network, self.target if target else self.online
-        out = stacked.forward(obs, stack.params(flat), net.encoder, net.num_heads)
+        out = stacked.forward(obs, stack.params(flat), net.encoder, net.num_heads, image=self.image)
         return out[0], out[1]
 
     # ------------------------------------------------------------------ pure functions (compiled when asked)
@@ -80,11 +82,15 @@ class A2CPER(Algorithm):
         def rand(*shape: int) -> torch.Tensor:
             return torch.rand(*shape, generator=gen).to(self.device)
 
+        def rand_obs(rows: int) -> torch.Tensor:  # the dtype the replay stores: an image's uint8
+            x = rand(rows, self.obs_dim)
+            return (x * 255).to(torch.uint8) if self.image is not None else x
+
         flat = self.online.flat.detach().clone().requires_grad_(True)  # the real gradients stay untouched
         action = torch.zeros(b, dtype=torch.long, device=self.device)
         probs = torch.full((b, self.num_actions), 1.0 / self.num_actions, device=self.device)
-        self._loss.warm_up((flat, rand(b, self.obs_dim), action, probs, rand(b), rand(b)), backward=True)
-        self._targets.warm_up((self.target.flat.detach().clone(), rand(m, self.obs_dim), rand(m), rand(m), rand(m)),
+        self._loss.warm_up((flat, rand_obs(b), action, probs, rand(b), rand(b)), backward=True)
+        self._targets.warm_up((self.target.flat.detach().clone(), rand_obs(m), rand(m), rand(m), rand(m)),
                               backward=False)
 
     def compile_status(self) -> str:

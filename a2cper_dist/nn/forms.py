@@ -10,7 +10,8 @@ one acting network with N = 1):
   scores. It has (F+1)^2 F^2 H coefficients: it wins only at a few features.
 - ``textbook``: tokens, then ``softmax(Q K^T / sqrt(d_k)) V`` by batched matmuls, stacked over
   the N networks. Its cost grows like F^2 per head (and like F with grouped tokens, which it
-  alone takes).
+  alone takes). It alone takes an image's tokens too: the convolutional stem (``conv_tokens``;
+  torch's grouped ``conv2d``, numpy's im2col by ``sliding_window_view`` and one matmul).
 
 ``choose_form`` picks the bilinear form up to ``BILINEAR_MAX_TOKENS`` feature tokens (the crossover
 ``bench.run`` measures), else the textbook one. Every function takes ``xp``, the array namespace
@@ -32,7 +33,10 @@ from typing import Any
 
 import numpy as np
 import torch
+from numpy.lib.stride_tricks import sliding_window_view
 from torch.nn import functional as F
+
+from a2cper_dist.nn.features import Image
 
 BILINEAR_MAX_TOKENS = 8
 """Feature tokens up to which the bilinear form is faster than the textbook one (the learner's update on a CPU,
@@ -95,6 +99,24 @@ class _Torch:
     def index(x: Any) -> Any:
         return x.long()
 
+    @staticmethod
+    def to_float(x: Any) -> Any:
+        return x.to(torch.float32)
+
+    @staticmethod
+    def conv2d(x: Any, weight: Any, bias: Any, stride: int, pad: tuple[tuple[int, int], tuple[int, int]]) -> Any:
+        """A convolution per network, channels last: x [N, B, H, W, C] or [B, H, W, C] (shared), weight
+        [N, O, C, k, k], bias [N, O], ``pad`` ((top, bottom), (left, right)) zeros -> [N, B, H', W', O].
+        One grouped ``conv2d`` (a group per network)."""
+        n, o, c, k, _ = weight.shape
+        if x.dim() == 4:
+            x = x.permute(0, 3, 1, 2).repeat(1, n, 1, 1)  # [B, N*C, H, W]
+        else:
+            x = x.permute(1, 0, 4, 2, 3).reshape(x.shape[1], n * c, x.shape[2], x.shape[3])
+        x = F.pad(x, (pad[1][0], pad[1][1], pad[0][0], pad[0][1]))
+        y = F.conv2d(x, weight.reshape(n * o, c, k, k), bias.reshape(n * o), stride=stride, groups=n)
+        return y.view(y.shape[0], n, o, y.shape[2], y.shape[3]).permute(1, 0, 3, 4, 2)
+
 
 class _Numpy:
     """The same operations for float32 numpy arrays."""
@@ -141,14 +163,31 @@ class _Numpy:
     def index(x: Any) -> Any:
         return x.astype(np.int64)
 
+    @staticmethod
+    def to_float(x: Any) -> Any:
+        return x.astype(np.float32, copy=False)
+
+    @staticmethod
+    def conv2d(x: Any, weight: Any, bias: Any, stride: int, pad: tuple[tuple[int, int], tuple[int, int]]) -> Any:
+        """``_Torch.conv2d`` by im2col: each output cell's k x k window (a strided view), then one matmul."""
+        n, o, c, k, _ = weight.shape
+        x = np.pad(x, [(0, 0)] * (x.ndim - 3) + [pad[0], pad[1], (0, 0)])
+        # [..., H', W', C, k, k]: a view; the reshape below copies each window once
+        windows = sliding_window_view(x, (k, k), axis=(-3, -2))[..., ::stride, ::stride, :, :, :]
+        h, w = windows.shape[-5], windows.shape[-4]
+        cols = windows.reshape(n if x.ndim == 5 else 1, -1, c * k * k)  # [N or 1 (shared), B*H'*W', C*k*k]
+        y = np.matmul(cols, weight.reshape(n, o, c * k * k).transpose(0, 2, 1)) + bias[:, None]
+        return y.reshape(n, -1, h, w, o)
+
 
 TORCH, NUMPY = _Torch(), _Numpy()
 Params = Mapping[str, Any]
 
 
 def choose_form(p: Params, num_features: int) -> str:
-    """``bilinear`` for feature tokens up to ``BILINEAR_MAX_TOKENS``, else ``textbook`` (always for grouped tokens)."""
-    if "tokens.proj" in p or "tokens.embed" in p or num_features > BILINEAR_MAX_TOKENS:
+    """``bilinear`` for feature tokens up to ``BILINEAR_MAX_TOKENS``, else ``textbook`` (always for grouped,
+    embedded and image tokens)."""
+    if "tokens.proj" in p or "tokens.embed" in p or "tokens.pos" in p or num_features > BILINEAR_MAX_TOKENS:
         return "textbook"
     return "bilinear"
 
@@ -187,6 +226,19 @@ def tokens(xp: Any, x: Any, p: Params) -> Any:
         return xp.permute(per_token, 0, 2, 1, 3) + p["tokens.bias"][:, None]
     w, b = _token_weight_bias(p)
     return x[None, :, :, None] * w[:, None] + b[:, None]
+
+
+def conv_tokens(xp: Any, x: Any, p: Params, image: Image) -> Any:
+    """``networks.ConvTokenizer`` for N networks: [B, H*W*C] (uint8, in ``image.layout``) -> [N, B, gh*gw, D]."""
+    b, (h, w, c) = x.shape[0], image[:3]
+    x = xp.to_float(x) * image.scale
+    x = x.reshape(b, h, w, c) if image.layout == "hwc" else xp.permute(x.reshape(b, c, h, w), 0, 2, 3, 1)
+    k = p["tokens.conv.weight"].shape[-1]
+    y = xp.relu(xp.conv2d(x, p["tokens.conv.weight"], p["tokens.conv.bias"], 1, ((k // 2, k // 2), (k // 2, k // 2))))
+    s = p["tokens.patches.weight"].shape[-1]
+    gh, gw = -(-h // s), -(-w // s)
+    y = xp.conv2d(y, p["tokens.patches.weight"], p["tokens.patches.bias"], s, ((0, gh * s - h), (0, gw * s - w)))
+    return y.reshape(y.shape[0], b, gh * gw, y.shape[-1]) + p["tokens.pos"][:, None]
 
 
 def textbook_attention(xp: Any, t: Any, p: Params, num_heads: int) -> tuple[Any, Any]:
@@ -274,14 +326,19 @@ def bilinear_attention(xp: Any, x: Any, c: Params) -> tuple[Any, Any]:
 # ----------------------------------------------------------------------------- the encoders and the head
 
 def attention_encoder(xp: Any, x: Any, p: Params, num_heads: int, form: str | None = None,
-                      want_probs: bool = False) -> tuple[Any, Any]:
+                      want_probs: bool = False, image: Image | None = None) -> tuple[Any, Any]:
     """``networks.AttentionEncoder`` for N networks: [B, F] -> ([N, B, hidden], probs [N, B, H, T, T] or None).
 
     ``form``: ``bilinear`` or ``textbook`` (default ``choose_form``). The bilinear form takes its
-    constants from ``p`` when ``prepare`` put them there, else computes them (torch only).
+    constants from ``p`` when ``prepare`` put them there, else computes them (torch only). ``image``:
+    the observation's ``Features.image`` (its tokens are the stem's cells; the textbook form).
     """
     form = form or ("bilinear" if "coef" in p else choose_form(p, x.shape[1]))
-    if form == "bilinear":
+    if image is not None:
+        t = conv_tokens(xp, x, p, image)
+        nt = t.shape[2]
+        res, probs = textbook_attention(xp, t, p, num_heads)
+    elif form == "bilinear":
         c = p if "coef" in p else bilinear_consts(p, num_heads)
         res, probs = bilinear_attention(xp, x, c)
         nt = x.shape[1]
@@ -296,8 +353,10 @@ def attention_encoder(xp: Any, x: Any, p: Params, num_heads: int, form: str | No
     return xp.relu(xp.linear(pooled, p["head.0.weight"], p["head.0.bias"])), probs if want_probs else None
 
 
-def mlp_encoder(xp: Any, x: Any, p: Params) -> Any:
-    """``networks.MLPEncoder`` for N networks: [B, F] -> [N, B, hidden]."""
+def mlp_encoder(xp: Any, x: Any, p: Params, image: Image | None = None) -> Any:
+    """``networks.MLPEncoder`` for N networks: [B, F] -> [N, B, hidden] (an image's values scaled first)."""
+    if image is not None:
+        x = xp.to_float(x) * image.scale
     if "net.0.embed" in p:  # networks.CategoricalLinear
         hidden = xp.relu(p["net.0.embed"][:, xp.index(x)].sum(2) + p["net.0.bias"][:, None])
     else:
@@ -310,13 +369,14 @@ def encoder_params(p: Params) -> dict[str, Any]:
     return {name[len("encoder."):]: t for name, t in p.items() if name.startswith("encoder.")}
 
 
-def forward(xp: Any, x: Any, p: Params, encoder: str, num_heads: int, form: str | None = None) -> Any:
+def forward(xp: Any, x: Any, p: Params, encoder: str, num_heads: int, form: str | None = None,
+            image: Image | None = None) -> Any:
     """``networks.DiscreteHead`` (an actor's logits or a critic's Q) for N networks: [B, F] -> [N, B, A]."""
     enc = encoder_params(p)
     if encoder == "attention":
-        features, _ = attention_encoder(xp, x, enc, num_heads, form)
+        features, _ = attention_encoder(xp, x, enc, num_heads, form, image=image)
     else:
-        features = mlp_encoder(xp, x, enc)
+        features = mlp_encoder(xp, x, enc, image)
     return xp.linear(features, p["out.weight"], p["out.bias"])
 
 

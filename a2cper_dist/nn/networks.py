@@ -1,4 +1,4 @@
-"""Actor and Q-critic networks with a feature-token self-attention encoder.
+"""Actor and Q-critic networks with a self-attention encoder over feature, group, embedding or image-cell tokens.
 
 No Ray here. Shapes are written as ``[B, ...]`` (batch first).
 """
@@ -11,9 +11,12 @@ from typing import cast
 import torch
 from torch import nn
 
-from a2cper_dist.nn.features import Features, cardinalities
+from a2cper_dist.nn.features import Features, Image, cardinalities, image_of
 
-__all__ = ["Features", "cardinalities"]  # re-exported: the networks take them
+__all__ = ["Features", "Image", "cardinalities", "image_of"]  # re-exported: the networks take them
+
+STEM_CHANNELS = 16
+"""Channels of the image stem's first (3x3) convolution."""
 
 
 class FeatureTokenizer(nn.Module):
@@ -95,6 +98,52 @@ def group_size(num_features: int, max_tokens: int) -> int:
     return 1 if num_features <= max_tokens else -(-num_features // max_tokens)
 
 
+def patch_size(height: int, width: int, max_cells: int) -> int:
+    """The smallest patch (and stride) of the stem's second convolution whose grid has at most ``max_cells`` cells."""
+    p = 1
+    while -(-height // p) * -(-width // p) > max_cells:
+        p += 1
+    return p
+
+
+def image_nchw(x: torch.Tensor, image: Image) -> torch.Tensor:
+    """[B, H*W*C] rows of an image (uint8, in its layout) -> [B, C, H, W] float32 ``value * scale``."""
+    b = x.shape[0]
+    x = x.to(torch.float32) * image.scale
+    if image.layout == "hwc":
+        return x.view(b, image.height, image.width, image.channels).permute(0, 3, 1, 2)
+    return x.view(b, image.channels, image.height, image.width)
+
+
+class ConvTokenizer(nn.Module):
+    """Turns an image into one token per cell of a small feature map: a convolutional stem.
+
+    A 3x3 convolution (``STEM_CHANNELS``, stride 1, zero padding 1: every cell sees its neighbours
+    at full resolution), ReLU, then a ``p x p`` convolution of stride ``p`` to ``d_model`` channels
+    (``p = patch_size``: the fewest cells up to ``max_cells``; the image is zero-padded at its
+    bottom and right to a multiple of ``p``). Cell ``(i, j)`` of that map, plus its learned
+    position embedding ``pos[i * gw + j]``, is token ``i * gw + j``: attention weighs the image's
+    regions against each other, and its weights map back onto the frame.
+    """
+
+    def __init__(self, image: Image, d_model: int, max_cells: int) -> None:
+        super().__init__()
+        self.image = image
+        self.patch = patch_size(image.height, image.width, max_cells)
+        self.grid = (-(-image.height // self.patch), -(-image.width // self.patch))
+        self.conv = nn.Conv2d(image.channels, STEM_CHANNELS, 3, padding=1)
+        self.patches = nn.Conv2d(STEM_CHANNELS, d_model, self.patch, stride=self.patch)
+        self.pos = nn.Parameter(torch.empty(self.grid[0] * self.grid[1], d_model))
+        nn.init.normal_(self.pos, std=1.0 / math.sqrt(d_model))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """[B, H*W*C] -> [B, gh*gw, d_model]."""
+        y = torch.relu(self.conv(image_nchw(x, self.image)))
+        (gh, gw), p = self.grid, self.patch
+        y = nn.functional.pad(y, (0, gw * p - self.image.width, 0, gh * p - self.image.height))
+        return self.patches(y).flatten(2).transpose(1, 2) + self.pos
+
+
 class SelfAttention(nn.Module):
     """Multi-head scaled dot-product self-attention, Xavier-initialised (paper eq. 2-3).
 
@@ -136,19 +185,25 @@ class AttentionEncoder(nn.Module):
     per group of neighbouring features (``GroupTokenizer``), so the cost stays bounded in F.
     Categorical features (``Features`` with cardinalities) get one embedded token each
     (``EmbeddingTokenizer``); a single one (a ``Discrete`` observation) is one token, whose
-    attention is trivially 1: its embedding, values and head carry what the state means.
+    attention is trivially 1: its embedding, values and head carry what the state means. An
+    image (``Features.image``) gets one token per cell of a convolutional stem's feature map
+    (``ConvTokenizer``, at most ``image_tokens`` cells).
     """
 
-    def __init__(self, num_features: int, d_model: int, num_heads: int, hidden: int, max_tokens: int = 8) -> None:
+    def __init__(self, num_features: int, d_model: int, num_heads: int, hidden: int, max_tokens: int = 8,
+                 image_tokens: int = 36) -> None:
         super().__init__()
         cards = cardinalities(num_features)
+        self.image = image_of(num_features)
         if num_features < 2 and not cards:
             raise ValueError("attention needs at least two tokens; use encoder 'mlp' for 1-d observations")
         if max_tokens < 2:
             raise ValueError(f"max_tokens={max_tokens}: attention needs at least two tokens")
         size = group_size(num_features, max_tokens)
-        if cards:
-            self.tokens: nn.Module = EmbeddingTokenizer(cards, d_model)
+        if self.image is not None:
+            self.tokens: nn.Module = ConvTokenizer(self.image, d_model, image_tokens)
+        elif cards:
+            self.tokens = EmbeddingTokenizer(cards, d_model)
         else:
             self.tokens = FeatureTokenizer(num_features, d_model) if size == 1 else GroupTokenizer(
                 num_features, size, d_model)
@@ -170,23 +225,26 @@ class AttentionEncoder(nn.Module):
 
 
 class MLPEncoder(nn.Module):
-    """The "without attention" ablation: a two-layer MLP."""
+    """The "without attention" ablation: a two-layer MLP (an image's values flattened, scaled, no stem)."""
 
     def __init__(self, num_features: int, hidden: int) -> None:
         super().__init__()
         cards = cardinalities(num_features)
+        self.image = image_of(num_features)
         first = CategoricalLinear(cards, hidden) if cards else nn.Linear(num_features, hidden)
         self.net = nn.Sequential(first, nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
         self.out_dim = hidden
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.image is not None:
+            x = x.to(torch.float32) * self.image.scale
         return self.net(x)
 
 
 def make_encoder(kind: str, num_features: int, d_model: int, num_heads: int, hidden: int,
-                 max_tokens: int = 8) -> nn.Module:
+                 max_tokens: int = 8, image_tokens: int = 36) -> nn.Module:
     if kind == "attention":
-        return AttentionEncoder(num_features, d_model, num_heads, hidden, max_tokens)
+        return AttentionEncoder(num_features, d_model, num_heads, hidden, max_tokens, image_tokens)
     if kind == "mlp":
         return MLPEncoder(num_features, hidden)
     raise ValueError(f"unknown encoder {kind!r}; expected 'attention' or 'mlp'")

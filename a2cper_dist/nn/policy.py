@@ -4,23 +4,28 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from typing import TypeGuard
+from typing import TypeGuard, cast
 
 import numpy as np
 import torch
 
 from a2cper_dist.config import Config, ConfigError, NetworkConfig
 from a2cper_dist.nn import forms
+from a2cper_dist.nn.features import obs_dtype
 from a2cper_dist.nn.networks import (
+    STEM_CHANNELS,
     Actor,
     AttentionEncoder,
     DiscreteHead,
+    Image,
     MLPEncoder,
     QCritic,
     ValueCritic,
     cardinalities,
     group_size,
+    image_of,
     make_encoder,
+    patch_size,
 )
 from a2cper_dist.nn.numpy_net import NumpyNetwork, softmax
 
@@ -42,7 +47,7 @@ def _encoder(cfg: NetworkConfig, obs_dim: int) -> torch.nn.Module:
     kind = cfg.encoder
     if kind == "attention" and obs_dim < 2 and not cardinalities(obs_dim):
         raise ValueError("the attention encoder needs at least 2 observation features; set network.encoder=mlp")
-    return make_encoder(kind, obs_dim, cfg.d_model, cfg.num_heads, cfg.hidden, cfg.max_tokens)
+    return make_encoder(kind, obs_dim, cfg.d_model, cfg.num_heads, cfg.hidden, cfg.max_tokens, cfg.image_tokens)
 
 
 MEMORY_SHARE = 0.8
@@ -53,16 +58,29 @@ def encoder_floats(net: NetworkConfig, obs_dim: int) -> tuple[int, int]:
     """(floats of activations per sample, floats of parameter-only constants) of one network's forward.
 
     A rough count (within a small factor of what torch allocates, as ``bench.run``'s memory rows
-    show): tokens, projections, scores and probabilities for the attention, the layers for the MLP.
+    show): tokens, projections, scores and probabilities for the attention, the layers for the MLP,
+    the scaled image and the stem's first feature map for an image.
     """
+    image = image_of(obs_dim)
     if net.encoder != "attention":
         return 4 * net.hidden + obs_dim, 0
     d, h = net.d_model, net.num_heads
+    if image is not None:
+        p = patch_size(image.height, image.width, net.image_tokens)
+        t = -(-image.height // p) * -(-image.width // p)
+        stem = 2 * obs_dim + 3 * image.height * image.width * STEM_CHANNELS
+        return stem + 10 * t * d + 3 * h * t * t + 2 * net.hidden, 0
     t = -(-obs_dim // group_size(obs_dim, net.max_tokens))
     if t == obs_dim and obs_dim <= forms.BILINEAR_MAX_TOKENS:  # the bilinear form
         return (obs_dim + 1) ** 2 + 4 * obs_dim * obs_dim * h + 4 * obs_dim * d + 2 * net.hidden, \
             3 * (obs_dim + 1) ** 2 * obs_dim * obs_dim * h
     return 10 * t * d + 3 * h * t * t + obs_dim + 2 * net.hidden, 3 * obs_dim * d
+
+
+def replay_bytes_per_transition(obs_dim: int, num_actions: int) -> int:
+    """Bytes one stored transition takes: two observations (an image's uint8 values, a quarter of float32's),
+    the behaviour probabilities, and six scalars with the sum-tree's leaf and generation."""
+    return 2 * obs_dim * np.dtype(obs_dtype(obs_dim)).itemsize + 4 * (num_actions + 6)
 
 
 def planned_bytes(cfg: Config, obs_dim: int, num_actions: int) -> dict[str, int]:
@@ -74,7 +92,7 @@ def planned_bytes(cfg: Config, obs_dim: int, num_actions: int) -> dict[str, int]
     lc = cfg.learner
     samples = 2 * lc.batch_size + lc.batch_size * lc.batches_per_call
     learner = 4 * (10 * params + 2 * consts + 2 * per_sample * samples)
-    replay = 4 * cfg.replay.capacity * (2 * obs_dim + num_actions + 6)
+    replay = cfg.replay.capacity * replay_bytes_per_transition(obs_dim, num_actions)
     return {"learner": learner, "replay": replay}
 
 
@@ -102,11 +120,24 @@ def check_network(cfg: Config, obs_dim: int, num_actions: int, available: int | 
     if available is not None and sum(need.values()) > MEMORY_SHARE * available:
         gib = 2.0 ** 30
         raise ConfigError(
-            f"{cfg.run.env_id}: {obs_dim} observation features need about {need['learner'] / gib:.1f} GiB for the "
+            f"{cfg.run.env_id}: {_shape(obs_dim)} need about {need['learner'] / gib:.1f} GiB for the "
             f"learner and {need['replay'] / gib:.1f} GiB for the replay, more than {MEMORY_SHARE:.0%} of this "
-            f"machine's {available / gib:.1f} GiB: lower network.max_tokens ({net.max_tokens}), network.d_model "
+            f"machine's {available / gib:.1f} GiB: lower {_tokens_field(cfg, obs_dim)}, network.d_model "
             f"({net.d_model}), learner.batch_size ({cfg.learner.batch_size}) or replay.capacity "
             f"({cfg.replay.capacity})")
+
+
+def _tokens_field(cfg: Config, obs_dim: int) -> str:
+    if image_of(obs_dim) is None:
+        return f"network.max_tokens ({cfg.network.max_tokens})"
+    return f"network.image_tokens ({cfg.network.image_tokens})"
+
+
+def _shape(obs_dim: int) -> str:
+    image = image_of(obs_dim)
+    if image is None:
+        return f"{obs_dim} observation features"
+    return f"{image.height}x{image.width}x{image.channels} image observations"
 
 
 def state_to_numpy(module: torch.nn.Module) -> dict[str, np.ndarray]:
@@ -146,6 +177,11 @@ def encoder_kind(module: DiscreteHead) -> tuple[str, int]:
     return "mlp", 1
 
 
+def encoder_image(module: DiscreteHead) -> Image | None:
+    """The image a ``has_fast_form`` module's observations are (``Features.image``), or None."""
+    return cast("Image | None", module.encoder.image)
+
+
 def prepared_params(module: DiscreteHead, num_features: int, form: str | None = None) -> dict[str, torch.Tensor]:
     """``forms.prepare`` of the module's weights (torch, N = 1): the constants of the form that acts."""
     encoder, heads = encoder_kind(module)
@@ -160,6 +196,7 @@ class ActingForm(torch.nn.Module):
     def __init__(self, module: DiscreteHead, num_features: int) -> None:
         super().__init__()
         self.encoder, self.num_heads = encoder_kind(module)
+        self.image = encoder_image(module)
         self.names = []
         for name, t in prepared_params(module, num_features).items():
             self.register_buffer(name.replace(".", "__"), t.clone())
@@ -167,7 +204,7 @@ class ActingForm(torch.nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         p = {name: getattr(self, name.replace(".", "__")) for name in self.names}
-        return forms.forward(forms.TORCH, obs, p, self.encoder, self.num_heads)[0]
+        return forms.forward(forms.TORCH, obs, p, self.encoder, self.num_heads, image=self.image)[0]
 
 
 class ActingPolicy:
@@ -206,7 +243,8 @@ class ActingPolicy:
             assert self._head is not None
             encoder, heads = encoder_kind(self._head)
             prepared = prepared_params(self._head, num_features)
-            self._net = NumpyNetwork({k: v.numpy() for k, v in prepared.items()}, encoder, heads)
+            self._net = NumpyNetwork({k: v.numpy() for k, v in prepared.items()}, encoder, heads,
+                                     image=encoder_image(self._head))
         return self._net
 
     def attention(self, obs: np.ndarray) -> np.ndarray:

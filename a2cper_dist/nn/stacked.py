@@ -26,7 +26,7 @@ from torch import nn
 from a2cper_dist.config import NetworkConfig
 from a2cper_dist.nn import forms
 from a2cper_dist.nn.forms import FUSED
-from a2cper_dist.nn.networks import group_size
+from a2cper_dist.nn.networks import Image, group_size, image_of
 
 Params = Mapping[str, torch.Tensor]
 """State-dict names of one network -> tensors with a leading N dimension."""
@@ -39,14 +39,16 @@ def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.T
     return forms.TORCH.linear(x, weight, bias)
 
 
-def forward(x: torch.Tensor, p: Params, encoder: str, num_heads: int, form: str | None = None) -> torch.Tensor:
-    """``networks.DiscreteHead`` (an actor's logits or a critic's Q) for N networks: [B, F] -> [N, B, A]."""
-    return forms.forward(forms.TORCH, x, p, encoder, num_heads, form)
+def forward(x: torch.Tensor, p: Params, encoder: str, num_heads: int, form: str | None = None,
+            image: Image | None = None) -> torch.Tensor:
+    """``networks.DiscreteHead`` (an actor's logits or a critic's Q) for N networks: [B, F] -> [N, B, A]
+    (``image``: the observation's ``Features.image``; x its uint8 rows)."""
+    return forms.forward(forms.TORCH, x, p, encoder, num_heads, form, image)
 
 
 def warm_up(obs_dim: int, net: NetworkConfig) -> None:
     """Builds the bilinear form's constant index when that form will run, so a compile finds it made."""
-    if net.encoder == "attention" and group_size(obs_dim, net.max_tokens) == 1 \
+    if net.encoder == "attention" and image_of(obs_dim) is None and group_size(obs_dim, net.max_tokens) == 1 \
             and obs_dim <= forms.BILINEAR_MAX_TOKENS:
         forms.score_index(obs_dim, net.num_heads)
 

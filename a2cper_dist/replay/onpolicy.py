@@ -13,6 +13,7 @@ from typing import cast
 
 import numpy as np
 
+from a2cper_dist.nn.features import obs_dtype
 from a2cper_dist.persist.serialization import SerializationError, pack, unpack
 from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
 
@@ -127,7 +128,8 @@ def from_bytes(data: bytes, queue: OnPolicyQueue, max_bytes: int, source: str = 
             raise bad("storage arrays differ in length or are not arrays")
         expected = {"obs": (queue.obs_dim,), "next_obs": (queue.obs_dim,), "behaviour_probs": (queue.num_actions,)}
         for name, a in zip(TransitionBatch._fields, arrays):
-            dtype = np.int64 if name == "action" else np.float32
+            dtype = np.int64 if name == "action" else obs_dtype(queue.obs_dim) if name in ("obs", "next_obs") \
+                else np.float32
             if a.shape[1:] != expected.get(name, ()) or a.dtype != dtype:
                 raise bad(f"storage {name!r} is {a.dtype} {a.shape}")
         batch = TransitionBatch(*(np.array(a) for a in arrays))

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from a2cper_dist.config import ReplayConfig
+from a2cper_dist.nn.features import obs_dtype
 from a2cper_dist.persist.serialization import SerializationError, pack, read_file, unpack, write_atomic
 from a2cper_dist.replay.prioritized import PrioritizedReplay
 from a2cper_dist.runtime.types import TransitionBatch
@@ -35,6 +36,8 @@ priorities were already raised to. The other fields (beta0, eps, min_size, rate_
 prioritized) are taken from the new config, and so are ``batch_size``, ``replay_ratio`` and
 ``total_env_steps`` when ``restore`` is given them (see there)."""
 
+OBS_DTYPES = ("float32", "uint8")
+"""What the stored observations may be: features, or an image's values (snapshots without ``obs_dtype``: float32)."""
 MAX_ACTIONS = 4096
 """Bounds the storage a snapshot can make the reader allocate, with the obs check below."""
 
@@ -49,6 +52,7 @@ def snapshot(replay: PrioritizedReplay) -> dict:
     return {
         "replay_config": dataclasses.asdict(replay.cfg),
         "obs_dim": int(replay.storage.obs.shape[1]),
+        "obs_dtype": str(replay.storage.obs.dtype),
         "num_actions": int(replay.storage.behaviour_probs.shape[1]),
         "batch_size": int(replay.batch_size),
         "total_env_steps": int(replay.total_env_steps),
@@ -118,6 +122,13 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
     stored_obs_dim = _count(state, "obs_dim", source)
     if obs_dim is not None and stored_obs_dim != obs_dim:
         raise SerializationError(f"{source}: replay snapshot has obs_dim {stored_obs_dim}, expected {obs_dim}")
+    stored_dtype = _field(state, "obs_dtype", (str,), source) if "obs_dtype" in state else "float32"
+    if stored_dtype not in OBS_DTYPES:
+        raise SerializationError(f"{source}: replay snapshot obs_dtype {stored_dtype!r} is not one of "
+                                 f"{', '.join(OBS_DTYPES)}")
+    if obs_dim is not None and np.dtype(obs_dtype(obs_dim)) != np.dtype(stored_dtype):
+        raise SerializationError(f"{source}: replay snapshot stores {stored_dtype} observations, expected "
+                                 f"{np.dtype(obs_dtype(obs_dim))}")
     stored_actions = _count(state, "num_actions", source)
     if num_actions is not None and stored_actions != num_actions:
         raise SerializationError(f"{source}: replay snapshot has {stored_actions} actions, expected {num_actions}")
@@ -161,7 +172,7 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
                                  f"expected ({size}, {stored_obs_dim})")
 
     replay = PrioritizedReplay(cfg, stored_obs_dim, stored_actions, stored_batch_size, stored_ratio,
-                               stored_total_env_steps)
+                               stored_total_env_steps, obs_type=np.dtype(stored_dtype).type)
 
     for name, dst in zip(TransitionBatch._fields, replay.storage):
         dst[:size] = _array(storage[name], f"storage.{name}", dst, size, source)

@@ -191,7 +191,7 @@ def run_seed(search: Search, settings: Mapping[str, Any], seed: int, run_dir: Pa
     from a2cper_dist.runtime.envs import check_env
 
     cfg = search.config(settings, seed)
-    info = check_env(cfg.run.env_id)
+    info = check_env(cfg.run.env_id, cfg.env)
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     with open(run_dir / "stdout.log", "w") as log:

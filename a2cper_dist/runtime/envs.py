@@ -1,4 +1,5 @@
-"""Making environments and encoding their observations as flat float32 features (real or categorical)."""
+"""Making environments and encoding their observations as flat rows: float32 features (real or categorical), or an
+image's uint8 values."""
 
 from __future__ import annotations
 
@@ -9,9 +10,13 @@ from typing import Any, NamedTuple
 import gymnasium as gym
 import numpy as np
 
-from a2cper_dist.nn.features import Features
+from a2cper_dist.config import EnvConfig
+from a2cper_dist.nn.features import Features, Image
 
 MAX_FEATURES = 4096
+MAX_IMAGE_VALUES = 1 << 18
+"""Most values (H * W * C) of an image observation (an Atari frame, 210 x 160 x 3, is 100,800)."""
+LAYOUTS = ("auto", "hwc", "chw")
 MAX_EMBEDDING_ROWS = 1 << 20
 """Most categorical values of one observation in all (rows of the embedding table; float32 holds them exactly)."""
 
@@ -40,19 +45,41 @@ def env_spec(env_id: str) -> gym.envs.registration.EnvSpec:
         raise EnvError(f"unknown env id {name!r}: {exc}") from None
 
 
+def image_layout(shape: tuple[int, ...], layout: str = "auto") -> str:
+    """``hwc`` or ``chw`` for a rank-3 image shape: ``auto`` takes channels first only when the first axis is
+    shorter than the last (``(3, 64, 64)``, ``(4, 84, 84)``); a tie (MinAtar's ``(10, 10, 10)``) is gymnasium's
+    channels-last, which ``env.image_layout`` overrides."""
+    if layout != "auto":
+        return layout
+    return "chw" if shape[0] < shape[2] else "hwc"
+
+
+def is_image(space: gym.Space) -> bool:
+    """A rank-3 ``Box`` of integers or bools within [0, 255]: an RGB frame, MiniGrid's image, MinAtar's grid."""
+    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 3:
+        return False
+    if not (np.issubdtype(space.dtype, np.integer) or np.issubdtype(space.dtype, np.bool_)):
+        return False
+    return bool(np.all(space.low >= 0) and np.all(space.high <= 255))
+
+
 class ObsEncoder:
-    """Box -> flattened float32 features; Discrete and MultiDiscrete -> categorical features.
+    """Box -> flattened float32 features; an image -> its uint8 values; Discrete and MultiDiscrete -> categorical.
 
     A ``Discrete(n)`` observation is one categorical feature, a ``MultiDiscrete`` one one per
     component: feature k holds ``offsets[k] + (value - start)``, its row in the network's one
     embedding table (``nn.networks.EmbeddingTokenizer``), as float32. ``dim`` is then a
-    ``nn.networks.Features`` that carries the cardinalities to the networks.
+    ``nn.networks.Features`` that carries the cardinalities to the networks. An image
+    (``is_image``) stays ``uint8`` in its own layout (``image_layout``), one row of H * W * C values:
+    its ``Features.image`` tells the networks its shape and scale (1 / high), and they scale it.
     """
 
-    def __init__(self, space: gym.Space) -> None:
+    def __init__(self, space: gym.Space, layout: str = "auto") -> None:
         self.offsets: np.ndarray | None = None
         self.start: np.ndarray | int = 0
         cards: tuple[int, ...]
+        if layout not in LAYOUTS:
+            raise EnvError(f"image layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
         if isinstance(space, gym.spaces.Discrete):
             self.kind, self.start = "embed", int(space.start)
             cards = (int(space.n),)
@@ -60,6 +87,16 @@ class ObsEncoder:
             self.kind = "embed"
             cards = tuple(int(n) for n in np.asarray(space.nvec).reshape(-1))
             self.start = np.asarray(getattr(space, "start", 0), np.int64).reshape(-1)
+        elif is_image(space):
+            self.kind, cards = "image", ()
+            shape = tuple(int(n) for n in space.shape)
+            order = image_layout(shape, layout)
+            h, w, c = shape if order == "hwc" else (shape[1], shape[2], shape[0])
+            high = float(np.max(space.high))
+            self.dim = Features(h * w * c, image=Image(h, w, c, order, 1.0 / high if high > 0 else 1.0))
+            if self.dim > MAX_IMAGE_VALUES:
+                raise EnvError(f"observation space {space} has {int(self.dim)} values; supported images: up to "
+                               f"{MAX_IMAGE_VALUES} (a ResizeObservation wrapper makes it smaller)")
         elif isinstance(space, gym.spaces.Box):
             self.kind, self.dim = "box", int(np.prod(space.shape))
             cards = ()
@@ -72,15 +109,17 @@ class ObsEncoder:
             if sum(cards) > MAX_EMBEDDING_ROWS:
                 raise EnvError(f"observation space {space} has {sum(cards)} categorical values in all; supported: "
                                f"up to {MAX_EMBEDDING_ROWS}")
-        if not 1 <= self.dim <= MAX_FEATURES:
+        if self.kind != "image" and not 1 <= self.dim <= MAX_FEATURES:
             raise EnvError(f"observation space {space} encodes to {self.dim} features; supported: 1..{MAX_FEATURES}")
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """[E, ...] raw observations -> [E, dim] float32."""
+        """[E, ...] raw observations -> [E, dim] float32 (an image: uint8, no copy when it already is)."""
         obs = np.asarray(obs)
         if self.offsets is not None:
             values = obs.reshape(obs.shape[0], -1).astype(np.int64) - self.start
             return (values + self.offsets).astype(np.float32)
+        if self.kind == "image":
+            return obs.reshape(obs.shape[0], -1).astype(np.uint8, copy=False)
         return obs.reshape(obs.shape[0], -1).astype(np.float32, copy=False)
 
 
@@ -100,10 +139,13 @@ class EnvInfo(NamedTuple):
     reward_threshold: float | None
     max_episode_steps: int | None = None
     """The env's time limit (None: no TimeLimit wrapper)."""
+    env_cfg: EnvConfig = EnvConfig()
+    """The config's ``env`` section it was checked with (every copy of the env is made the same way)."""
 
 
-def check_env(env_id: str) -> EnvInfo:
-    """Builds the env once and checks that it can be trained on."""
+def check_env(env_id: str, env_cfg: EnvConfig | None = None) -> EnvInfo:
+    """Builds the env once and checks that it can be trained on (``env_cfg``: the config's ``env`` section)."""
+    env_cfg = env_cfg or EnvConfig()
     spec = env_spec(env_id)
     try:
         env = gym.make(spec.id)
@@ -112,10 +154,10 @@ def check_env(env_id: str) -> EnvInfo:
     try:
         if not isinstance(env.action_space, gym.spaces.Discrete):
             raise EnvError(f"env {spec.id!r} has action space {env.action_space}; A2CPER needs a Discrete one")
-        encoder = ObsEncoder(env.observation_space)
+        encoder = ObsEncoder(env.observation_space, env_cfg.image_layout)
         space = env.action_space
         return EnvInfo(spec.id, encoder, int(space.n), int(space.start), spec.reward_threshold,
-                       spec.max_episode_steps)
+                       spec.max_episode_steps, env_cfg)
     finally:
         env.close()
 

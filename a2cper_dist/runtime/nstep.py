@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from a2cper_dist.nn.features import obs_dtype
 from a2cper_dist.nn.losses import n_step_discounts
 from a2cper_dist.runtime.types import TransitionBatch
 
@@ -20,7 +21,8 @@ class NStepBuilder:
 
     def __init__(self, num_envs: int, obs_dim: int, n: int, gamma: float, num_actions: int) -> None:
         self.E, self.n, self.gamma = num_envs, n, gamma
-        self.obs = np.zeros((n, num_envs, obs_dim), np.float32)
+        self.obs_dtype = obs_dtype(obs_dim)  # uint8 for an image: no float copy
+        self.obs = np.zeros((n, num_envs, obs_dim), self.obs_dtype)
         self.action = np.zeros((n, num_envs), np.int64)
         self.reward = np.zeros((n, num_envs), np.float64)
         self.mu = np.zeros((n, num_envs, num_actions), np.float32)
@@ -33,7 +35,7 @@ class NStepBuilder:
         """Records one vector step; returns the transitions it completes (or None).
 
         Args:
-            obs, next_obs: [E, F] encoded observations before and after the step.
+            obs, next_obs: [E, F] encoded observations before and after the step (float32, or an image's uint8).
             action, reward: [E] action taken, reward received.
             mu: [E, A] the behaviour policy's probabilities at ``obs``.
             terminated, truncated: [E] bool flags of this step.
@@ -72,10 +74,9 @@ class NStepBuilder:
             return None
         return out[0] if len(out) == 1 else TransitionBatch.concat(out)
 
-    @staticmethod
-    def _batch(obs, action, reward, next_obs, discount, terminated, mu) -> TransitionBatch:
+    def _batch(self, obs, action, reward, next_obs, discount, terminated, mu) -> TransitionBatch:
         return TransitionBatch(
-            obs=np.asarray(obs, np.float32), action=np.asarray(action, np.int64),
-            reward=np.asarray(reward, np.float32), next_obs=np.asarray(next_obs, np.float32),
+            obs=np.asarray(obs, self.obs_dtype), action=np.asarray(action, np.int64),
+            reward=np.asarray(reward, np.float32), next_obs=np.asarray(next_obs, self.obs_dtype),
             discount=np.asarray(discount, np.float32), terminated=np.asarray(terminated, np.float32),
             behaviour_probs=np.asarray(mu, np.float32))

@@ -13,7 +13,7 @@ if TYPE_CHECKING:
 class TransitionBatch(NamedTuple):
     """N n-step transitions, as a worker pushes them to the replay.
 
-    obs, next_obs: [N, F] float32, encoded observations.
+    obs, next_obs: [N, F] float32, encoded observations (an image's: uint8, which the networks scale).
     action: [N] int64.
     reward: [N] float32, discounted sum of up to n rewards.
     discount: [N] float32, ``gamma ** h`` for the h steps actually taken.

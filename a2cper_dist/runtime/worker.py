@@ -34,7 +34,7 @@ class EnvWorker:
         torch.set_num_threads(1)
         self.cfg = cfg
         self.index = worker_index
-        info = check_env(cfg.run.env_id)
+        info = check_env(cfg.run.env_id, cfg.env)
         self.encode = info.encoder
         self.action_start = info.action_start
         e = cfg.worker.envs_per_worker
@@ -170,7 +170,9 @@ class EnvWorker:
 
     def _finite(self, batch: TransitionBatch) -> TransitionBatch:
         """Drops (and counts) transitions with a NaN or infinite observation or reward."""
-        ok = np.isfinite(batch.obs).all(axis=1) & np.isfinite(batch.next_obs).all(axis=1) & np.isfinite(batch.reward)
+        ok = np.isfinite(batch.reward)
+        if batch.obs.dtype.kind == "f":  # an image's uint8 values are always finite
+            ok &= np.isfinite(batch.obs).all(axis=1) & np.isfinite(batch.next_obs).all(axis=1)
         if ok.all():
             return batch
         self.rejected += int(np.count_nonzero(~ok))

@@ -94,7 +94,7 @@ def train(env_id: str = "CartPole-v1", workers: int = 2, *, run_dir: str | Path 
     argv += [x for text in overrides_from(config_overrides) for x in ("--set", text)]
     args = launch.build_parser().parse_args(argv)
     cfg, _ = launch.resolve_config(args)
-    info = check_env(cfg.run.env_id)
+    info = check_env(cfg.run.env_id, cfg.env)
     launch.check_run(cfg, info, address=address, tensorboard=tensorboard, mlp_hint="pass network={'encoder': 'mlp'}")
     path = Path(run_dir) if run_dir is not None else launch.default_run_dir(cfg.run.env_id)
     node_ip = netaddr.node_ip(None, embedded=address is None and not cfg.run.in_process, echo=echo)

@@ -4,11 +4,12 @@ The graph is the one that acts: the workers' form of the network (``nn/forms.py`
 bilinear or the textbook attention from the same constants), traced from torch; any other
 network is traced as its module. The file runs without this package (``onnxruntime`` is
 enough). Its input ``obs`` is [B, F] float32, the encoded observation (a Box observation
-flattened; a Discrete or MultiDiscrete one its rows of the embedding table, see
-``runtime/envs.ObsEncoder``); its output [B, A] is the actor's logits (``logits``) or, for
-DQN, the Q-values (``q_values``). The greedy action is ``argmax + action_start``. The file's
-metadata (``onnx.load(path).metadata_props``) records env_id, algo, action_start, the feature
-count and the checkpoint it came from. Needs the ``export`` extra (``pip install -e ".[export]"``).
+flattened; a Discrete or MultiDiscrete one its rows of the embedding table; an image its uint8
+values, which the graph scales: see ``runtime/envs.ObsEncoder``); its output [B, A] is the
+actor's logits (``logits``) or, for DQN, the Q-values (``q_values``). The greedy action is
+``argmax + action_start``. The file's metadata (``onnx.load(path).metadata_props``) records
+env_id, algo, action_start, the feature count and the checkpoint it came from. Needs the
+``export`` extra (``pip install -e ".[export]"``).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from a2cper_dist.nn.features import image_of, obs_dtype
 from a2cper_dist.nn.policy import ActingForm, has_fast_form
 from a2cper_dist.persist.checkpoint import CheckpointError
 from a2cper_dist.runtime.envs import EnvError
@@ -58,7 +60,8 @@ def export_onnx(loaded: trained.Loaded, path: str | Path) -> Path:
     info, network = loaded.info, loaded.network.eval()
     if has_fast_form(network):
         network = ActingForm(network, info.encoder.dim).eval()
-    example = torch.zeros(EXAMPLE_BATCH, info.encoder.dim)
+    image = image_of(info.encoder.dim) is not None  # an image's rows are uint8: the graph scales them
+    example = torch.zeros(EXAMPLE_BATCH, info.encoder.dim, dtype=torch.uint8 if image else torch.float32)
     logging.getLogger("torch.onnx").setLevel(logging.ERROR)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -81,7 +84,8 @@ def onnx_actions(path: str | Path, features: np.ndarray) -> np.ndarray:
     import onnxruntime
 
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    (outputs,) = session.run(None, {"obs": np.ascontiguousarray(features, dtype=np.float32)})
+    dtype = np.uint8 if session.get_inputs()[0].type == "tensor(uint8)" else np.float32
+    (outputs,) = session.run(None, {"obs": np.ascontiguousarray(features, dtype=dtype)})
     return np.asarray(outputs).argmax(axis=-1)
 
 
@@ -108,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     except (CheckpointError, EnvError, ExportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {path} from {trained.describe(loaded)}; input obs [B, {loaded.info.encoder.dim}] float32, "
+    dtype = np.dtype(obs_dtype(loaded.info.encoder.dim)).name
+    print(f"wrote {path} from {trained.describe(loaded)}; input obs [B, {loaded.info.encoder.dim}] {dtype}, "
           f"output {output_name(loaded.cfg.run.algo)} [B, {loaded.info.num_actions}]")
     return 0
 

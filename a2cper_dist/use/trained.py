@@ -177,7 +177,7 @@ def load(path: str | Path, which: str = "latest", expect: Config | None = None, 
     if expect is not None and (cfg.run.env_id, cfg.run.algo) != (expect.run.env_id, expect.run.algo):
         raise CheckpointError(f"{source}: a checkpoint of {cfg.run.env_id} / {cfg.run.algo}, but the run is "
                               f"{expect.run.env_id} / {expect.run.algo}")
-    info = check_env(env_to_import(cfg.run.env_id, env_id, trust_env_module, str(source)))
+    info = check_env(env_to_import(cfg.run.env_id, env_id, trust_env_module, str(source)), cfg.env)
     if source.is_file():
         dims = (meta.get("obs_dim"), meta.get("num_actions"))
         if dims != (info.encoder.dim, info.num_actions):

@@ -2,7 +2,7 @@
 
 The forms (``nn/forms.py``): the bilinear attention and the textbook one, each in torch (the
 learner, stacked over N networks; the ONNX export's ``ActingForm``) and in numpy (the workers'
-``NumpyNetwork``), over feature tokens, grouped tokens and embedded categorical tokens. Each
+``NumpyNetwork``), over feature tokens, grouped tokens, embedded categorical tokens and an image's cells. Each
 gives the module's outputs and attention weights; the torch form also its gradients.
 """
 
@@ -14,7 +14,7 @@ import torch
 
 from a2cper_dist.config import NetworkConfig
 from a2cper_dist.nn import forms, stacked
-from a2cper_dist.nn.networks import Features, FeatureTokenizer, GroupTokenizer
+from a2cper_dist.nn.networks import Features, FeatureTokenizer, GroupTokenizer, Image
 from a2cper_dist.nn.policy import ActingForm, ActingPolicy, acting_params, build_actor, build_critic, prepared_params
 
 CPU = torch.device("cpu")
@@ -183,3 +183,70 @@ def test_categorical_features_in_each_way_give_the_modules_outputs(encoder: str,
         assert w.shape == (21, 2, int(features), int(features))
         with torch.no_grad():
             np.testing.assert_allclose(w, actor.encoder.attention_weights(x).numpy(), rtol=1e-4, atol=1e-6)
+
+
+IMAGES = [Image(10, 10, 4, "hwc", 1.0), Image(7, 7, 3, "hwc", 0.1), Image(24, 20, 3, "chw", 1 / 255)]
+"""MinAtar's grid (bools: scale 1; 25 cells of 2x2), MiniGrid's 7x7x3 (16 cells, the last row and column padded),
+and a channels-first frame that is not square (30 cells of 4x4)."""
+
+
+def _image_nets(image: Image, encoder: str = "attention"):
+    f = Features(image.height * image.width * image.channels, image=image)
+    torch.manual_seed(f)
+    net = NetworkConfig(encoder=encoder, d_model=16, num_heads=2, hidden=24)
+    actor, critic = build_actor(net, f, 3), build_critic(net, f, 3)
+    with torch.no_grad():
+        for m in (actor, critic):
+            for p in m.parameters():
+                p.add_(torch.randn_like(p) * 0.3)
+    high = round(1 / image.scale)  # values within the space: [0, high]
+    x = torch.from_numpy(np.random.default_rng(f).integers(0, high + 1, (7, int(f)), dtype=np.uint8))
+    return f, actor, critic, x
+
+
+@pytest.mark.parametrize("encoder", ["attention", "mlp"])
+@pytest.mark.parametrize("way", WAYS)
+@pytest.mark.parametrize("image", IMAGES, ids=["minatar", "minigrid", "chw"])
+def test_an_image_in_each_way_gives_the_modules_outputs(encoder: str, way: str, image: Image) -> None:
+    f, actor, critic, x = _image_nets(image, encoder)
+    heads = 2 if encoder == "attention" else 1
+    with torch.no_grad():
+        want = torch.stack([actor(x), critic(x)]).numpy()
+        if way == "learner":
+            got = stacked.forward(x, stacked.FlatStack([actor, critic], CPU, requires_grad=False).params(), encoder,
+                                  heads, image=image).numpy()
+        elif way == "export":
+            got = np.stack([ActingForm(m, f)(x).numpy() for m in (actor, critic)])
+        else:
+            got = np.stack([ActingPolicy(m, seed=0).outputs(x.numpy()) for m in (actor, critic)])
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+    assert len({tuple(r) for r in want[0].round(4)}) > 1
+
+
+@pytest.mark.parametrize("image", IMAGES, ids=["minatar", "minigrid", "chw"])
+def test_an_images_attention_weights_in_each_namespace_are_the_modules(image: Image) -> None:
+    f, actor, _, x = _image_nets(image)
+    with torch.no_grad():
+        want = actor.encoder.attention_weights(x).numpy()
+        p = forms.encoder_params(prepared_params(actor, f))
+        _, probs = forms.attention_encoder(forms.TORCH, x, p, 2, want_probs=True, image=image)
+    cells = actor.encoder.tokens.grid[0] * actor.encoder.tokens.grid[1]
+    assert want.shape == (7, 2, cells, cells)
+    np.testing.assert_allclose(probs[0].numpy(), want, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(ActingPolicy(actor, seed=0).attention(x.numpy()), want, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("image", IMAGES, ids=["minatar", "minigrid", "chw"])
+def test_the_learner_form_gives_an_image_modules_gradients(image: Image) -> None:
+    _, actor, critic, x = _image_nets(image)
+    (actor(x).pow(2).sum() + critic(x).sum()).backward()
+    want = torch.stack([torch.cat([p.grad.reshape(-1) for p in m.parameters()]) for m in (actor, critic)])
+    names = [n for n, _ in actor.named_parameters()]
+    stack = stacked.FlatStack([actor, critic], CPU, requires_grad=True)
+    out = stacked.forward(x, stack.params(), "attention", 2, image=image)
+    (out[0].pow(2).sum() + out[1].sum()).backward()
+    order = {n: i for i, n in enumerate(stack.names)}
+    offsets = np.cumsum([0, *stack.sizes])
+    got = torch.cat([stack.flat.grad[:, offsets[order[n]]:offsets[order[n] + 1]] for n in names], 1)
+    torch.testing.assert_close(got, want, rtol=1e-3, atol=5e-5)  # a grouped conv sums in another order
+    assert "encoder.tokens.conv.weight" in names and "encoder.tokens.pos" in names

@@ -1,0 +1,144 @@
+"""Image observations on the data path: detection and layout, uint8 rows end to end (encoder, n-step builder,
+replay, snapshots, the on-policy queue), the planned memory, and the stem's shape."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from a2cper_dist import config
+from a2cper_dist.config import ConfigError, ReplayConfig
+from a2cper_dist.nn import policy
+from a2cper_dist.nn.features import Features, Image, obs_dtype
+from a2cper_dist.nn.networks import ConvTokenizer, patch_size
+from a2cper_dist.persist.serialization import SerializationError
+from a2cper_dist.replay import onpolicy
+from a2cper_dist.replay import snapshot as replay_snapshot
+from a2cper_dist.replay.onpolicy import OnPolicyQueue
+from a2cper_dist.replay.prioritized import PrioritizedReplay
+from a2cper_dist.runtime.envs import EnvError, ObsEncoder, check_env
+from a2cper_dist.runtime.nstep import NStepBuilder
+from a2cper_dist.runtime.types import TransitionBatch
+
+MINATAR = gym.spaces.Box(0, 1, (10, 10, 4), bool)
+FRAME = Features(24 * 24 * 3, image=Image(24, 24, 3))
+
+
+def test_an_integer_box_of_rank_3_is_an_image_kept_as_uint8_without_a_copy() -> None:
+    enc = ObsEncoder(MINATAR)
+    assert enc.kind == "image" and enc.dim == 400 and enc.dim.image == Image(10, 10, 4, "hwc", 1.0)
+    frame = ObsEncoder(gym.spaces.Box(0, 255, (24, 24, 3), np.uint8))
+    assert frame.dim.image == Image(24, 24, 3, "hwc", 1.0 / 255.0)
+    raw = np.random.default_rng(0).integers(0, 256, (2, 24, 24, 3), dtype=np.uint8)
+    rows = frame(raw)
+    assert rows.dtype == np.uint8 and rows.shape == (2, 1728) and np.shares_memory(rows, raw)
+    grid = enc(np.ones((3, 10, 10, 4), bool))
+    assert grid.dtype == np.uint8 and grid.sum() == 1200
+    import pickle
+
+    assert pickle.loads(pickle.dumps(frame.dim)).image == frame.dim.image  # it reaches Ray actors whole
+
+
+def test_the_layout_is_channels_first_only_when_the_first_axis_is_shorter_and_the_config_overrides_it() -> None:
+    assert ObsEncoder(gym.spaces.Box(0, 255, (3, 24, 32), np.uint8)).dim.image == Image(24, 32, 3, "chw", 1 / 255)
+    cube = gym.spaces.Box(0, 1, (10, 10, 6), np.uint8)
+    assert ObsEncoder(cube).dim.image.layout == "hwc" and ObsEncoder(cube, "chw").dim.image == Image(10, 6, 10,
+                                                                                                    "chw", 1.0)
+    with pytest.raises(EnvError, match="image layout 'nhwc'"):
+        ObsEncoder(cube, "nhwc")
+    with pytest.raises(ConfigError, match="env.image_layout"):
+        config.load(None, ["env.image_layout=nhwc"])
+
+
+def test_what_is_not_an_image_stays_float_features() -> None:
+    for space in (gym.spaces.Box(0, 1000, (4, 4, 2), np.int32), gym.spaces.Box(0, 1, (4, 4, 2), np.float32),
+                  gym.spaces.Box(0, 255, (8, 8), np.uint8)):
+        enc = ObsEncoder(space)
+        assert enc.kind == "box" and enc.dim.__class__ is int and enc(space.sample()[None]).dtype == np.float32
+    with pytest.raises(EnvError, match="supported images"):
+        ObsEncoder(gym.spaces.Box(0, 255, (600, 600, 3), np.uint8))
+
+
+def test_check_env_finds_the_image_of_the_marked_cell_env() -> None:
+    info = check_env("tests.synthetic_envs:MarkedCell-v0")
+    assert info.encoder.dim.image == Image(10, 10, 2, "hwc", 1.0 / 255.0) and info.num_actions == 4
+
+
+def _image_batch(n: int, f: int, start: int = 0) -> TransitionBatch:
+    ids = np.arange(start, start + n)
+    obs = (ids[:, None] + np.arange(f)[None]) % 256
+    return TransitionBatch(obs.astype(np.uint8), ids.astype(np.int64), ids.astype(np.float32),
+                           ((obs + 1) % 256).astype(np.uint8), np.full(n, 0.9, np.float32), np.zeros(n, np.float32),
+                           np.full((n, 2), 0.5, np.float32))
+
+
+def test_the_n_step_builder_emits_uint8_observations() -> None:
+    f = Features(8, image=Image(2, 2, 2))
+    builder = NStepBuilder(2, f, 2, 0.9, 2)
+    obs = np.array([[250] * 8, [3] * 8], np.uint8)
+    args = (np.zeros(2, np.int64), np.ones(2), obs + 1, np.zeros(2, bool), np.zeros(2, bool),
+            np.full((2, 2), 0.5, np.float32), np.ones(2, bool))
+    assert builder.add(obs, *args) is None
+    out = builder.add(obs + 1, *args[:2], obs + 2, *args[3:])
+    assert out is not None and out.obs.dtype == np.uint8 and out.next_obs.dtype == np.uint8
+    np.testing.assert_array_equal(out.obs, obs)  # 250 stays 250: no float round trip
+    np.testing.assert_array_equal(out.next_obs, obs + 2)
+
+
+def test_the_replay_stores_uint8_and_a_snapshot_keeps_it(tmp_path) -> None:
+    f = Features(12, image=Image(2, 3, 2))
+    cfg = ReplayConfig(capacity=16, min_size=1)
+    replay = PrioritizedReplay(cfg, f, 2, 4, 1.0, 100)
+    assert replay.storage.obs.dtype == np.uint8 and replay.storage.next_obs.dtype == np.uint8
+    assert PrioritizedReplay(cfg, 12, 2, 4, 1.0, 100).storage.obs.dtype == np.float32
+    replay.add(_image_batch(10, 12))
+    sampled = replay.sample(2)
+    assert sampled.data.obs.dtype == np.uint8 and sampled.data.obs.shape == (2, 4, 12)
+    path = tmp_path / "replay.msgpack"
+    replay_snapshot.save(replay, path, 1 << 20)
+    back = replay_snapshot.load(path, cfg, 1 << 20, obs_dim=f)
+    assert back.storage.obs.dtype == np.uint8
+    np.testing.assert_array_equal(back.storage.obs, replay.storage.obs)
+    assert replay_snapshot.load(path, cfg, 1 << 20).storage.obs.dtype == np.uint8  # the file says its dtype
+    with pytest.raises(SerializationError, match="stores uint8 observations, expected float32"):
+        replay_snapshot.load(path, cfg, 1 << 20, obs_dim=12)
+
+
+def test_the_on_policy_queue_round_trips_uint8_observations() -> None:
+    f = Features(12, image=Image(2, 3, 2))
+    queue = OnPolicyQueue(4, 2, f, 2)
+    queue.add(_image_batch(6, 12))
+    back = onpolicy.from_bytes(onpolicy.to_bytes(queue), OnPolicyQueue(4, 2, f, 2), 1 << 20)
+    assert back.sample(1).data.obs.dtype == np.uint8
+    with pytest.raises(SerializationError, match="storage 'obs' is uint8"):
+        onpolicy.from_bytes(onpolicy.to_bytes(queue), OnPolicyQueue(4, 2, 12, 2), 1 << 20)
+
+
+def test_the_planned_replay_memory_of_an_image_is_about_a_quarter_of_float32s() -> None:
+    cfg = config.load(None, [])
+    image = policy.planned_bytes(cfg, FRAME, 4)["replay"]
+    as_floats = policy.planned_bytes(cfg, int(FRAME), 4)["replay"]
+    assert image == cfg.replay.capacity * (2 * 1728 + 4 * 10)
+    assert 0.25 < image / as_floats < 0.26
+    assert obs_dtype(FRAME) is np.uint8 and obs_dtype(1728) is np.float32
+
+
+def test_an_image_that_cannot_fit_is_refused_in_one_line_naming_its_shape() -> None:
+    cfg = config.load(None, ["network.image_tokens=4096", "network.d_model=256"])
+    big = Features(210 * 160 * 3, image=Image(210, 160, 3))
+    with pytest.raises(ConfigError) as err:
+        policy.check_network(cfg, big, 6, available=16 * 2 ** 30)
+    assert "\n" not in str(err.value) and "210x160x3 image" in str(err.value) and "network.image_tokens" in str(
+        err.value)
+    small = config.load(None, ["replay.capacity=2000", "learner.batch_size=32"])
+    policy.check_network(small, big, 6, available=16 * 2 ** 30)  # 36 tokens, a smaller replay and batch: it fits
+
+
+def test_the_stem_keeps_at_most_image_tokens_cells() -> None:
+    assert [patch_size(h, w, 36) for h, w in ((10, 10), (24, 24), (7, 7), (84, 84), (6, 6))] == [2, 4, 2, 14, 1]
+    stem = ConvTokenizer(Image(24, 32, 3, "chw"), 8, 16)
+    assert stem.patch == 8 and stem.grid == (3, 4)
+    x = torch.randint(0, 256, (5, 24 * 32 * 3), dtype=torch.uint8)
+    assert stem(x).shape == (5, 12, 8)
