@@ -44,8 +44,18 @@ class RunConfig:
     """Run the same wiring without Ray, in one process (debugging)."""
 
 
+ENV_WRAPPERS = ("GrayscaleObservation", "ResizeObservation", "FrameStackObservation", "FilterObservation",
+                "FlattenObservation")
+"""The gymnasium wrappers ``env.wrappers`` may name (``gymnasium.wrappers.<name>``; nothing else is looked up)."""
+
+
 @dataclass(frozen=True)
 class EnvConfig:
+    wrappers: tuple[Mapping[str, Any], ...] = ()
+    """Gymnasium observation wrappers applied in order in front of every copy of the env (workers, evaluation,
+    video, a trained policy): a list of ``{name: ResizeObservation, kwargs: {shape: [12, 12]}}``; names from
+    ``GrayscaleObservation``, ``ResizeObservation`` (needs the ``images`` extra), ``FrameStackObservation``,
+    ``FilterObservation``, ``FlattenObservation``."""
     image_layout: str = "auto"
     """How an image observation (a rank-3 integer Box in [0, 255]) is laid out: ``hwc``, ``chw``, or ``auto``
     (channels first only when the first axis is shorter than the last; a tie such as (10, 10, 10) is channels
@@ -239,7 +249,9 @@ class Config:
 
 
 def _plain(v: Any) -> Any:
-    return dict(v) if isinstance(v, Mapping) else v
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    return {k: _plain(x) for k, x in v.items()} if isinstance(v, Mapping) else v
 
 
 SECTIONS: dict[str, type] = {
@@ -303,11 +315,31 @@ def _coerce(section: str, name: str, annotation: Any, value: Any) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"{where} must be a string, got {value!r}")
         return value
+    if kind is tuple and section == "env" and name == "wrappers":
+        return _wrappers(value)
     if kind in (Mapping, dict, collections.abc.Mapping):
         if not isinstance(value, Mapping) or not all(isinstance(v, (int, float)) for v in value.values()):
             raise ConfigError(f"{where} must be a mapping of resource names to numbers, got {value!r}")
         return {str(k): float(v) for k, v in value.items()}
     return value
+
+
+def _wrappers(value: Any) -> tuple[dict[str, Any], ...]:
+    """``env.wrappers`` as a tuple of ``{"name": str, "kwargs": dict}``, each name from ``ENV_WRAPPERS``."""
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"env.wrappers must be a list of {{name, kwargs}}, got {value!r}")
+    out = []
+    for i, item in enumerate(value):
+        where = f"env.wrappers[{i}]"
+        if not isinstance(item, Mapping) or not set(item) <= {"name", "kwargs"} or "name" not in item:
+            raise ConfigError(f"{where} must be a mapping with a name and optional kwargs, got {item!r}")
+        name, kwargs = item["name"], item.get("kwargs") or {}
+        if name not in ENV_WRAPPERS:
+            raise ConfigError(f"{where}: unknown wrapper {name!r} (known: {', '.join(ENV_WRAPPERS)})")
+        if not isinstance(kwargs, Mapping) or not all(isinstance(k, str) for k in kwargs):
+            raise ConfigError(f"{where} ({name}): kwargs must be a mapping of argument names, got {kwargs!r}")
+        out.append({"name": name, "kwargs": {k: _plain(v) for k, v in kwargs.items()}})
+    return tuple(out)
 
 
 def merge(cfg: Config, updates: Mapping[str, Any], origin: str) -> Config:

@@ -11,6 +11,7 @@ run:
   in_process: false  # Run the same wiring without Ray, in one process (debugging).
 
 env:
+  wrappers: []  # Gymnasium observation wrappers applied in order in front of every copy of the env (workers, evaluation, video, a trained policy): a list of {name: ResizeObservation, kwargs: {shape: [12, 12]}}; names from GrayscaleObservation, ResizeObservation (needs the images extra), FrameStackObservation, FilterObservation, FlattenObservation.
   image_layout: auto  # How an image observation (a rank-3 integer Box in [0, 255]) is laid out: hwc, chw, or auto (channels first only when the first axis is shorter than the last; a tie such as (10, 10, 10) is channels last).
 
 network:

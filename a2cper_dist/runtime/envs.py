@@ -4,13 +4,13 @@ image's uint8 values."""
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
 
-from a2cper_dist.config import EnvConfig
+from a2cper_dist.config import ENV_WRAPPERS, ConfigError, EnvConfig
 from a2cper_dist.nn.features import Features, Image
 
 MAX_FEATURES = 4096
@@ -55,8 +55,9 @@ def image_layout(shape: tuple[int, ...], layout: str = "auto") -> str:
 
 
 def is_image(space: gym.Space) -> bool:
-    """A rank-3 ``Box`` of integers or bools within [0, 255]: an RGB frame, MiniGrid's image, MinAtar's grid."""
-    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 3:
+    """A ``Box`` of integers or bools within [0, 255] of rank 2 (a grey frame), 3 (an RGB frame, MiniGrid's image,
+    MinAtar's grid) or 4 (``FrameStackObservation``'s stack of rank-3 frames)."""
+    if not isinstance(space, gym.spaces.Box) or len(space.shape) not in (2, 3, 4):
         return False
     if not (np.issubdtype(space.dtype, np.integer) or np.issubdtype(space.dtype, np.bool_)):
         return False
@@ -71,12 +72,14 @@ class ObsEncoder:
     embedding table (``nn.networks.EmbeddingTokenizer``), as float32. ``dim`` is then a
     ``nn.networks.Features`` that carries the cardinalities to the networks. An image
     (``is_image``) stays ``uint8`` in its own layout (``image_layout``), one row of H * W * C values:
-    its ``Features.image`` tells the networks its shape and scale (1 / high), and they scale it.
+    its ``Features.image`` tells the networks its shape and scale (1 / high), and they scale it. A
+    grey frame is one channel; a stack of S frames of C channels is one image of S * C channels.
     """
 
     def __init__(self, space: gym.Space, layout: str = "auto") -> None:
         self.offsets: np.ndarray | None = None
         self.start: np.ndarray | int = 0
+        self.fold = False
         cards: tuple[int, ...]
         if layout not in LAYOUTS:
             raise EnvError(f"image layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
@@ -90,8 +93,13 @@ class ObsEncoder:
         elif is_image(space):
             self.kind, cards = "image", ()
             shape = tuple(int(n) for n in space.shape)
-            order = image_layout(shape, layout)
-            h, w, c = shape if order == "hwc" else (shape[1], shape[2], shape[0])
+            shape = (*shape, 1) if len(shape) == 2 else shape
+            stack = shape[0] if len(shape) == 4 else 1
+            frame = shape[-3:]
+            order = image_layout(frame, layout)
+            h, w, c = frame if order == "hwc" else (frame[1], frame[2], frame[0])
+            self.fold = stack > 1 and order == "hwc"  # [S, H, W, C] -> rows of [H, W, S*C] (a uint8 copy)
+            c *= stack
             high = float(np.max(space.high))
             self.dim = Features(h * w * c, image=Image(h, w, c, order, 1.0 / high if high > 0 else 1.0))
             if self.dim > MAX_IMAGE_VALUES:
@@ -119,14 +127,40 @@ class ObsEncoder:
             values = obs.reshape(obs.shape[0], -1).astype(np.int64) - self.start
             return (values + self.offsets).astype(np.float32)
         if self.kind == "image":
+            if self.fold:  # a stack of channels-last frames: its frames become channels
+                obs = np.moveaxis(obs, 1, -2)
             return obs.reshape(obs.shape[0], -1).astype(np.uint8, copy=False)
         return obs.reshape(obs.shape[0], -1).astype(np.float32, copy=False)
 
 
-def make_env_fn(env_id: str, **kwargs: Any) -> Callable[[], gym.Env]:
-    """A constructor of the env; ``kwargs`` go to ``gym.make`` (e.g. ``render_mode="rgb_array"``)."""
+def wrap(env: gym.Env, wrappers: Sequence[Mapping[str, Any]]) -> gym.Env:
+    """``env`` inside ``env.wrappers`` (the first innermost), each a ``gymnasium.wrappers`` class from ``ENV_WRAPPERS``.
+
+    A list in the kwargs becomes a tuple (YAML has no tuples; ``ResizeObservation(shape=...)`` wants one).
+
+    Raises:
+        ConfigError: a name off the list, or kwargs the wrapper refuses (one line naming the wrapper).
+    """
+    for i, item in enumerate(wrappers):
+        name = item["name"]
+        if name not in ENV_WRAPPERS:
+            raise ConfigError(f"env.wrappers[{i}]: unknown wrapper {name!r} (known: {', '.join(ENV_WRAPPERS)})")
+        kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in (item.get("kwargs") or {}).items()}
+        try:
+            env = getattr(gym.wrappers, name)(env, **kwargs)
+        except Exception as exc:  # a wrapper refuses bad kwargs with anything (TypeError, AssertionError, ...)
+            env.close()
+            detail = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
+            raise ConfigError(f"env.wrappers[{i}] {name} with kwargs {dict(kwargs)}: {detail}") from None
+    return env
+
+
+def make_env_fn(env_id: str, env_cfg: EnvConfig | None = None, **kwargs: Any) -> Callable[[], gym.Env]:
+    """A constructor of the env inside ``env_cfg.wrappers``; ``kwargs`` go to ``gym.make`` (e.g.
+    ``render_mode="rgb_array"``)."""
     name = resolve_env_id(env_id)
-    return lambda: gym.make(name, **kwargs)
+    wrappers = env_cfg.wrappers if env_cfg is not None else ()
+    return lambda: wrap(gym.make(name, **kwargs), wrappers)
 
 
 class EnvInfo(NamedTuple):
@@ -151,6 +185,7 @@ def check_env(env_id: str, env_cfg: EnvConfig | None = None) -> EnvInfo:
         env = gym.make(spec.id)
     except Exception as exc:  # an env's own constructor can raise anything
         raise EnvError(f"cannot create env {spec.id!r}: {exc}") from None
+    env = wrap(env, env_cfg.wrappers)
     try:
         if not isinstance(env.action_space, gym.spaces.Discrete):
             raise EnvError(f"env {spec.id!r} has action space {env.action_space}; A2CPER needs a Discrete one")
@@ -165,20 +200,20 @@ def check_env(env_id: str, env_cfg: EnvConfig | None = None) -> EnvInfo:
 class _ImportingMaker:
     """``make_env_fn`` for a subprocess: imports ``module`` of ``module:EnvId`` there first (it registers the env)."""
 
-    def __init__(self, env_id: str, **kwargs: Any) -> None:
-        self.env_id, self.kwargs = env_id, kwargs
+    def __init__(self, env_id: str, env_cfg: EnvConfig | None = None, **kwargs: Any) -> None:
+        self.env_id, self.env_cfg, self.kwargs = env_id, env_cfg, kwargs
 
     def __call__(self) -> gym.Env:
-        return gym.make(resolve_env_id(self.env_id), **self.kwargs)
+        return make_env_fn(self.env_id, self.env_cfg, **self.kwargs)()
 
 
-def make_vector_env(env_id: str, num_envs: int, mode: str = "sync",
+def make_vector_env(env_id: str, num_envs: int, mode: str = "sync", env_cfg: EnvConfig | None = None,
                     **kwargs: Any) -> gym.vector.SyncVectorEnv | gym.vector.AsyncVectorEnv:
     """``sync``: the copies step one after another in this process; ``async``: each copy in its own
     subprocess (forkserver: no fork of a threaded Ray worker), stepped together, which pays where the
     env waits (a simulator, a server) rather than computes. Gymnasium >= 1.0 autoresets on the step
-    after an episode ends, in both. ``kwargs`` go to ``gym.make``."""
+    after an episode ends, in both. Each copy is inside ``env_cfg.wrappers``; ``kwargs`` go to ``gym.make``."""
     if mode == "async":
-        return gym.vector.AsyncVectorEnv([_ImportingMaker(env_id, **kwargs) for _ in range(num_envs)],
+        return gym.vector.AsyncVectorEnv([_ImportingMaker(env_id, env_cfg, **kwargs) for _ in range(num_envs)],
                                          context="forkserver")
-    return gym.vector.SyncVectorEnv([make_env_fn(env_id, **kwargs) for _ in range(num_envs)])
+    return gym.vector.SyncVectorEnv([make_env_fn(env_id, env_cfg, **kwargs) for _ in range(num_envs)])

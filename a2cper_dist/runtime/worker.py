@@ -39,7 +39,7 @@ class EnvWorker:
         self.action_start = info.action_start
         e = cfg.worker.envs_per_worker
         self.seed, torch_seed, env_seeds = seeding.worker_seeds(cfg.run.seed, worker_index, segment, incarnation, e)
-        self.envs = make_vector_env(cfg.run.env_id, e, cfg.worker.vector_env)
+        self.envs = make_vector_env(cfg.run.env_id, e, cfg.worker.vector_env, cfg.env)
         torch.manual_seed(torch_seed)
         algo = algos.get(cfg.run.algo)
         behaviour = algo.behaviour(cfg)

@@ -112,7 +112,7 @@ class Evaluator:
                  max_episode_steps: int | None = None) -> None:
         self.info = info
         self.cap = episode_cap(info, max_episode_steps)
-        make = make_env_fn(info.env_id)
+        make = make_env_fn(info.env_id, info.env_cfg)
         self.envs = [make() for _ in range(episodes)]
         self.seeds = list(seeds) if seeds is not None else [first_seed + i for i in range(episodes)]
         if len(self.seeds) != episodes:

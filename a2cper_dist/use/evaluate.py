@@ -127,12 +127,13 @@ def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
     recorded = args.video_episodes if args.video else 0
     if args.video:
         video.check_target(args.video)
-        probe = make_env_fn(info.env_id)()
+        probe = make_env_fn(info.env_id, info.env_cfg)()
         try:
             video.check_renders(probe, info.env_id)
         finally:
             probe.close()
-    envs = [make_env_fn(info.env_id, render_mode="rgb_array")() if i < recorded else make_env_fn(info.env_id)()
+    envs = [make_env_fn(info.env_id, info.env_cfg, render_mode="rgb_array")() if i < recorded
+            else make_env_fn(info.env_id, info.env_cfg)()
             for i in range(args.episodes)]
     try:
         recorder = Recorder(envs, recorded, info.env_id) if recorded else None

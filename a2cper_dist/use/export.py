@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from a2cper_dist.config import ConfigError
 from a2cper_dist.nn.features import image_of, obs_dtype
 from a2cper_dist.nn.policy import ActingForm, has_fast_form
 from a2cper_dist.persist.checkpoint import CheckpointError
@@ -109,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         loaded = trained.load(args.source, args.checkpoint, env_id=args.env, trust_env_module=args.trust_env_module)
         path = export_onnx(loaded, args.out)
-    except (CheckpointError, EnvError, ExportError) as exc:
+    except (CheckpointError, ConfigError, EnvError, ExportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     dtype = np.dtype(obs_dtype(loaded.info.encoder.dim)).name

@@ -218,7 +218,7 @@ class TrainedPolicy:
         self.loaded = loaded
         self.network = loaded.network
         self.cfg, self.info = loaded.cfg, loaded.info
-        env = make_env_fn(self.info.env_id)()
+        env = make_env_fn(self.info.env_id, self.info.env_cfg)()
         self.observation_space: gym.Space = env.observation_space
         self.action_space: gym.Space = env.action_space
         env.close()

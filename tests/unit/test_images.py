@@ -54,9 +54,10 @@ def test_the_layout_is_channels_first_only_when_the_first_axis_is_shorter_and_th
 
 def test_what_is_not_an_image_stays_float_features() -> None:
     for space in (gym.spaces.Box(0, 1000, (4, 4, 2), np.int32), gym.spaces.Box(0, 1, (4, 4, 2), np.float32),
-                  gym.spaces.Box(0, 255, (8, 8), np.uint8)):
+                  gym.spaces.Box(0, 255, (8,), np.uint8)):
         enc = ObsEncoder(space)
         assert enc.kind == "box" and enc.dim.__class__ is int and enc(space.sample()[None]).dtype == np.float32
+    assert ObsEncoder(gym.spaces.Box(0, 255, (8, 6), np.uint8)).dim.image == Image(8, 6, 1, "hwc", 1 / 255)  # grey
     with pytest.raises(EnvError, match="supported images"):
         ObsEncoder(gym.spaces.Box(0, 255, (600, 600, 3), np.uint8))
 
@@ -142,3 +143,61 @@ def test_the_stem_keeps_at_most_image_tokens_cells() -> None:
     assert stem.patch == 8 and stem.grid == (3, 4)
     x = torch.randint(0, 256, (5, 24 * 32 * 3), dtype=torch.uint8)
     assert stem(x).shape == (5, 12, 8)
+
+
+# --- gymnasium's wrappers, from the config -------------------------------------------------------------------
+
+MARKED = "tests.synthetic_envs:MarkedCell-v0"
+
+
+def _env_cfg(*overrides: str) -> config.Config:
+    return config.load(None, [f"run.env_id={MARKED}", *overrides])
+
+
+def test_wrappers_from_the_config_are_applied_in_order_and_the_stack_becomes_channels() -> None:
+    cfg = _env_cfg("env.wrappers=[{name: ResizeObservation, kwargs: {shape: [5, 5]}}, "
+                   "{name: FrameStackObservation, kwargs: {stack_size: 3}}]")
+    assert cfg.env.wrappers[0] == {"name": "ResizeObservation", "kwargs": {"shape": [5, 5]}}
+    info = check_env(cfg.run.env_id, cfg.env)
+    assert info.encoder.dim.image == Image(5, 5, 6, "hwc", 1 / 255) and info.env_cfg == cfg.env
+    import yaml
+
+    again = config.merge(config.Config(), yaml.safe_load(yaml.safe_dump(cfg.to_dict())), "saved")  # the run dir
+    assert again.env == cfg.env
+
+
+def test_a_worker_builds_its_envs_inside_the_same_wrappers() -> None:
+    from a2cper_dist.runtime.worker import EnvWorker
+
+    cfg = _env_cfg("env.wrappers=[{name: FrameStackObservation, kwargs: {stack_size: 2}}]", "worker.envs_per_worker=2")
+    worker = EnvWorker(cfg, 0)
+    try:
+        assert worker.obs.shape == (2, 10 * 10 * 4) and worker.obs.dtype == np.uint8
+        worker.step()
+        frames = worker.envs.envs[0].unwrapped.obs  # the newest frame is the last of the stack: channels 2 and 3
+        np.testing.assert_array_equal(worker.obs[0].reshape(10, 10, 4)[..., 2:], frames)
+    finally:
+        worker.close()
+
+
+@pytest.mark.parametrize("wrappers, words", [
+    ("[{name: AtariPreprocessing}]", ("unknown wrapper 'AtariPreprocessing'", "known: GrayscaleObservation")),
+    ("[{name: ResizeObservation, kwargs: [5, 5]}]", ("kwargs must be a mapping",)),
+    ("{name: ResizeObservation}", ("must be a list",)),
+    ("[{wrapper: ResizeObservation}]", ("with a name and optional kwargs",)),
+])
+def test_a_wrapper_off_the_list_or_malformed_is_a_one_line_config_error(wrappers: str, words: tuple) -> None:
+    with pytest.raises(ConfigError) as err:
+        _env_cfg(f"env.wrappers={wrappers}")
+    assert "\n" not in str(err.value) and all(w in str(err.value) for w in words), str(err.value)
+
+
+@pytest.mark.parametrize("wrapper, words", [
+    ("{name: ResizeObservation, kwargs: {size: 3}}", ("env.wrappers[0] ResizeObservation", "size")),
+    ("{name: GrayscaleObservation}", ("env.wrappers[0] GrayscaleObservation",)),  # MarkedCell is not RGB
+])
+def test_kwargs_or_an_env_a_wrapper_refuses_are_one_line_config_errors_at_check_env(wrapper: str, words: tuple) -> None:
+    cfg = _env_cfg(f"env.wrappers=[{wrapper}]")
+    with pytest.raises(ConfigError) as err:
+        check_env(cfg.run.env_id, cfg.env)
+    assert "\n" not in str(err.value) and all(w in str(err.value) for w in words), str(err.value)
