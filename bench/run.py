@@ -555,6 +555,10 @@ def main(argv: list[str] | None = None) -> int:
     device = bench_learner(report, timing, learner_rates)
     echo("wide observations ...")
     wide = bench_wide(report, timing)
+    echo("images ...")
+    from bench import images as images_bench
+
+    images = images_bench.bench_images(report, timing)
     echo("update vs SB3 DQN ...")
     from bench import update as update_bench
 
@@ -587,7 +591,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = {"timestamp": stamp, "argv": sys.argv[1:], "quick": args.quick,
            "timing": {"window_seconds": timing.seconds, "windows": timing.windows, "warmup_calls": timing.warmup},
            "environment": environment(device), "rows": report.rows,
-           "update": update, "compile_seconds": compile_times, "wide": wide,
+           "update": update, "compile_seconds": compile_times, "wide": wide, "images": images,
            "system": system, "system_config": sys_cfg.to_dict() if system is not None else None,
            "bench_seconds": round(time.perf_counter() - t0, 1)}
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -2,7 +2,7 @@
 
 ``WideSparse-v0``: 64 features of which 2 decide the rewarded action (see ``WideSparse``).
 
-``MarkedCell-v0``: a 10x10 two-channel uint8 image; the rewarded action is the marked cell's quadrant (``MarkedCell``).
+``MarkedCell-v0``: a 10x10 two-channel uint8 image; the rewarded action is its domino's orientation (``MarkedCell``).
 
 ``XorOfEight-v0``: each step shows 8 independent uniform features in [-1, 1]; the rewarded
 action is 1 when features 2 and 5 have the same sign, else 0 (reward 1 when right, episodes
@@ -92,29 +92,33 @@ GRID = 10
 
 
 class MarkedCell(gym.Env):
-    """A 10x10 image (uint8, two channels, 0 or 255) with one marked cell in channel 0 and 12 lit cells of noise in
-    channel 1; the rewarded action is the marked cell's quadrant (``2 * (row >= 5) + (col >= 5)``), reward 1 when
-    right, episodes of 20 steps, a fresh image each step.
+    """A 10x10 image (uint8, two channels, 0 or 255): channel 0 holds one domino, two neighbouring lit cells
+    anywhere on the grid, lying (action 0) or standing (action 1); channel 1 holds 12 lit cells of noise. Reward 1
+    when the action is the domino's orientation, episodes of 20 steps, a fresh image each step.
 
-    Where the cell is, not what any one value is, decides the action: a token per image region (the conv stem's)
-    fits it, and the noise channel makes the image's values alone mislead (as many lit values in every quadrant).
+    What the lit cells form, wherever they are, decides the action: no single value, nor any sum of values, tells
+    it (a lying and a standing domino light as many cells, in every region alike); a 3x3 convolution sees it in
+    one cell.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
-    action_space = gym.spaces.Discrete(4)
+    action_space = gym.spaces.Discrete(2)
     observation_space = gym.spaces.Box(0, 255, (GRID, GRID, 2), np.uint8)
 
     def __init__(self, length: int = 20, render_mode: str | None = None) -> None:
         self.length, self.render_mode = length, render_mode
         self.t = 0
+        self.standing = False
         self.cell = (0, 0)
         self.obs = np.zeros((GRID, GRID, 2), np.uint8)
 
     def _draw(self) -> np.ndarray:
         self.obs = np.zeros((GRID, GRID, 2), np.uint8)
-        r, c = (int(v) for v in self.np_random.integers(0, GRID, 2))
+        self.standing = bool(self.np_random.integers(0, 2))
+        dr, dc = (1, 0) if self.standing else (0, 1)
+        r, c = int(self.np_random.integers(0, GRID - dr)), int(self.np_random.integers(0, GRID - dc))
         self.cell = (r, c)
-        self.obs[r, c, 0] = 255
+        self.obs[[r, r + dr], [c, c + dc], 0] = 255
         noise = self.np_random.choice(GRID * GRID, 12, replace=False)
         self.obs[noise // GRID, noise % GRID, 1] = 255
         return self.obs.copy()
@@ -125,13 +129,12 @@ class MarkedCell(gym.Env):
         return self._draw(), {}
 
     def step(self, action):
-        r, c = self.cell
-        reward = float(int(action) == 2 * (r >= GRID // 2) + (c >= GRID // 2))
+        reward = float(int(action) == int(self.standing))
         self.t += 1
         return self._draw(), reward, self.t >= self.length, False, {}
 
     def render(self):
-        """The frame as RGB: the marked cell red, the noise green, 8 pixels a cell."""
+        """The frame as RGB: the domino red, the noise green, 8 pixels a cell."""
         rgb = np.zeros((GRID, GRID, 3), np.uint8)
         rgb[..., 0], rgb[..., 1] = self.obs[..., 0], self.obs[..., 1] // 2
         return np.kron(rgb, np.ones((8, 8, 1), np.uint8))

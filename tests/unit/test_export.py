@@ -73,3 +73,19 @@ def test_a_discrete_observation_exports_as_its_embedding(tmp_path, env_id, encod
     want = policy.act(states)
     assert len(set(want.tolist())) > 1
     assert np.array_equal(export.onnx_actions(path, features) + policy.info.action_start, want)
+
+
+def test_an_image_policy_exports_with_uint8_rows_and_the_graph_scales_them(tmp_path):
+    env_id = "tests.synthetic_envs:MarkedCell-v0"
+    run, _ = make_run(tmp_path / "run", env_id, "a2cper")
+    path = export.export_onnx(trained.load(run, env_id=env_id), tmp_path / "actor.onnx")
+    policy = load_policy(run, env_id=env_id)
+    rng = np.random.default_rng(0)
+    frames = (rng.random((300, 10, 10, 2)) < rng.random((300, 1, 1, 1))).astype(np.uint8) * 255  # any density
+    want = policy.act(frames)
+    assert len(set(want.tolist())) > 1
+    import onnxruntime
+
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    assert session.get_inputs()[0].type == "tensor(uint8)"
+    assert np.array_equal(export.onnx_actions(path, frames.reshape(300, -1)), want)

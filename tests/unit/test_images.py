@@ -64,7 +64,7 @@ def test_what_is_not_an_image_stays_float_features() -> None:
 
 def test_check_env_finds_the_image_of_the_marked_cell_env() -> None:
     info = check_env("tests.synthetic_envs:MarkedCell-v0")
-    assert info.encoder.dim.image == Image(10, 10, 2, "hwc", 1.0 / 255.0) and info.num_actions == 4
+    assert info.encoder.dim.image == Image(10, 10, 2, "hwc", 1.0 / 255.0) and info.num_actions == 2
 
 
 def _image_batch(n: int, f: int, start: int = 0) -> TransitionBatch:
