@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import gymnasium as gym
 import numpy as np
@@ -80,6 +80,7 @@ class ObsEncoder:
         self.offsets: np.ndarray | None = None
         self.start: np.ndarray | int = 0
         self.fold = False
+        self.dim: int
         cards: tuple[int, ...]
         if layout not in LAYOUTS:
             raise EnvError(f"image layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
@@ -91,8 +92,9 @@ class ObsEncoder:
             cards = tuple(int(n) for n in np.asarray(space.nvec).reshape(-1))
             self.start = np.asarray(getattr(space, "start", 0), np.int64).reshape(-1)
         elif is_image(space):
+            box = cast(gym.spaces.Box, space)
             self.kind, cards = "image", ()
-            shape = tuple(int(n) for n in space.shape)
+            shape = tuple(int(n) for n in box.shape)
             shape = (*shape, 1) if len(shape) == 2 else shape
             stack = shape[0] if len(shape) == 4 else 1
             frame = shape[-3:]
@@ -100,7 +102,7 @@ class ObsEncoder:
             h, w, c = frame if order == "hwc" else (frame[1], frame[2], frame[0])
             self.fold = stack > 1 and order == "hwc"  # [S, H, W, C] -> rows of [H, W, S*C] (a uint8 copy)
             c *= stack
-            high = float(np.max(space.high))
+            high = float(np.max(box.high))
             self.dim = Features(h * w * c, image=Image(h, w, c, order, 1.0 / high if high > 0 else 1.0))
             if self.dim > MAX_IMAGE_VALUES:
                 raise EnvError(f"observation space {space} has {int(self.dim)} values; supported images: up to "

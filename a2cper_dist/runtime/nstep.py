@@ -22,7 +22,7 @@ class NStepBuilder:
     def __init__(self, num_envs: int, obs_dim: int, n: int, gamma: float, num_actions: int) -> None:
         self.E, self.n, self.gamma = num_envs, n, gamma
         self.obs_dtype = obs_dtype(obs_dim)  # uint8 for an image: no float copy
-        self.obs = np.zeros((n, num_envs, obs_dim), self.obs_dtype)
+        self.obs: np.ndarray = np.zeros((n, num_envs, obs_dim), self.obs_dtype)
         self.action = np.zeros((n, num_envs), np.int64)
         self.reward = np.zeros((n, num_envs), np.float64)
         self.mu = np.zeros((n, num_envs, num_actions), np.float32)

@@ -43,7 +43,7 @@ def attention_weights(network: Any, x: np.ndarray) -> np.ndarray:
     """
     from a2cper_dist.nn.policy import ActingPolicy
 
-    return ActingPolicy(network, seed=0).attention(np.asarray(x, np.float32))
+    return ActingPolicy(network, seed=0).attention(np.asarray(x))  # float32 features, or an image's uint8 rows
 
 
 def token_names(names: Sequence[str], num_tokens: int) -> list[str]:

@@ -1,0 +1,31 @@
+"""An image agent: the conv stem's attention learns what an image shows wherever it is (tests/synthetic_envs.py:
+MarkedCell-v0, a domino lying or standing anywhere on a 10x10 grid, with noise), where flat features do not.
+
+Measured 2026-12-20 with these settings and seed (2,000 env steps, in-process, greedy mean of 10 episodes of 20
+steps; random acting: 10 of 20; tests/synthetic_envs.py on the same settings through ``train``): the conv stem
+20.0 (10.2 after 1,000); the same image as 200 flat float features in 8 grouped tokens (the encoder images had
+before, measured at the commit before them) 10.6; ``network.encoder=mlp`` on the flattened image 12.7 (12.3 after
+1,000). The threshold, 17, is out of reach of all three but the stem.
+"""
+
+import numpy as np
+import pytest
+
+from a2cper_dist.use.api import load_policy, train
+
+pytestmark = pytest.mark.learning
+
+ENV = "tests.synthetic_envs:MarkedCell-v0"
+
+
+def test_the_conv_stem_learns_a_dominos_orientation_wherever_it_lies(tmp_path):
+    summary = train(ENV, workers=2, run_dir=tmp_path / "run", in_process=True, seed=0, total_env_steps=2000,
+                    early_stop=False, eval={"episodes": 10, "every_env_steps": 1000}, replay={"min_size": 500},
+                    learner={"gamma": 0.5}, echo=lambda line: None)
+    assert summary["eval_return_mean"] >= 17.0
+    policy = load_policy(summary["run_dir"], env_id=ENV)
+    frames = np.zeros((2, 10, 10, 2), np.uint8)
+    frames[0, 4, 4:6, 0] = 255  # lying
+    frames[1, 4:6, 4, 0] = 255  # standing
+    assert policy.act(frames).tolist() == [0, 1]
+    assert policy.attention(frames).shape == (2, 4, 25, 25)  # 25 cells of 2x2, 4 heads
