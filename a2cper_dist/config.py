@@ -44,6 +44,24 @@ class RunConfig:
     """Run the same wiring without Ray, in one process (debugging)."""
 
 
+ENV_WRAPPERS = ("GrayscaleObservation", "ResizeObservation", "FrameStackObservation", "FilterObservation",
+                "FlattenObservation")
+"""The gymnasium wrappers ``env.wrappers`` may name (``gymnasium.wrappers.<name>``; nothing else is looked up)."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    wrappers: tuple[Mapping[str, Any], ...] = ()
+    """Gymnasium observation wrappers applied in order in front of every copy of the env (workers, evaluation,
+    video, a trained policy): a list of ``{name: ResizeObservation, kwargs: {shape: [12, 12]}}``; names from
+    ``GrayscaleObservation``, ``ResizeObservation`` (needs the ``images`` extra), ``FrameStackObservation``,
+    ``FilterObservation``, ``FlattenObservation``."""
+    image_layout: str = "auto"
+    """How an image observation (a rank-3 integer Box in [0, 255]) is laid out: ``hwc``, ``chw``, or ``auto``
+    (channels first only when the first axis is shorter than the last; a tie such as (10, 10, 10) is channels
+    last)."""
+
+
 @dataclass(frozen=True)
 class NetworkConfig:
     encoder: str = "attention"
@@ -59,6 +77,9 @@ class NetworkConfig:
     ``ceil(F / max_tokens)`` neighbouring features (a linear projection of each group), so the update's cost stays
     bounded in F. At 8 a 64-feature update costs about twice a 4-feature one; at 16 about four times (measured:
     docs/algorithms.md)."""
+    image_tokens: int = 36
+    """Most tokens of an image observation (>= 2): the cells of the convolutional stem's feature map, whose patch
+    is the smallest that keeps at most this many (10x10: 2x2 patches, 25 tokens; 24x24: 4x4, 36)."""
 
 
 @dataclass(frozen=True)
@@ -217,6 +238,7 @@ class ResourceConfig:
 @dataclass(frozen=True)
 class Config:
     run: RunConfig = RunConfig()
+    env: EnvConfig = EnvConfig()
     network: NetworkConfig = NetworkConfig()
     learner: LearnerConfig = LearnerConfig()
     replay: ReplayConfig = ReplayConfig()
@@ -232,11 +254,14 @@ class Config:
 
 
 def _plain(v: Any) -> Any:
-    return dict(v) if isinstance(v, Mapping) else v
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    return {k: _plain(x) for k, x in v.items()} if isinstance(v, Mapping) else v
 
 
 SECTIONS: dict[str, type] = {
     "run": RunConfig,
+    "env": EnvConfig,
     "network": NetworkConfig,
     "learner": LearnerConfig,
     "replay": ReplayConfig,
@@ -295,11 +320,31 @@ def _coerce(section: str, name: str, annotation: Any, value: Any) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"{where} must be a string, got {value!r}")
         return value
+    if kind is tuple and section == "env" and name == "wrappers":
+        return _wrappers(value)
     if kind in (Mapping, dict, collections.abc.Mapping):
         if not isinstance(value, Mapping) or not all(isinstance(v, (int, float)) for v in value.values()):
             raise ConfigError(f"{where} must be a mapping of resource names to numbers, got {value!r}")
         return {str(k): float(v) for k, v in value.items()}
     return value
+
+
+def _wrappers(value: Any) -> tuple[dict[str, Any], ...]:
+    """``env.wrappers`` as a tuple of ``{"name": str, "kwargs": dict}``, each name from ``ENV_WRAPPERS``."""
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"env.wrappers must be a list of {{name, kwargs}}, got {value!r}")
+    out = []
+    for i, item in enumerate(value):
+        where = f"env.wrappers[{i}]"
+        if not isinstance(item, Mapping) or not set(item) <= {"name", "kwargs"} or "name" not in item:
+            raise ConfigError(f"{where} must be a mapping with a name and optional kwargs, got {item!r}")
+        name, kwargs = item["name"], item.get("kwargs") or {}
+        if name not in ENV_WRAPPERS:
+            raise ConfigError(f"{where}: unknown wrapper {name!r} (known: {', '.join(ENV_WRAPPERS)})")
+        if not isinstance(kwargs, Mapping) or not all(isinstance(k, str) for k in kwargs):
+            raise ConfigError(f"{where} ({name}): kwargs must be a mapping of argument names, got {kwargs!r}")
+        out.append({"name": name, "kwargs": {k: _plain(v) for k, v in kwargs.items()}})
+    return tuple(out)
 
 
 def merge(cfg: Config, updates: Mapping[str, Any], origin: str) -> Config:
@@ -389,10 +434,13 @@ def validate(cfg: Config) -> None:
     r, n, lr, rp, w, e, res = cfg.run, cfg.network, cfg.learner, cfg.replay, cfg.worker, cfg.eval, cfg.resources
     _check(r.algo in ALGOS, f"run.algo (--algo) must be one of {', '.join(ALGOS)}; got {r.algo!r}")
     _check(r.total_env_steps >= 1, f"run.total_env_steps must be >= 1, got {r.total_env_steps}")
+    _check(cfg.env.image_layout in ("auto", "hwc", "chw"),
+           f"env.image_layout must be auto, hwc or chw, got {cfg.env.image_layout!r}")
     _check(n.encoder in ("attention", "mlp"), f"network.encoder must be 'attention' or 'mlp', got {n.encoder!r}")
     for name in ("d_model", "num_heads", "hidden"):
         _check(getattr(n, name) >= 1, f"network.{name} must be >= 1, got {getattr(n, name)}")
     _check(n.max_tokens >= 2, f"network.max_tokens must be >= 2 (attention needs two tokens), got {n.max_tokens}")
+    _check(n.image_tokens >= 2, f"network.image_tokens must be >= 2 (attention needs two tokens), got {n.image_tokens}")
     _check(n.d_model % n.num_heads == 0, f"network.num_heads ({n.num_heads}) must divide network.d_model ({n.d_model})")
     _check(0.0 <= lr.gamma <= 1.0, f"learner.gamma must be in [0, 1], got {lr.gamma}")
     _check(lr.actor_lr > 0, f"learner.actor_lr must be > 0, got {lr.actor_lr}")

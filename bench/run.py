@@ -410,7 +410,7 @@ def bench_system(report: Report, cfg: Config, standalone: float, worker_rates: d
     with tempfile.TemporaryDirectory(prefix="a2cper-bench-") as tmp:
         run_dir = Path(tmp) / "system"
         t0 = time.perf_counter()
-        summary = Driver(cfg, check_env(cfg.run.env_id), run_dir, echo=echo).run()
+        summary = Driver(cfg, check_env(cfg.run.env_id, cfg.env), run_dir, echo=echo).run()
         wall = time.perf_counter() - t0
         rows = progress_rows(run_dir)
     last = rows[-1] if rows else {}
@@ -560,6 +560,10 @@ def main(argv: list[str] | None = None) -> int:
     device = bench_learner(report, timing, learner_rates)
     echo("wide observations ...")
     wide = bench_wide(report, timing)
+    echo("images ...")
+    from bench import images as images_bench
+
+    images = images_bench.bench_images(report, timing)
     echo("update vs SB3 DQN ...")
     from bench import update as update_bench
 
@@ -592,7 +596,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = {"timestamp": stamp, "argv": sys.argv[1:], "quick": args.quick,
            "timing": {"window_seconds": timing.seconds, "windows": timing.windows, "warmup_calls": timing.warmup},
            "environment": environment(device), "rows": report.rows,
-           "update": update, "compile_seconds": compile_times, "wide": wide,
+           "update": update, "compile_seconds": compile_times, "wide": wide, "images": images,
            "system": system, "system_config": sys_cfg.to_dict() if system is not None else None,
            "bench_seconds": round(time.perf_counter() - t0, 1)}
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -10,12 +10,17 @@ run:
   early_stop: true  # Stop as soon as a greedy evaluation reaches the env's reward threshold.
   in_process: false  # Run the same wiring without Ray, in one process (debugging).
 
+env:
+  wrappers: []  # Gymnasium observation wrappers applied in order in front of every copy of the env (workers, evaluation, video, a trained policy): a list of {name: ResizeObservation, kwargs: {shape: [12, 12]}}; names from GrayscaleObservation, ResizeObservation (needs the images extra), FrameStackObservation, FilterObservation, FlattenObservation.
+  image_layout: auto  # How an image observation (a rank-3 integer Box in [0, 255]) is laid out: hwc, chw, or auto (channels first only when the first axis is shorter than the last; a tie such as (10, 10, 10) is channels last).
+
 network:
   encoder: attention  # attention (feature tokens + self-attention) or mlp (the no-attention ablation).
   d_model: 32  # Token width of the attention encoder.
   num_heads: 4  # Attention heads; must divide d_model.
   hidden: 64  # Width of the MLP head after pooling (and of the mlp encoder).
   max_tokens: 8  # Most tokens of the attention encoder (>= 2): an observation of more features gets one token per group of ceil(F / max_tokens) neighbouring features (a linear projection of each group), so the update's cost stays bounded in F. At 8 a 64-feature update costs about twice a 4-feature one; at 16 about four times (measured: docs/algorithms.md).
+  image_tokens: 36  # Most tokens of an image observation (>= 2): the cells of the convolutional stem's feature map, whose patch is the smallest that keeps at most this many (10x10: 2x2 patches, 25 tokens; 24x24: 4x4, 36).
 
 learner:
   gamma: 0.99  # Discount factor, in [0, 1].

@@ -1,17 +1,36 @@
-"""How many features an observation encodes to, whether they are categorical, and its parts (no torch: envs use it)."""
+"""How many features an observation encodes to: real, categorical, an image, or parts (no torch: envs use it)."""
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
+
+
+class Image(NamedTuple):
+    """An image observation's flat row: ``shape`` (H, W, C), how the row is laid out, and its scale.
+
+    The row holds the env's ``uint8`` values as they come: ``layout`` ``hwc`` (gymnasium's and
+    MiniGrid's frames, MinAtar's grids) or ``chw`` (a channels-first frame); the networks read it
+    as a float ``value * scale`` (``scale = 1 / high``), so nothing before them keeps a float copy.
+    """
+
+    height: int
+    width: int
+    channels: int
+    layout: str = "hwc"
+    scale: float = 1.0 / 255.0
+
 
 class Features(int):
-    """A feature count that also says the features are categorical, or made of parts.
+    """A feature count that also says the features are categorical, an image, or made of parts.
 
     ``cardinalities[k]``: feature k is categorical with that many values. What
     ``runtime/envs.ObsEncoder`` gives for a ``Discrete`` (one feature) or ``MultiDiscrete`` (one
     per component) observation. Feature k then holds ``offsets[k] + value``, its value's row in one
     embedding table of ``sum(cardinalities)`` rows, as a float32 (exact below 2^24).
+
+    ``image``: a rank-3 integer ``Box``; the count is H * W * C and the row is ``uint8``.
 
     ``parts``: a ``Dict`` or ``Tuple`` observation, one ``Part`` per leaf space (nested spaces are
     flattened in a fixed key order), laid side by side in the row; each part is real or categorical
@@ -22,22 +41,27 @@ class Features(int):
 
     cardinalities: tuple[int, ...]
     parts: tuple[Part, ...]
+    image: Image | None
 
-    def __new__(cls, count: int, cardinalities: tuple[int, ...] = (), parts: tuple[Part, ...] = ()) -> Features:
+    def __new__(cls, count: int, cardinalities: tuple[int, ...] = (), parts: tuple[Part, ...] = (),
+                image: Image | None = None) -> Features:
         self = super().__new__(cls, count)
         if cardinalities and len(cardinalities) != count:
             raise ValueError(f"{len(cardinalities)} cardinalities for {count} features")
-        if cardinalities and parts:
-            raise ValueError("features with parts have their cardinalities in the parts")
+        if sum(map(bool, (cardinalities, parts, image is not None))) > 1:
+            raise ValueError("features are categorical, an image or made of parts: one of them")
         if parts and (sum(p.width for p in parts) != count
                       or [p.offset for p in parts] != [sum(q.width for q in parts[:i]) for i in range(len(parts))]):
             raise ValueError(f"parts {[(p.offset, p.width) for p in parts]} do not tile {count} features")
+        if image is not None and image.height * image.width * image.channels != count:
+            raise ValueError(f"an image of {image.height}x{image.width}x{image.channels} is not {count} features")
         self.cardinalities = tuple(int(n) for n in cardinalities)
         self.parts = tuple(Part(str(p.key), int(p.offset), int(p.width), p.features) for p in parts)
+        self.image = image
         return self
 
     def __reduce__(self):
-        return Features, (int(self), self.cardinalities, self.parts)
+        return Features, (int(self), self.cardinalities, self.parts, self.image)
 
 
 class Part(NamedTuple):
@@ -64,3 +88,13 @@ def parts(num_features: int) -> tuple[Part, ...]:
 def categorical(num_features: int) -> bool:
     """Whether the features (or a part of them) are categorical: one embedded token may then stand alone."""
     return bool(cardinalities(num_features)) or any(categorical(p.features) for p in parts(num_features))
+
+
+def image_of(num_features: int) -> Image | None:
+    """The image an observation's features are (``Features.image``), or None."""
+    return getattr(num_features, "image", None)
+
+
+def obs_dtype(num_features: int) -> type:
+    """The dtype of an observation's rows on the data path: ``uint8`` for an image, else ``float32``."""
+    return np.uint8 if image_of(num_features) is not None else np.float32

@@ -1,4 +1,4 @@
-"""Actor and Q-critic networks with a feature-token self-attention encoder.
+"""Actor and Q-critic networks with a self-attention encoder over feature, group, embedding or image-cell tokens.
 
 No Ray here. Shapes are written as ``[B, ...]`` (batch first).
 """
@@ -11,9 +11,12 @@ from typing import cast
 import torch
 from torch import nn
 
-from a2cper_dist.nn.features import Features, Part, cardinalities, categorical, parts
+from a2cper_dist.nn.features import Features, Image, Part, cardinalities, categorical, image_of, parts
 
-__all__ = ["Features", "Part", "cardinalities", "categorical", "parts"]  # re-exported: the networks take them
+__all__ = ["Features", "Image", "Part", "cardinalities", "categorical", "image_of", "parts"]  # re-exported
+
+STEM_CHANNELS = 16
+"""Channels of the image stem's first (3x3) convolution."""
 
 
 class FeatureTokenizer(nn.Module):
@@ -95,12 +98,62 @@ def group_size(num_features: int, max_tokens: int) -> int:
     return 1 if num_features <= max_tokens else -(-num_features // max_tokens)
 
 
-def make_tokenizer(features: int, d_model: int, max_tokens: int) -> nn.Module:
+def patch_size(height: int, width: int, max_cells: int) -> int:
+    """The smallest patch (and stride) of the stem's second convolution whose grid has at most ``max_cells`` cells."""
+    p = 1
+    while -(-height // p) * -(-width // p) > max_cells:
+        p += 1
+    return p
+
+
+def image_nchw(x: torch.Tensor, image: Image) -> torch.Tensor:
+    """[B, H*W*C] rows of an image (uint8, in its layout) -> [B, C, H, W] float32 ``value * scale``."""
+    b = x.shape[0]
+    x = x.to(torch.float32) * image.scale
+    if image.layout == "hwc":
+        return x.view(b, image.height, image.width, image.channels).permute(0, 3, 1, 2)
+    return x.view(b, image.channels, image.height, image.width)
+
+
+class ConvTokenizer(nn.Module):
+    """Turns an image into one token per cell of a small feature map: a convolutional stem.
+
+    A 3x3 convolution (``STEM_CHANNELS``, stride 1, zero padding 1: every cell sees its neighbours
+    at full resolution), ReLU, then a ``p x p`` convolution of stride ``p`` to ``d_model`` channels
+    (``p = patch_size``: the fewest cells up to ``max_cells``; the image is zero-padded at its
+    bottom and right to a multiple of ``p``). Cell ``(i, j)`` of that map, plus its learned
+    position embedding ``pos[i * gw + j]``, is token ``i * gw + j``: attention weighs the image's
+    regions against each other, and its weights map back onto the frame.
+    """
+
+    def __init__(self, image: Image, d_model: int, max_cells: int) -> None:
+        super().__init__()
+        self.image = image
+        self.patch = patch_size(image.height, image.width, max_cells)
+        self.grid = (-(-image.height // self.patch), -(-image.width // self.patch))
+        self.conv = nn.Conv2d(image.channels, STEM_CHANNELS, 3, padding=1)
+        self.patches = nn.Conv2d(STEM_CHANNELS, d_model, self.patch, stride=self.patch)
+        self.pos = nn.Parameter(torch.empty(self.grid[0] * self.grid[1], d_model))
+        nn.init.normal_(self.pos, std=1.0 / math.sqrt(d_model))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """[B, H*W*C] -> [B, gh*gw, d_model]."""
+        y = torch.relu(self.conv(image_nchw(x, self.image)))
+        (gh, gw), p = self.grid, self.patch
+        y = nn.functional.pad(y, (0, gw * p - self.image.width, 0, gh * p - self.image.height))
+        return self.patches(y).flatten(2).transpose(1, 2) + self.pos
+
+
+def make_tokenizer(features: int, d_model: int, max_tokens: int, image_tokens: int = 36) -> nn.Module:
     """The tokenizer an observation's features get: embedded categorical tokens (``EmbeddingTokenizer``), one
     token per feature (``FeatureTokenizer``) up to ``max_tokens`` features, one per group beyond
-    (``GroupTokenizer``), and for a Dict or Tuple observation each part's own (``PartsTokenizer``)."""
+    (``GroupTokenizer``), an image's stem cells (``ConvTokenizer``, at most ``image_tokens``), and for a Dict or
+    Tuple observation each part's own (``PartsTokenizer``)."""
     if parts(features):
-        return PartsTokenizer(parts(features), d_model, max_tokens)
+        return PartsTokenizer(parts(features), d_model, max_tokens, image_tokens)
+    image = image_of(features)
+    if image is not None:
+        return ConvTokenizer(image, d_model, image_tokens)
     cards = cardinalities(features)
     if cards:
         return EmbeddingTokenizer(cards, d_model)
@@ -108,10 +161,14 @@ def make_tokenizer(features: int, d_model: int, max_tokens: int) -> nn.Module:
     return FeatureTokenizer(features, d_model) if size == 1 else GroupTokenizer(features, size, d_model)
 
 
-def num_tokens(features: int, max_tokens: int) -> int:
+def num_tokens(features: int, max_tokens: int, image_tokens: int = 36) -> int:
     """Tokens ``make_tokenizer`` makes of these features."""
     if parts(features):
-        return sum(num_tokens(p.features, max_tokens) for p in parts(features))
+        return sum(num_tokens(p.features, max_tokens, image_tokens) for p in parts(features))
+    image = image_of(features)
+    if image is not None:
+        patch = patch_size(image.height, image.width, image_tokens)
+        return -(-image.height // patch) * -(-image.width // patch)
     if cardinalities(features):
         return int(features)
     return -(-features // group_size(features, max_tokens))
@@ -129,10 +186,10 @@ class PartsTokenizer(nn.Module):
     against each other. Every part's tokenizer has biases (positions) of its own, so the attention tells parts and
     their tokens apart. [B, F] -> [B, T, d_model], T the sum of the parts' tokens."""
 
-    def __init__(self, layout: tuple[Part, ...], d_model: int, max_tokens: int) -> None:
+    def __init__(self, layout: tuple[Part, ...], d_model: int, max_tokens: int, image_tokens: int = 36) -> None:
         super().__init__()
         self.layout = layout
-        self.parts = nn.ModuleDict({part_name(i, p): make_tokenizer(p.features, d_model, max_tokens)
+        self.parts = nn.ModuleDict({part_name(i, p): make_tokenizer(p.features, d_model, max_tokens, image_tokens)
                                     for i, p in enumerate(layout)})
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -181,18 +238,21 @@ class AttentionEncoder(nn.Module):
     per group of neighbouring features (``GroupTokenizer``), so the cost stays bounded in F.
     Categorical features (``Features`` with cardinalities) get one embedded token each
     (``EmbeddingTokenizer``); a single one (a ``Discrete`` observation) is one token, whose
-    attention is trivially 1: its embedding, values and head carry what the state means. A Dict or
-    Tuple observation's parts each get their own tokens (``PartsTokenizer``). ``make_tokenizer``
-    makes the choice.
+    attention is trivially 1: its embedding, values and head carry what the state means. An
+    image (``Features.image``) gets one token per cell of a convolutional stem's feature map
+    (``ConvTokenizer``, at most ``image_tokens`` cells). A Dict or Tuple observation's parts each
+    get their own tokens (``PartsTokenizer``). ``make_tokenizer`` makes the choice.
     """
 
-    def __init__(self, num_features: int, d_model: int, num_heads: int, hidden: int, max_tokens: int = 8) -> None:
+    def __init__(self, num_features: int, d_model: int, num_heads: int, hidden: int, max_tokens: int = 8,
+                 image_tokens: int = 36) -> None:
         super().__init__()
+        self.image = image_of(num_features)
         if num_features < 2 and not categorical(num_features):
             raise ValueError("attention needs at least two tokens; use encoder 'mlp' for 1-d observations")
         if max_tokens < 2:
             raise ValueError(f"max_tokens={max_tokens}: attention needs at least two tokens")
-        self.tokens = make_tokenizer(num_features, d_model, max_tokens)
+        self.tokens = make_tokenizer(num_features, d_model, max_tokens, image_tokens)
         self.attention = SelfAttention(d_model, num_heads)
         self.norm = nn.LayerNorm(d_model)
         self.head = nn.Sequential(nn.Linear(d_model, hidden), nn.ReLU())
@@ -235,21 +295,24 @@ def first_layer(features: int, out: int) -> nn.Module:
 
 
 class MLPEncoder(nn.Module):
-    """The "without attention" ablation: a two-layer MLP."""
+    """The "without attention" ablation: a two-layer MLP (an image's values flattened, scaled, no stem)."""
 
     def __init__(self, num_features: int, hidden: int) -> None:
         super().__init__()
+        self.image = image_of(num_features)
         self.net = nn.Sequential(first_layer(num_features, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
         self.out_dim = hidden
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.image is not None:
+            x = x.to(torch.float32) * self.image.scale
         return self.net(x)
 
 
 def make_encoder(kind: str, num_features: int, d_model: int, num_heads: int, hidden: int,
-                 max_tokens: int = 8) -> nn.Module:
+                 max_tokens: int = 8, image_tokens: int = 36) -> nn.Module:
     if kind == "attention":
-        return AttentionEncoder(num_features, d_model, num_heads, hidden, max_tokens)
+        return AttentionEncoder(num_features, d_model, num_heads, hidden, max_tokens, image_tokens)
     if kind == "mlp":
         return MLPEncoder(num_features, hidden)
     raise ValueError(f"unknown encoder {kind!r}; expected 'attention' or 'mlp'")

@@ -1,17 +1,22 @@
-"""Making environments and encoding their observations as flat float32 features (real, categorical, or parts)."""
+"""Making environments and encoding their observations as flat rows: float32 features (real, categorical, or the
+parts of a Dict or Tuple), or an image's uint8 values."""
 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable, Sequence
-from typing import Any, NamedTuple
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, NamedTuple, cast
 
 import gymnasium as gym
 import numpy as np
 
-from a2cper_dist.nn.features import Features, Part, cardinalities
+from a2cper_dist.config import ENV_WRAPPERS, ConfigError, EnvConfig
+from a2cper_dist.nn.features import Features, Image, Part, cardinalities
 
 MAX_FEATURES = 4096
+MAX_IMAGE_VALUES = 1 << 18
+"""Most values (H * W * C) of an image observation (an Atari frame, 210 x 160 x 3, is 100,800)."""
+LAYOUTS = ("auto", "hwc", "chw")
 MAX_EMBEDDING_ROWS = 1 << 20
 """Most categorical values of one observation in all (rows of the embedding table; float32 holds them exactly)."""
 
@@ -40,7 +45,27 @@ def env_spec(env_id: str) -> gym.envs.registration.EnvSpec:
         raise EnvError(f"unknown env id {name!r}: {exc}") from None
 
 
-SUPPORTED = "Box (up to rank 3), Discrete, MultiDiscrete, MultiBinary, and Dict and Tuple of them"
+def image_layout(shape: tuple[int, ...], layout: str = "auto") -> str:
+    """``hwc`` or ``chw`` for a rank-3 image shape: ``auto`` takes channels first only when the first axis is
+    shorter than the last (``(3, 64, 64)``, ``(4, 84, 84)``); a tie (MinAtar's ``(10, 10, 10)``) is gymnasium's
+    channels-last, which ``env.image_layout`` overrides."""
+    if layout != "auto":
+        return layout
+    return "chw" if shape[0] < shape[2] else "hwc"
+
+
+def is_image(space: gym.Space) -> bool:
+    """A ``Box`` of integers or bools within [0, 255] of rank 2 (a grey frame), 3 (an RGB frame, MiniGrid's image,
+    MinAtar's grid) or 4 (``FrameStackObservation``'s stack of rank-3 frames)."""
+    if not isinstance(space, gym.spaces.Box) or len(space.shape) not in (2, 3, 4):
+        return False
+    if not (np.issubdtype(space.dtype, np.integer) or np.issubdtype(space.dtype, np.bool_)):
+        return False
+    return bool(np.all(space.low >= 0) and np.all(space.high <= 255))
+
+
+SUPPORTED = ("Box (up to rank 3; an image of integers in [0, 255] up to rank 4), Discrete, MultiDiscrete, MultiBinary, "
+             "and Dict and Tuple of them")
 MAX_BOX_RANK = 3
 
 
@@ -70,42 +95,61 @@ def _refusal(space: gym.Space, key: str, why: str) -> EnvError:
 
 
 class ObsEncoder:
-    """Box -> flattened float32 features; Discrete and MultiDiscrete -> categorical features; Dict, Tuple -> parts.
+    """Box -> flattened float32 features; an image -> its uint8 values; Discrete and MultiDiscrete -> categorical
+    features; Dict, Tuple -> parts.
 
     A ``Discrete(n)`` observation is one categorical feature, a ``MultiDiscrete`` one one per
     component: feature k holds ``offsets[k] + (value - start)``, its row in the network's one
     embedding table (``nn.networks.EmbeddingTokenizer``), as float32. ``dim`` is then a
     ``nn.features.Features`` that carries the cardinalities to the networks.
 
-    A ``Dict`` or ``Tuple`` observation (nested too) is its leaves side by side in one row, in the
-    space's key order, each encoded as it would be alone; ``dim`` is a ``Features`` whose ``parts``
-    say where each leaf sits, so the attention encoder gives each leaf its own tokens. ``key`` names
-    the part this encoder is (for its errors).
+    An image (``is_image``) stays ``uint8`` in its own layout (``image_layout``), one row of
+    H * W * C values: its ``Features.image`` tells the networks its shape and scale (1 / high), and
+    they scale it. A grey frame is one channel; a stack of S frames of C channels is one image of
+    S * C channels.
+
+    A ``Dict`` or ``Tuple`` observation (nested too) is its leaves side by side in one float32 row,
+    in the space's key order, each encoded as it would be alone (an image part too: its values as
+    floats); ``dim`` is a ``Features`` whose ``parts`` say where each leaf sits, so the attention
+    encoder gives each leaf its own tokens. ``key`` names the part this encoder is (for its errors);
+    ``part``: it is one of several parts (an image there is, for now, real features: no conv stem). A
+    Dict of one part (``FilterObservation`` keeping one key) is that part alone.
 
     Raises:
-        EnvError: a space it cannot take (Text, Graph, Sequence, a Box of rank 4 or more, ...), naming
-            the space and its key.
+        EnvError: a space it cannot take (Text, Graph, Sequence, a Box of rank 4 or more that is no
+            image, ...), naming the space and its key.
     """
 
-    def __init__(self, space: gym.Space, key: str = "") -> None:
+    def __init__(self, space: gym.Space, layout: str = "auto", key: str = "", part: bool = False) -> None:
         self.space, self.key = space, key
+        self.path: tuple = ()
+        """Where the observation sits in what the env returns: a one-part Dict's key, else ()."""
         self.offsets: np.ndarray | None = None
         self.start: np.ndarray | int = 0
+        self.fold = False
         self.leaves: list[tuple[tuple, ObsEncoder]] = []
         self.dim: int
         cards: tuple[int, ...] = ()
+        if layout not in LAYOUTS:
+            raise EnvError(f"image layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
         if isinstance(space, (gym.spaces.Dict, gym.spaces.Tuple)):
             self.kind = "parts"
-            self.leaves = [(path, ObsEncoder(sub, name)) for name, path, sub in _leaves(space, key)]
+            leaves = _leaves(space, key)
+            if len(leaves) == 1 and not key:  # one part (FilterObservation kept one key) is the observation
+                ((name, path, sub),) = leaves
+                self.__init__(sub, layout, name)  # type: ignore[misc]  # encoded as that space alone (an image too)
+                self.path = path
+                return
+            self.leaves = [(path, ObsEncoder(sub, layout, name, part=True)) for name, path, sub in leaves]
             if not self.leaves:
                 raise _refusal(space, key, "has no parts")
-            layout: list[Part] = []
+            parts: list[Part] = []
             offset = 0
             for _, leaf in self.leaves:
-                layout.append(Part(leaf.key, offset, int(leaf.dim), leaf.dim))
+                parts.append(Part(leaf.key, offset, int(leaf.dim), leaf.dim))
                 offset += int(leaf.dim)
-            self.dim = Features(offset, parts=tuple(layout))
-            rows = sum(sum(cardinalities(p.features)) for p in layout)
+            self.dim = Features(offset, parts=tuple(parts))
+            rows = sum(sum(cardinalities(p.features)) for p in parts)
             if rows > MAX_EMBEDDING_ROWS:
                 raise EnvError(f"observation space {space} has {rows} categorical values in all; supported: up to "
                                f"{MAX_EMBEDDING_ROWS}")
@@ -116,12 +160,28 @@ class ObsEncoder:
             self.kind = "embed"
             cards = tuple(int(n) for n in np.asarray(space.nvec).reshape(-1))
             self.start = np.asarray(getattr(space, "start", 0), np.int64).reshape(-1)
+        elif is_image(space) and not part:  # an image beside other parts: its values as real features, for now
+            box = cast(gym.spaces.Box, space)
+            self.kind = "image"
+            shape = tuple(int(n) for n in box.shape)
+            shape = (*shape, 1) if len(shape) == 2 else shape
+            stack = shape[0] if len(shape) == 4 else 1
+            frame = shape[-3:]
+            order = image_layout(frame, layout)
+            h, w, c = frame if order == "hwc" else (frame[1], frame[2], frame[0])
+            self.fold = stack > 1 and order == "hwc"  # [S, H, W, C] -> rows of [H, W, S*C] (a uint8 copy)
+            c *= stack
+            high = float(np.max(box.high))
+            self.dim = Features(h * w * c, image=Image(h, w, c, order, 1.0 / high if high > 0 else 1.0))
+            if self.dim > MAX_IMAGE_VALUES:
+                where = f"observation key {key!r}: {space}" if key else f"observation space {space}"
+                raise EnvError(f"{where} has {int(self.dim)} values; supported images: up to {MAX_IMAGE_VALUES} "
+                               "(a ResizeObservation wrapper makes it smaller)")
         elif isinstance(space, (gym.spaces.Box, gym.spaces.MultiBinary)):
             rank = len(space.shape)
             if rank > MAX_BOX_RANK:
-                raise _refusal(space, key, f"of rank {rank} is not supported (at most {MAX_BOX_RANK})")
-            # A uint8 / bool Box of rank 3 is an image: flattened as real features until the image
-            # tokenizer (a conv stem) takes it; this is where its own encoding will plug in.
+                also = "" if part else ", or an image of integers in [0, 255]"  # beside parts, an image is features
+                raise _refusal(space, key, f"of rank {rank} is not supported (at most {MAX_BOX_RANK}{also})")
             self.kind, self.dim = "box", int(np.prod(space.shape))
         else:
             raise _refusal(space, key, "is not supported")
@@ -131,34 +191,44 @@ class ObsEncoder:
             if sum(cards) > MAX_EMBEDDING_ROWS:
                 raise EnvError(f"observation space {space} has {sum(cards)} categorical values in all; supported: "
                                f"up to {MAX_EMBEDDING_ROWS}")
-        if not 1 <= self.dim <= MAX_FEATURES:
+        if self.kind != "image" and not 1 <= self.dim <= MAX_FEATURES:
             where = f"observation key {key!r}: {space}" if key else f"observation space {space}"
             raise EnvError(f"{where} encodes to {self.dim} features; supported: 1..{MAX_FEATURES}")
 
     def __call__(self, obs: Any) -> np.ndarray:
-        """[E, ...] raw observations (for a Dict or Tuple: its structure of [E, ...] arrays) -> [E, dim] float32."""
+        """[E, ...] raw observations (for a Dict or Tuple: its structure of [E, ...] arrays) -> [E, dim] float32
+        (an image: uint8, no copy when it already is)."""
         if self.leaves:
-            return np.concatenate([leaf(_pick(obs, path)) for path, leaf in self.leaves], axis=1)
-        obs = np.asarray(obs)
+            return np.concatenate([leaf(_pick(obs, path)).astype(np.float32, copy=False)
+                                   for path, leaf in self.leaves], axis=1)
+        return self._rows(np.asarray(_pick(obs, self.path)))
+
+    def _rows(self, obs: np.ndarray) -> np.ndarray:
+        """[E, ...] values of one space -> [E, dim] rows."""
         if self.offsets is not None:
             values = obs.reshape(obs.shape[0], -1).astype(np.int64) - self.start
             return (values + self.offsets).astype(np.float32)
+        if self.kind == "image":
+            if self.fold:  # a stack of channels-last frames: its frames become channels
+                obs = np.moveaxis(obs, 1, -2)
+            return obs.reshape(obs.shape[0], -1).astype(np.uint8, copy=False)
         return obs.reshape(obs.shape[0], -1).astype(np.float32, copy=False)
 
     def encode_list(self, observations: Sequence[Any]) -> np.ndarray:
-        """A list of single observations (as an env returns them one at a time) -> [E, dim] float32."""
+        """A list of single observations (as an env returns them one at a time) -> [E, dim] rows."""
         if self.leaves:
-            return np.concatenate([leaf(np.stack([_pick(o, path) for o in observations]))
+            return np.concatenate([leaf(np.stack([_pick(o, path) for o in observations])).astype(np.float32,
+                                                                                                 copy=False)
                                    for path, leaf in self.leaves], axis=1)
-        return self(np.stack([np.asarray(o) for o in observations]))
+        return self._rows(np.stack([np.asarray(_pick(o, self.path)) for o in observations]))
 
     def encode(self, obs: Any) -> tuple[np.ndarray, bool]:
-        """One observation or a batch of them -> (features [B, dim] float32, whether it was one observation).
+        """One observation or a batch of them -> (rows [B, dim], whether it was one observation).
 
         Raises:
             ValueError: its shape (for a Dict or Tuple: its first part's) is neither the space's nor a batch of it.
         """
-        path, leaf = self.leaves[0] if self.leaves else ((), self)
+        path, leaf = self.leaves[0] if self.leaves else (self.path, self)
         try:
             a = np.asarray(_pick(obs, path))
         except (KeyError, IndexError, TypeError):
@@ -173,10 +243,34 @@ class ObsEncoder:
                          f"(or [batch, *{shape}] for a batch)")
 
 
-def make_env_fn(env_id: str, **kwargs: Any) -> Callable[[], gym.Env]:
-    """A constructor of the env; ``kwargs`` go to ``gym.make`` (e.g. ``render_mode="rgb_array"``)."""
+def wrap(env: gym.Env, wrappers: Sequence[Mapping[str, Any]]) -> gym.Env:
+    """``env`` inside ``env.wrappers`` (the first innermost), each a ``gymnasium.wrappers`` class from ``ENV_WRAPPERS``.
+
+    A list in the kwargs becomes a tuple (YAML has no tuples; ``ResizeObservation(shape=...)`` wants one).
+
+    Raises:
+        ConfigError: a name off the list, or kwargs the wrapper refuses (one line naming the wrapper).
+    """
+    for i, item in enumerate(wrappers):
+        name = item["name"]
+        if name not in ENV_WRAPPERS:
+            raise ConfigError(f"env.wrappers[{i}]: unknown wrapper {name!r} (known: {', '.join(ENV_WRAPPERS)})")
+        kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in (item.get("kwargs") or {}).items()}
+        try:
+            env = getattr(gym.wrappers, name)(env, **kwargs)
+        except Exception as exc:  # a wrapper refuses bad kwargs with anything (TypeError, AssertionError, ...)
+            env.close()
+            detail = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
+            raise ConfigError(f"env.wrappers[{i}] {name} with kwargs {dict(kwargs)}: {detail}") from None
+    return env
+
+
+def make_env_fn(env_id: str, env_cfg: EnvConfig | None = None, **kwargs: Any) -> Callable[[], gym.Env]:
+    """A constructor of the env inside ``env_cfg.wrappers``; ``kwargs`` go to ``gym.make`` (e.g.
+    ``render_mode="rgb_array"``)."""
     name = resolve_env_id(env_id)
-    return lambda: gym.make(name, **kwargs)
+    wrappers = env_cfg.wrappers if env_cfg is not None else ()
+    return lambda: wrap(gym.make(name, **kwargs), wrappers)
 
 
 class EnvInfo(NamedTuple):
@@ -189,22 +283,26 @@ class EnvInfo(NamedTuple):
     reward_threshold: float | None
     max_episode_steps: int | None = None
     """The env's time limit (None: no TimeLimit wrapper)."""
+    env_cfg: EnvConfig = EnvConfig()
+    """The config's ``env`` section it was checked with (every copy of the env is made the same way)."""
 
 
-def check_env(env_id: str) -> EnvInfo:
-    """Builds the env once and checks that it can be trained on."""
+def check_env(env_id: str, env_cfg: EnvConfig | None = None) -> EnvInfo:
+    """Builds the env once and checks that it can be trained on (``env_cfg``: the config's ``env`` section)."""
+    env_cfg = env_cfg or EnvConfig()
     spec = env_spec(env_id)
     try:
         env = gym.make(spec.id)
     except Exception as exc:  # an env's own constructor can raise anything
         raise EnvError(f"cannot create env {spec.id!r}: {exc}") from None
+    env = wrap(env, env_cfg.wrappers)
     try:
         if not isinstance(env.action_space, gym.spaces.Discrete):
             raise EnvError(f"env {spec.id!r} has action space {env.action_space}; A2CPER needs a Discrete one")
-        encoder = ObsEncoder(env.observation_space)
+        encoder = ObsEncoder(env.observation_space, env_cfg.image_layout)
         space = env.action_space
         return EnvInfo(spec.id, encoder, int(space.n), int(space.start), spec.reward_threshold,
-                       spec.max_episode_steps)
+                       spec.max_episode_steps, env_cfg)
     finally:
         env.close()
 
@@ -212,20 +310,20 @@ def check_env(env_id: str) -> EnvInfo:
 class _ImportingMaker:
     """``make_env_fn`` for a subprocess: imports ``module`` of ``module:EnvId`` there first (it registers the env)."""
 
-    def __init__(self, env_id: str, **kwargs: Any) -> None:
-        self.env_id, self.kwargs = env_id, kwargs
+    def __init__(self, env_id: str, env_cfg: EnvConfig | None = None, **kwargs: Any) -> None:
+        self.env_id, self.env_cfg, self.kwargs = env_id, env_cfg, kwargs
 
     def __call__(self) -> gym.Env:
-        return gym.make(resolve_env_id(self.env_id), **self.kwargs)
+        return make_env_fn(self.env_id, self.env_cfg, **self.kwargs)()
 
 
-def make_vector_env(env_id: str, num_envs: int, mode: str = "sync",
+def make_vector_env(env_id: str, num_envs: int, mode: str = "sync", env_cfg: EnvConfig | None = None,
                     **kwargs: Any) -> gym.vector.SyncVectorEnv | gym.vector.AsyncVectorEnv:
     """``sync``: the copies step one after another in this process; ``async``: each copy in its own
     subprocess (forkserver: no fork of a threaded Ray worker), stepped together, which pays where the
     env waits (a simulator, a server) rather than computes. Gymnasium >= 1.0 autoresets on the step
-    after an episode ends, in both. ``kwargs`` go to ``gym.make``."""
+    after an episode ends, in both. Each copy is inside ``env_cfg.wrappers``; ``kwargs`` go to ``gym.make``."""
     if mode == "async":
-        return gym.vector.AsyncVectorEnv([_ImportingMaker(env_id, **kwargs) for _ in range(num_envs)],
+        return gym.vector.AsyncVectorEnv([_ImportingMaker(env_id, env_cfg, **kwargs) for _ in range(num_envs)],
                                          context="forkserver")
-    return gym.vector.SyncVectorEnv([make_env_fn(env_id, **kwargs) for _ in range(num_envs)])
+    return gym.vector.SyncVectorEnv([make_env_fn(env_id, env_cfg, **kwargs) for _ in range(num_envs)])

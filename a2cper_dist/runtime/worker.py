@@ -13,6 +13,7 @@ import numpy as np
 
 from a2cper_dist.algos import acting
 from a2cper_dist.config import Config
+from a2cper_dist.nn.features import image_of
 from a2cper_dist.nn.numpy_net import NumpyPolicy
 from a2cper_dist.runtime import seeding
 from a2cper_dist.runtime.envs import check_env, make_vector_env
@@ -35,18 +36,19 @@ class EnvWorker:
         on from there)."""
         self.cfg = cfg
         self.index = worker_index
-        info = check_env(cfg.run.env_id)
+        info = check_env(cfg.run.env_id, cfg.env)
         self.encode = info.encoder
         self.action_start = info.action_start
         e = cfg.worker.envs_per_worker
         self.seed, env_seeds = seeding.worker_seeds(cfg.run.seed, worker_index, segment, incarnation, e)
-        self.envs = make_vector_env(cfg.run.env_id, e, cfg.worker.vector_env)
+        self.envs = make_vector_env(cfg.run.env_id, e, cfg.worker.vector_env, cfg.env)
         behaviour = acting.behaviour(cfg)
         self.start_env_steps = start_env_steps
         probs_fn = None if behaviour is acting.softmax_behaviour else (lambda out: behaviour(out, self.run_env_steps()))
 
         def make_policy(seed: int) -> NumpyPolicy:
-            return NumpyPolicy(cfg.network.encoder, cfg.network.num_heads, info.num_actions, seed, probs_fn)
+            return NumpyPolicy(cfg.network.encoder, cfg.network.num_heads, info.num_actions, seed, probs_fn,
+                               image_of(info.encoder.dim))
 
         self._make_policy = make_policy
         self.policy = make_policy(self.seed)
@@ -168,7 +170,9 @@ class EnvWorker:
 
     def _finite(self, batch: TransitionBatch) -> TransitionBatch:
         """Drops (and counts) transitions with a NaN or infinite observation or reward."""
-        ok = np.isfinite(batch.obs).all(axis=1) & np.isfinite(batch.next_obs).all(axis=1) & np.isfinite(batch.reward)
+        ok = np.isfinite(batch.reward)
+        if batch.obs.dtype.kind == "f":  # an image's uint8 values are always finite
+            ok &= np.isfinite(batch.obs).all(axis=1) & np.isfinite(batch.next_obs).all(axis=1)
         if ok.all():
             return batch
         self.rejected += int(np.count_nonzero(~ok))

@@ -154,7 +154,7 @@ class Evaluator:
         self.cap = episode_cap(info, max_episode_steps)
         self.max_step_reward = MAX_STEP_REWARD.get(info.env_id)
         """None for an env not in ``MAX_STEP_REWARD``: its evaluations never stop early."""
-        make = make_env_fn(info.env_id)
+        make = make_env_fn(info.env_id, info.env_cfg)
         self.envs = [make() for _ in range(episodes)]
         self.seeds = list(seeds) if seeds is not None else [first_seed + i for i in range(episodes)]
         if len(self.seeds) != episodes:

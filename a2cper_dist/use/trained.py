@@ -178,7 +178,7 @@ def load(path: str | Path, which: str = "latest", expect: Config | None = None, 
     if expect is not None and (cfg.run.env_id, cfg.run.algo) != (expect.run.env_id, expect.run.algo):
         raise CheckpointError(f"{source}: a checkpoint of {cfg.run.env_id} / {cfg.run.algo}, but the run is "
                               f"{expect.run.env_id} / {expect.run.algo}")
-    info = check_env(env_to_import(cfg.run.env_id, env_id, trust_env_module, str(source)))
+    info = check_env(env_to_import(cfg.run.env_id, env_id, trust_env_module, str(source)), cfg.env)
     if source.is_file():
         dims = (meta.get("obs_dim"), meta.get("num_actions"))
         if dims != (info.encoder.dim, info.num_actions):
@@ -219,7 +219,7 @@ class TrainedPolicy:
         self.loaded = loaded
         self.network = loaded.network
         self.cfg, self.info = loaded.cfg, loaded.info
-        env = make_env_fn(self.info.env_id)()
+        env = make_env_fn(self.info.env_id, self.info.env_cfg)()
         self.observation_space: gym.Space = env.observation_space
         self.action_space: gym.Space = env.action_space
         env.close()

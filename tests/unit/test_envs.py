@@ -91,11 +91,12 @@ def test_dict_and_tuple_are_their_leaves_side_by_side_in_key_order() -> None:
      "observation key 'a.g': Graph("),
     (gym.spaces.Tuple((gym.spaces.Discrete(2), gym.spaces.Sequence(gym.spaces.Discrete(2)))),
      "observation key '[1]': Sequence(Discrete(2), stack=False) is not supported; drop it with an observation wrapper"),
-    (gym.spaces.Dict({"video": gym.spaces.Box(0, 255, (2, 3, 3, 3), np.uint8)}),
+    (gym.spaces.Dict({"video": gym.spaces.Box(0, 255, (2, 3, 3, 3), np.uint8), "step": gym.spaces.Discrete(4)}),
      "observation key 'video': Box(0, 255, (2, 3, 3, 3), uint8) of rank 4 is not supported (at most 3)"),
     (gym.spaces.Box(0, 1, (2, 2, 2, 2)), "observation space Box(0.0, 1.0, (2, 2, 2, 2), float32) of rank 4"),
-    (gym.spaces.Text(5), "observation space Text(1, 5, charset=*) is not supported; supported: Box (up to rank 3), "
-                         "Discrete, MultiDiscrete, MultiBinary, and Dict and Tuple of them"),
+    (gym.spaces.Text(5), "observation space Text(1, 5, charset=*) is not supported; supported: Box (up to rank 3; "
+                         "an image of integers in [0, 255] up to rank 4), Discrete, MultiDiscrete, MultiBinary, and "
+                         "Dict and Tuple of them"),
     (gym.spaces.Box(0, 1, shape=(100, 100)), "encodes to 10000 features"),
     (gym.spaces.Dict({"big": gym.spaces.Box(0, 1, (3000,)), "more": gym.spaces.Box(0, 1, (3000,))}),
      "encodes to 6000 features"),
@@ -234,3 +235,21 @@ def test_evaluator_cartpole_lengths_vary_with_seed() -> None:
     assert all(8 <= n <= 15 for n in res.lengths)
     assert res.returns == [float(n) for n in res.lengths]
     assert len(set(res.lengths)) > 1  # episode i is seeded first_seed + i, not all with one seed
+
+
+def test_a_dict_of_one_part_is_that_part_alone_an_image_too() -> None:
+    """``FilterObservation(filter_keys=["image"])`` (MiniGrid's image alone) leaves a Dict of one key: it is encoded
+    as that space alone, so an image keeps its conv stem; a Dict of two keys lays its parts side by side."""
+    from a2cper_dist.nn.features import image_of, parts
+
+    frame = gym.spaces.Box(0, 255, (7, 7, 3), np.uint8)
+    one = ObsEncoder(gym.spaces.Dict({"image": frame}))
+    assert image_of(one.dim) is not None and not parts(one.dim) and int(one.dim) == 147
+    obs = {"image": np.arange(147, dtype=np.uint8).reshape(7, 7, 3)}
+    rows, single = one.encode(obs)
+    assert single and rows.dtype == np.uint8 and rows.tolist() == [list(range(147))]
+    batch = {"image": np.stack([obs["image"], obs["image"][::-1]])}
+    assert one(batch).shape == (2, 147)
+    two = ObsEncoder(gym.spaces.Dict({"image": frame, "direction": gym.spaces.Discrete(4)}))
+    assert [p.key for p in parts(two.dim)] == ["direction", "image"] and two(
+        {"image": batch["image"], "direction": np.array([1, 3])}).dtype == np.float32
