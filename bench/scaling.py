@@ -13,8 +13,9 @@ process used per env step (/proc), the learner's busy share, the weights' adopti
 (publication to a worker acting with it), then each worker's CPU and memory while idle (its
 budget set to 0). ``--wide WxE`` points run W workers of E async env copies each
 (``worker.vector_env=async``). ``--rllib 1,4,16`` adds the peer: RLlib's DQN with that many env runners of 4
-copies each on the same env, its learner kept as far from the limit (``bench/peers/rllib_dqn.py throughput``,
-needs ``ray[rllib]``), beside our point with as many workers. JSON to
+copies each on the same env, its learner kept as far from the limit (``bench/peers/rllib_dqn.py throughput``),
+beside our point with as many workers. ``ray[rllib]`` pins an older gymnasium (1.2.2 at Ray 2.61, without
+Taxi-v4), so the peer runs in a venv of its own: ``--rllib-python .rllib-venv/bin/python`` (bench/README.md). JSON to
 bench/results/scaling-<timestamp>.json; ``--plot`` draws docs/img/scaling.png. See bench/README.md and
 docs/scaling.md.
 """
@@ -248,11 +249,11 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
 # -- the sweep ------------------------------------------------------------------------------------------
 
 
-def run_rllib(runners: int, seconds: float) -> dict[str, Any]:
-    """The peer's throughput with ``runners`` env runners, in a subprocess of its own (it starts its own Ray)."""
+def run_rllib(runners: int, seconds: float, python: str = sys.executable) -> dict[str, Any]:
+    """The peer's throughput with ``runners`` env runners, in a subprocess of ``python`` (it starts its own Ray)."""
     import subprocess
 
-    cmd = [sys.executable, str(BENCH_DIR / "peers" / "rllib_dqn.py"), "throughput", "--runners", str(runners),
+    cmd = [python, str(BENCH_DIR / "peers" / "rllib_dqn.py"), "throughput", "--runners", str(runners),
            "--seconds", str(seconds)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=STARTUP_TIMEOUT_S + 10 * seconds)
     lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
@@ -374,7 +375,9 @@ def main(argv: list[str] | None = None) -> int:
                     "(worker.startup_concurrency = N + 2) beside Ray's default (the core count); empty: none")
     ap.add_argument("--no-startup", action="store_true", help="skip the start-up comparison")
     ap.add_argument("--rllib", default="", help="env-runner counts of the RLlib DQN peer, run after our points "
-                    "(e.g. 1,4,16; needs pip install 'ray[rllib]'); empty: no peer")
+                    "(e.g. 1,4,16); empty: no peer")
+    ap.add_argument("--rllib-python", default=sys.executable,
+                    help="the interpreter of a venv with ray[rllib] and this package (default: this one)")
     ap.add_argument("--set", action="append", default=[], help="extra config overrides for every point")
     ap.add_argument("--worker-niceness", type=int, default=None,
                     help="nice value of Ray's worker processes (Ray's default: 15, so on a machine others load, the "
@@ -420,7 +423,7 @@ def main(argv: list[str] | None = None) -> int:
     peers: list[dict[str, Any]] = []
     for runners in rllib:
         try:
-            peer = run_rllib(runners, args.seconds)
+            peer = run_rllib(runners, args.seconds, args.rllib_python)
         except Exception as exc:  # the peer failing (not installed, a start-up past the timeout) keeps our points
             peer = {"runners": runners, "error": f"{type(exc).__name__}: {str(exc)[:300]}"}
         peers.append(peer)

@@ -1,8 +1,9 @@
 """Peer: RLlib's DQN (new API stack) on the same env, with N env runners: throughput, or time to solve.
 
-    pip install "ray[rllib]==<the installed ray>"
-    python bench/peers/rllib_dqn.py throughput --runners 4 --seconds 20     # env steps/s, learner not the limit
-    python bench/peers/rllib_dqn.py solve --runners 4 --seed 0 --max-env-steps 100000
+    python -m venv .rllib-venv && .rllib-venv/bin/pip install -e . "ray[rllib]==<the installed ray>"  # own venv:
+    # ray[rllib] pins gymnasium (1.2.2 at Ray 2.61), older than this project's tests want
+    .rllib-venv/bin/python bench/peers/rllib_dqn.py throughput --runners 4 --seconds 20   # env steps/s
+    .rllib-venv/bin/python bench/peers/rllib_dqn.py solve --runners 4 --seed 0 --max-env-steps 100000
 
 The settings are RLlib's own tuned CartPole DQN (``rllib/tuned_examples/dqn/cartpole_dqn.py`` at Ray 2.x:
 lr 5e-4, train batch 32, prioritized episode replay of 50k (alpha 0.6, beta 0.4), n-step 2 to 5,
