@@ -4,7 +4,9 @@ The weights are those of the form that acts (``attention_weights``: the workers'
 graph the ONNX export writes), not a second computation of them. A token is a feature, or a
 group of neighbouring features beyond ``network.max_tokens`` (``token_names`` names the group).
 Row i of a head's map is where token i looks: its weights over the keys sum to 1.
-``key_share`` sums the columns, the share of all attention that lands on each token.
+``key_share`` sums the columns, the share of all attention that lands on each token. For an image
+the tokens are the cells of the convolutional stem's feature map, and ``plot_image`` draws the
+share of the attention each cell receives as a heat map on the frame.
 """
 
 from __future__ import annotations
@@ -131,6 +133,83 @@ def plot(mean: np.ndarray, names: Sequence[str], path: str | Path, title: str) -
     fig.suptitle(title)
     if image is not None:
         fig.colorbar(image, ax=axes.ravel().tolist(), shrink=0.8)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+# -- over an image: the attention on each cell of the frame ------------------------------------------------------
+
+
+def image_grid(network: Any) -> tuple[int, int, int] | None:
+    """(rows, columns, patch) of an image encoder's cells (``networks.ConvTokenizer``: token ``i * columns + j`` is
+    cell (i, j), the frame's ``patch x patch`` pixels from (i * patch, j * patch)), or None for other encoders."""
+    tokens = getattr(getattr(network, "encoder", None), "tokens", None)
+    grid = getattr(tokens, "grid", None)
+    if grid is None:
+        return None
+    return int(grid[0]), int(grid[1]), int(tokens.patch)
+
+
+def cell_names(grid: tuple[int, int, int]) -> list[str]:
+    """``cell (row, col)`` for each token of an image encoder, in token order."""
+    rows, cols, _ = grid
+    return [f"cell ({i // cols}, {i % cols})" for i in range(rows * cols)]
+
+
+def frame_rgb(row: np.ndarray, image: Any) -> np.ndarray:
+    """One encoded observation of an image (``Features.image``) -> [H, W, 3] floats in [0, 1] to draw: its colours
+    when it has 3 channels, else the largest of its channels as grey (MinAtar's and MiniGrid's object channels)."""
+    h, w, c = image.height, image.width, image.channels
+    x = np.asarray(row, np.float32).reshape((h, w, c) if image.layout == "hwc" else (c, h, w))
+    x = (x if image.layout == "hwc" else np.moveaxis(x, 0, -1)) * image.scale
+    rgb = x if c == 3 else np.repeat(x.max(axis=-1, keepdims=True), 3, axis=-1)
+    return np.clip(rgb, 0.0, 1.0)
+
+
+def cell_heat(share: np.ndarray, grid: tuple[int, int, int], height: int, width: int) -> np.ndarray:
+    """[T] attention on each cell -> [height, width]: each pixel the share of the cell it lies in (the stem pads the
+    frame at its bottom and right to whole cells; the padding is cut off)."""
+    rows, cols, patch = grid
+    return np.kron(np.asarray(share, np.float64).reshape(rows, cols), np.ones((patch, patch)))[:height, :width]
+
+
+def plot_image(mean: np.ndarray, grid: tuple[int, int, int], image: Any, frame: np.ndarray, path: str | Path,
+               title: str) -> Path:
+    """A heat map on the frame per head, and one of every head: the share of the attention each cell receives
+    (``mean`` [H, T, T] averaged over its queries), over ``frame`` (one encoded observation).
+
+    Returns the PNG written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    heads = mean.shape[0]
+    shares = [*mean.mean(axis=1), key_share(mean)]  # per head (each sums to 1 over the cells), then all heads
+    labels = [f"head {h}" for h in range(heads)] + ["all heads"]
+    rgb = frame_rgb(frame, image)
+    cols = min(len(shares), 4)
+    rows = math.ceil(len(shares) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.2 * rows + 0.6), dpi=100, squeeze=False,
+                             layout="constrained")
+    shown = None
+    top = max(float(np.max(s)) for s in shares)
+    for k in range(rows * cols):
+        ax = axes[k // cols][k % cols]
+        ax.axis("off")
+        if k >= len(shares):
+            continue
+        ax.imshow(rgb, interpolation="nearest")
+        shown = ax.imshow(cell_heat(shares[k], grid, image.height, image.width), cmap="inferno", alpha=0.6,
+                          vmin=0.0, vmax=top, interpolation="nearest")
+        ax.set_title(labels[k])
+    fig.suptitle(title)
+    if shown is not None:
+        fig.colorbar(shown, ax=axes.ravel().tolist(), shrink=0.8, label="share of the attention on the cell")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)

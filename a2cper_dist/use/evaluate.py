@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from a2cper_dist.config import ConfigError
+from a2cper_dist.nn.features import image_of
 from a2cper_dist.persist.checkpoint import CheckpointError
 from a2cper_dist.persist.rundir import versions
 from a2cper_dist.persist.serialization import write_atomic
@@ -55,7 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, default=None,
                    help="video frames per second (default: the env's render_fps, or 30)")
     p.add_argument("--attention", metavar="PNG",
-                   help="draw the actor's attention (one feature x feature heatmap per head) averaged over the visited "
+                   help="draw the actor's attention (one feature x feature heatmap per head; for an image, the "
+                        "attention on each cell as a heat map on the first visited frame) averaged over the visited "
                         "states to PNG")
     p.add_argument("--attention-state", metavar="X1,X2,...",
                    help="with --attention: draw it for this one observation instead (comma-separated values)")
@@ -178,7 +180,9 @@ def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
         doc["video"] = {"path": str(path), "frames": len(frames), "fps": fps, "episodes": recorded}
         echo(f"video: {path} ({len(frames)} frames, {recorded} episode(s))")
     if args.attention:
-        names = attention_map.feature_names(info.env_id, info.encoder.dim, loaded.cfg.network.max_tokens)
+        grid, image = attention_map.image_grid(policy.network), image_of(info.encoder.dim)
+        names = attention_map.cell_names(grid) if grid is not None else attention_map.feature_names(
+            info.env_id, info.encoder.dim, loaded.cfg.network.max_tokens)
         if state is not None:
             mean = policy.attention(state)
             title, states = f"{info.env_id}: attention at one state", 1
@@ -187,7 +191,11 @@ def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
                 [trained.attention_weights(policy.network, x) for x in visited]))
             states = kept[0]
             title = f"{info.env_id}: attention, mean over {states:,} states of {args.episodes} episodes"
-        path = attention_map.plot(mean, names, args.attention, f"{title}\n{name}")
+        if grid is not None and image is not None:  # a heat map on the frame: its first visited state
+            frame = state[0] if state is not None else visited[0][0]
+            path = attention_map.plot_image(mean, grid, image, frame, args.attention, f"{title}\n{name}")
+        else:
+            path = attention_map.plot(mean, names, args.attention, f"{title}\n{name}")
         share = attention_map.key_share(mean)
         doc["attention"] = {"path": str(path), "states": states, "features": names,
                             "key_share": [round(float(s), 4) for s in share],

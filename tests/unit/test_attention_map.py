@@ -48,3 +48,32 @@ def test_a_dict_observations_tokens_are_named_by_their_parts():
                      "pos[0][1]", "pos[1][0]", "pos[1][1]"]
     assert len(names) == num_tokens(features, 4)
     assert attention_map.token_names(names, len(names)) == names  # the plot keeps them
+
+
+def test_an_images_attention_is_a_heat_map_on_its_cells(tmp_path):
+    """The tokens of an image are the stem's cells in row-major order: a map whose attention all lands on one cell
+    lights that cell's pixels only, and the drawing of a real network's attention is a PNG."""
+    import torch
+
+    from a2cper_dist.config import NetworkConfig
+    from a2cper_dist.nn.features import Features, Image
+    from a2cper_dist.nn.policy import build_actor
+
+    image = Image(10, 9, 2, "hwc", 1 / 255)  # 10 x 9 pixels in 2 x 2 patches: 5 x 5 cells, the last column padded
+    torch.manual_seed(0)
+    actor = build_actor(NetworkConfig(d_model=16, num_heads=2, hidden=16, image_tokens=25),
+                        Features(10 * 9 * 2, image=image), 2)
+    grid = attention_map.image_grid(actor)
+    assert grid == (5, 5, 2) and attention_map.cell_names(grid)[7] == "cell (1, 2)"
+    one = np.zeros(25)
+    one[7] = 1.0
+    heat = attention_map.cell_heat(one, grid, 10, 9)
+    assert heat.shape == (10, 9) and heat.sum() == 4 and heat[2:4, 4:6].all()
+    frames = np.random.default_rng(0).integers(0, 256, (6, 10 * 9 * 2), dtype=np.uint8)
+    mean = attention_map.mean_attention(attention_map.attention_weights(actor, frames))
+    assert mean.shape == (2, 25, 25)
+    rgb = attention_map.frame_rgb(frames[0], image)
+    assert rgb.shape == (10, 9, 3) and rgb.max() <= 1.0 and np.allclose(rgb[..., 0], rgb[..., 2])  # grey: 2 channels
+    path = attention_map.plot_image(mean, grid, image, frames[0], tmp_path / "cells.png", "test")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert attention_map.image_grid(build_actor(NetworkConfig(), 4, 2)) is None  # feature tokens: no cells

@@ -346,3 +346,17 @@ def test_evaluate_draws_a_dict_observations_attention_over_its_parts_tokens(tmp_
     doc = json.loads(max(path.glob("eval-*.json")).read_text())
     assert doc["attention"]["features"] == ["cue", "x[0]", "x[1]", "x[2]", "x[3]"] and out.stat().st_size > 0
     assert np.asarray(doc["attention"]["mean"]).shape == (4, 5, 5) and len(doc["returns"]) == 2
+
+
+def test_evaluate_draws_an_images_attention_as_a_heat_map_on_its_cells(tmp_path):
+    from a2cper_dist.use import evaluate
+
+    env_id = "tests.synthetic_envs:MarkedCell-v0"
+    path, _ = make_run(tmp_path / "cells", env_id)
+    out = tmp_path / "attention.png"
+    assert evaluate.main([str(path), "--episodes", "2", "--attention", str(out), "--env", env_id]) == 0
+    doc = json.loads(max(path.glob("eval-*.json")).read_text())
+    names = doc["attention"]["features"]
+    assert len(names) == 25 and names[0] == "cell (0, 0)" and names[-1] == "cell (4, 4)"  # 10x10 in 2x2 patches
+    assert np.asarray(doc["attention"]["mean"]).shape == (4, 25, 25)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
