@@ -147,10 +147,10 @@ def image_grid(network: Any) -> tuple[int, int, int] | None:
     """(rows, columns, patch) of an image encoder's cells (``networks.ConvTokenizer``: token ``i * columns + j`` is
     cell (i, j), the frame's ``patch x patch`` pixels from (i * patch, j * patch)), or None for other encoders."""
     tokens = getattr(getattr(network, "encoder", None), "tokens", None)
-    grid = getattr(tokens, "grid", None)
-    if grid is None:
+    grid, patch = getattr(tokens, "grid", None), getattr(tokens, "patch", None)
+    if grid is None or patch is None:
         return None
-    return int(grid[0]), int(grid[1]), int(tokens.patch)
+    return int(grid[0]), int(grid[1]), int(patch)
 
 
 def cell_names(grid: tuple[int, int, int]) -> list[str]:
