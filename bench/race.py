@@ -1,21 +1,28 @@
-"""Time to solve CartPole-v1: ``python -m a2cper_dist.launch --workers 2`` against SB3's zoo-tuned DQN.
+"""Time to solve an env: ``python -m a2cper_dist.launch --workers 2`` against SB3's zoo-tuned DQN.
 
-    python -m bench.race                          # seeds 0-5 for a2cper_dist, 0-2 for SB3
+    python -m bench.race                          # CartPole-v1: seeds 0-5 for a2cper_dist, 0-2 for SB3
     python -m bench.race --seeds 0,1,2 --sb3-seeds 0,1,2 --set learner.replay_ratio=1.0
+    python -m bench.race --env LunarLander-v3     # seeds 0-2 a side, 200k env steps each
     python -m bench.race --no-sb3                 # without stable-baselines3
 
-One run after the other, nothing else of the benchmark running meanwhile. Each a2cper_dist run
-is the real command in a fresh process (embedded Ray, its start-up included); its figures come
-from the run directory's ``summary.json``: ``solved_at_seconds`` counts from the launch of the
-command, evaluations included. SB3 runs ``bench/peers/sb3_dqn_zoo.py`` (the peer's own protocol:
-greedy evaluation over 20 episodes every 2,500 steps, its training seconds exclude those
-evaluations). The table gives both medians and their ratios; JSON goes to ``bench/results/``.
+One run after the other, nothing else of the benchmark running meanwhile, seed by seed (a2cper_dist's
+seed 0, SB3's seed 0, then seed 1, ...), so that the two sides of a seed meet the same machine and a
+race cut short still has seeds both sides ran; the JSON is rewritten after every run. Each
+a2cper_dist run is the real command in a fresh process (embedded Ray, its start-up included) with the
+env's ``configs/`` file; its figures come from the run directory's ``summary.json``:
+``solved_at_seconds`` counts from the launch of the command, evaluations included. SB3 runs
+``bench/peers/sb3_dqn_zoo.py`` (the peer's own protocol: greedy evaluation over 20 episodes every
+2,500 steps, the same episodes as ours; its training seconds exclude those evaluations, and its
+seconds with them are recorded too). Both sides get the env's budget (``BUDGETS``) and stop at the
+first evaluation that reaches the env's reward threshold. The table gives both medians and their
+ratios; JSON goes to ``bench/results/``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import statistics
 import subprocess
 import sys
@@ -26,9 +33,32 @@ from typing import Any
 
 BENCH_DIR = Path(__file__).resolve().parent
 PEER = BENCH_DIR / "peers" / "sb3_dqn_zoo.py"
-ENV_ID = "CartPole-v1"
-BUDGET = 50_000
-RUN_TIMEOUT_S = 900
+# Env steps a side gets: CartPole's is the zoo's own; LunarLander's is issue 19's goal (solved within 200k),
+# twice the zoo's 100k for SB3 (whose exploration schedule stays the zoo's, in env steps).
+BUDGETS = {"CartPole-v1": 50_000, "LunarLander-v3": 200_000}
+# Default seeds (a2cper_dist, SB3) and the longest a run may take before it is stopped (seconds).
+SEEDS = {"CartPole-v1": ("0,1,2,3,4,5", "0,1,2"), "LunarLander-v3": ("0,1,2", "0,1,2")}
+RUN_TIMEOUT_S = {"CartPole-v1": 900, "LunarLander-v3": 3600}
+STOP_GRACE_S = 60
+
+
+def run_bounded(cmd: list[str], timeout: float) -> tuple[subprocess.CompletedProcess, bool]:
+    """Run ``cmd``; past ``timeout``, SIGTERM it (the launcher then writes its summary and stops Ray), then kill.
+
+    Returns the finished process and whether it timed out.
+    """
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+        return subprocess.CompletedProcess(cmd, proc.returncode, out, err), False
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            out, err = proc.communicate(timeout=STOP_GRACE_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+        return subprocess.CompletedProcess(cmd, proc.returncode, out, err), True
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -41,37 +71,52 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def run_ours(seed: int, workers: int, overrides: list[str], tmp: Path) -> dict[str, Any]:
+def last_line(proc: subprocess.CompletedProcess, timed_out: bool, timeout: float) -> list[str]:
+    if timed_out:
+        return [f"stopped after {timeout:.0f} s (RUN_TIMEOUT_S)"]
+    return (proc.stderr or proc.stdout or "").strip().splitlines()[-1:]
+
+
+def run_ours(env_id: str, seed: int, workers: int, overrides: list[str], tmp: Path) -> dict[str, Any]:
     run_dir = tmp / f"a2cper-{seed}"
-    cmd = [sys.executable, "-m", "a2cper_dist.launch", "--workers", str(workers), "--seed", str(seed),
-           "--total-env-steps", str(BUDGET), "--run-dir", str(run_dir), "--metrics-port", "0",
-           "--set", "checkpoint.every_seconds=0", *(a for o in overrides for a in ("--set", o))]
+    cmd = [sys.executable, "-m", "a2cper_dist.launch", "--env", env_id, "--workers", str(workers),
+           "--seed", str(seed), "--total-env-steps", str(BUDGETS[env_id]), "--run-dir", str(run_dir),
+           "--metrics-port", "0", "--set", "checkpoint.every_seconds=0",
+           *(a for o in overrides for a in ("--set", o))]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
-    wall = time.perf_counter() - t0
+    proc, timed_out = run_bounded(cmd, RUN_TIMEOUT_S[env_id])
+    wall = round(time.perf_counter() - t0, 1)
     try:
         s = json.loads((run_dir / "summary.json").read_text())
     except (OSError, ValueError):
-        return {"seed": seed, "error": (proc.stderr or proc.stdout).strip().splitlines()[-1:], "process_seconds": wall}
-    return {"seed": seed, "solved": s["solved"], "solved_at_env_steps": s["solved_at_env_steps"],
+        return {"seed": seed, "error": last_line(proc, timed_out, RUN_TIMEOUT_S[env_id]), "process_seconds": wall}
+    return {"seed": seed, "solved": s["solved"], "timed_out": timed_out,
+            "solved_at_env_steps": s["solved_at_env_steps"],
             "seconds_to_solve": s["solved_at_seconds"], "startup_seconds": s.get("startup_seconds"),
             "updates": s["updates"], "env_steps": s["env_steps"], "updates_per_second": s["updates_per_second"],
             "env_steps_per_second": s["env_steps_per_second"], "last_eval": s["eval_return_mean"],
-            "compile": s.get("learner_compile"), "process_seconds": round(wall, 1)}
+            "compile": s.get("learner_compile"), "process_seconds": wall}
 
 
-def run_sb3(seed: int) -> dict[str, Any]:
+def run_sb3(env_id: str, seed: int) -> dict[str, Any]:
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, str(PEER), ENV_ID, str(seed)], capture_output=True, text=True,
-                          timeout=RUN_TIMEOUT_S)
-    wall = time.perf_counter() - t0
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
+    proc, timed_out = run_bounded([sys.executable, str(PEER), env_id, str(seed), str(BUDGETS[env_id])],
+                                  RUN_TIMEOUT_S[env_id])
+    wall = round(time.perf_counter() - t0, 1)
+    lines = [line for line in (proc.stdout or "").splitlines() if line.startswith("{")]
     if proc.returncode != 0 or not lines:
-        return {"seed": seed, "error": (proc.stderr or proc.stdout).strip().splitlines()[-1:], "process_seconds": wall}
+        return {"seed": seed, "error": last_line(proc, timed_out, RUN_TIMEOUT_S[env_id]), "process_seconds": wall}
     r = json.loads(lines[-1])
     return {"seed": seed, "solved": r["solved"], "solved_at_env_steps": r["solved_at_env_steps"],
-            "seconds_to_solve": r["train_seconds_to_solve"], "last_eval": r["last_eval"],
-            "process_seconds": round(wall, 1)}
+            "seconds_to_solve": r["train_seconds_to_solve"],
+            "seconds_to_solve_with_evals": r.get("seconds_to_solve_with_evals"), "last_eval": r["last_eval"],
+            "process_seconds": wall}
+
+
+def race_order(seeds: list[int], sb3_seeds: list[int]) -> list[tuple[str, int]]:
+    """Seed by seed, a2cper_dist first: [("a2cper_dist", 0), ("sb3", 0), ("a2cper_dist", 1), ...]."""
+    return [(who, seed) for seed in sorted(set(seeds) | set(sb3_seeds))
+            for who, mine in (("a2cper_dist", seeds), ("sb3", sb3_seeds)) if seed in mine]
 
 
 def median_of(rows: list[dict[str, Any]], key: str) -> float | None:
@@ -107,7 +152,7 @@ def fmt(v: Any) -> str:
     return f"{v:,}" if isinstance(v, int) else str(v)
 
 
-def table(ours: list[dict[str, Any]], sb3: list[dict[str, Any]], summary: dict[str, Any]) -> str:
+def table(ours: list[dict[str, Any]], sb3: list[dict[str, Any]], summary: dict[str, Any], budget: int) -> str:
     head = ("who", "seed", "solved", "env steps to solve", "seconds to solve", "start-up s", "updates/s", "process s")
     rows = [("a2cper_dist", r["seed"], r.get("solved"), r.get("solved_at_env_steps"), r.get("seconds_to_solve"),
              r.get("startup_seconds"), r.get("updates_per_second"), r.get("process_seconds")) for r in ours]
@@ -126,45 +171,63 @@ def table(ours: list[dict[str, Any]], sb3: list[dict[str, Any]], summary: dict[s
         lines.append(f"               sb3 median {fmt(s['sb3_median_train_seconds'])} training s, "
                      f"{fmt(s['sb3_median_env_steps'])} env steps; ratio a2cper/sb3: seconds "
                      f"{ratio(s['seconds_ratio'])}, env steps {ratio(s['env_steps_ratio'])}")
-    lines.append(f"every a2cper_dist seed {s['a2cper_seeds']} solved within {BUDGET:,} env steps: "
+    lines.append(f"every a2cper_dist seed {s['a2cper_seeds']} solved within {budget:,} env steps: "
                  f"{fmt(s['a2cper_all_solved_within_budget'])}")
     return "\n".join(lines)
 
 
+def common_seeds(ours: list[dict[str, Any]], sb3: list[dict[str, Any]]) -> list[int]:
+    """The seeds both sides ran (a2cper_dist's alone without SB3): what the medians compare."""
+    mine = [r["seed"] for r in ours]
+    return sorted(set(mine) & {r["seed"] for r in sb3}) if sb3 else mine
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.race", description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", type=parse_seeds, default=parse_seeds("0,1,2,3,4,5"),
-                   help="a2cper_dist seeds (default 0-5: every one must solve within the budget)")
-    p.add_argument("--sb3-seeds", type=parse_seeds, default=parse_seeds("0,1,2"),
+    p.add_argument("--env", default="CartPole-v1", choices=sorted(BUDGETS), help="the env (default CartPole-v1)")
+    p.add_argument("--seeds", type=parse_seeds, default=None,
+                   help="a2cper_dist seeds (default 0-5 on CartPole, 0-2 on LunarLander: each must solve within "
+                        "the budget)")
+    p.add_argument("--sb3-seeds", type=parse_seeds, default=None,
                    help="SB3 seeds (default 0-2); medians are compared over the seeds both ran")
     p.add_argument("--no-sb3", action="store_true", help="skip SB3 (needs stable-baselines3)")
     p.add_argument("--workers", type=int, default=2, help="a2cper_dist env workers (default 2)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="a config override for the a2cper_dist runs (repeatable)")
-    p.add_argument("--out", default=None, help="JSON path (default bench/results/race-<timestamp>.json)")
+    p.add_argument("--out", default=None, help="JSON path (default bench/results/race-<env>-<timestamp>.json)")
     args = p.parse_args(argv)
     if not args.no_sb3:
         try:
             import stable_baselines3  # noqa: F401
         except ImportError:
             p.error("stable-baselines3 is not installed (pip install -e '.[sb3]'), or pass --no-sb3")
+    env_id, budget = args.env, BUDGETS[args.env]
+    if env_id.startswith("LunarLander"):
+        try:
+            import Box2D  # noqa: F401
+        except ImportError:
+            p.error(f"{env_id} needs gymnasium's Box2D env: pip install -e '.[envs]'")
+    seeds = args.seeds or parse_seeds(SEEDS[env_id][0])
+    sb3_seeds = [] if args.no_sb3 else args.sb3_seeds or parse_seeds(SEEDS[env_id][1])
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    out = Path(args.out) if args.out else BENCH_DIR / "results" / f"race-{stamp}.json"
-    ours, sb3 = [], []
-    with tempfile.TemporaryDirectory(prefix="a2cper-race-") as tmp:
-        for seed in args.seeds:
-            print(f"  a2cper_dist seed {seed} ...", file=sys.stderr, flush=True)
-            ours.append(run_ours(seed, args.workers, args.overrides, Path(tmp)))
-        for seed in [] if args.no_sb3 else args.sb3_seeds:
-            print(f"  sb3 seed {seed} ...", file=sys.stderr, flush=True)
-            sb3.append(run_sb3(seed))
-    common = sorted(set(args.seeds) & set(args.sb3_seeds)) if sb3 else list(args.seeds)
-    summary = summarize(ours, sb3, common)
+    name = "race" if env_id == "CartPole-v1" else f"race-{env_id.split('-')[0].lower()}"
+    out = Path(args.out) if args.out else BENCH_DIR / "results" / f"{name}-{stamp}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    doc = {"timestamp": stamp, "argv": sys.argv[1:], "env": ENV_ID, "budget": BUDGET, "workers": args.workers,
-           "overrides": args.overrides, "a2cper_dist": ours, "sb3": sb3, "summary": summary}
-    out.write_text(json.dumps(doc, indent=2) + "\n")
-    print(table(ours, sb3, summary))
+    ours: list[dict[str, Any]] = []
+    sb3: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="a2cper-race-") as tmp:
+        for who, seed in race_order(seeds, sb3_seeds):
+            print(f"  {who} seed {seed} ...", file=sys.stderr, flush=True)
+            if who == "sb3":
+                sb3.append(run_sb3(env_id, seed))
+            else:
+                ours.append(run_ours(env_id, seed, args.workers, args.overrides, Path(tmp)))
+            summary = summarize(ours, sb3, common_seeds(ours, sb3))
+            doc = {"timestamp": stamp, "argv": sys.argv[1:], "env": env_id, "budget": budget,
+                   "workers": args.workers, "overrides": args.overrides, "a2cper_dist": ours, "sb3": sb3,
+                   "summary": summary}
+            out.write_text(json.dumps(doc, indent=2) + "\n")
+    print(table(ours, sb3, summary, budget))
     print(f"\nJSON: {out}")
     return 0
 

@@ -1,13 +1,32 @@
-"""bench.race's medians and ratios on made-up runs (the runs themselves are the benchmark, not a test)."""
+"""bench.race's medians, ratios, order and time limit on made-up runs, and the peer's settings and evaluation
+(the runs themselves are the benchmark, not a test)."""
 
 from __future__ import annotations
 
 import argparse
+import ast
 import math
+import signal
+import sys
 
+import numpy as np
 import pytest
 
-from bench.race import parse_seeds, summarize
+from a2cper_dist import config
+from a2cper_dist.launch import default_config_file
+from a2cper_dist.runtime import seeding
+from bench.race import (
+    BUDGETS,
+    PEER,
+    RUN_TIMEOUT_S,
+    SEEDS,
+    common_seeds,
+    parse_seeds,
+    race_order,
+    run_bounded,
+    summarize,
+    table,
+)
 
 
 def run(seed: int, solved: bool, steps: int | None, seconds: float | None) -> dict:
@@ -35,3 +54,77 @@ def test_seed_lists() -> None:
     for bad in ("", "a,b"):
         with pytest.raises(argparse.ArgumentTypeError):
             parse_seeds(bad)
+
+
+PEER_SOURCE = PEER.read_text()
+
+
+def peer_constant(name: str) -> object:
+    """A top-level constant of the peer script, read without running it (it trains on import)."""
+    for node in ast.parse(PEER_SOURCE).body:
+        if isinstance(node, ast.Assign):
+            for target in node.targets:
+                names = target.elts if isinstance(target, ast.Tuple) else [target]
+                values = node.value.elts if isinstance(node.value, ast.Tuple) else [node.value]
+                for n, v in zip(names, values):
+                    if isinstance(n, ast.Name) and n.id == name:
+                        return ast.literal_eval(v)
+    raise KeyError(name)
+
+
+def peer_zoo() -> dict[str, dict[str, object]]:
+    zoo = next(n.value for n in ast.parse(PEER_SOURCE).body
+               if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", None) == "ZOO")
+    assert isinstance(zoo, ast.Dict)
+    return {ast.literal_eval(k): {kw.arg: ast.literal_eval(kw.value) for kw in v.keywords}
+            for k, v in zip(zoo.keys, zoo.values) if isinstance(v, ast.Call)}
+
+
+def test_every_raced_env_has_the_zoo_settings_and_lunarlander_has_the_zoos_own() -> None:
+    zoo = peer_zoo()
+    assert set(BUDGETS) <= set(zoo) and set(SEEDS) == set(BUDGETS) == set(RUN_TIMEOUT_S)
+    assert zoo["LunarLander-v3"] == dict(n=100_000, learning_rate=6.3e-4, batch_size=128, buffer_size=50_000,
+                                         learning_starts=0, gamma=0.99, target_update_interval=250, train_freq=4,
+                                         gradient_steps=-1, exploration_fraction=0.12, exploration_final_eps=0.1)
+    assert BUDGETS["LunarLander-v3"] == 200_000 and SEEDS["LunarLander-v3"] == ("0,1,2", "0,1,2")
+
+
+@pytest.mark.parametrize("env_id", sorted(BUDGETS))
+def test_both_sides_are_scored_on_the_same_evaluation(env_id: str) -> None:
+    """The peer evaluates the episodes our evaluator plays, as many, as often, with the env's config."""
+    cfg = config.load(default_config_file(env_id))
+    assert cfg.run.env_id == env_id and cfg.eval.every_env_steps == 2_500
+    assert (peer_constant("EVAL_STREAM"), peer_constant("EVAL_SEED_OFFSET"), peer_constant("EVAL_EPISODES")) == \
+        (seeding.EVAL, cfg.eval.seed_offset, cfg.eval.episodes) == (2, 10_000, 20)
+    assert "num_timesteps % 2500 == 0" in PEER_SOURCE
+    for seed in (0, 1, 2):
+        peer = np.random.SeedSequence(seed, spawn_key=(2, 10_000)).generate_state(20)
+        assert [int(s) for s in peer] == seeding.eval_seeds(seed, cfg.eval.seed_offset, cfg.eval.episodes)
+
+
+def test_the_race_goes_seed_by_seed_and_compares_the_seeds_both_ran() -> None:
+    assert race_order([0, 1, 2, 3], [0, 1, 2]) == [("a2cper_dist", 0), ("sb3", 0), ("a2cper_dist", 1), ("sb3", 1),
+                                                   ("a2cper_dist", 2), ("sb3", 2), ("a2cper_dist", 3)]
+    assert race_order([0], []) == [("a2cper_dist", 0)]
+    ours = [run(0, True, 8000, 20.0), run(1, True, 6000, 30.0)]
+    assert common_seeds(ours, [run(0, True, 12_500, 17.0)]) == [0]  # cut short after SB3's seed 0
+    assert common_seeds(ours, []) == [0, 1]
+
+
+def test_a_run_past_its_time_is_stopped_gracefully_then_killed(monkeypatch: pytest.MonkeyPatch) -> None:
+    graceful = [sys.executable, "-c", "import time; time.sleep(30)"]
+    proc, timed_out = run_bounded(graceful, 0.5)
+    assert timed_out and proc.returncode == -signal.SIGTERM
+    monkeypatch.setattr("bench.race.STOP_GRACE_S", 0.5)
+    stubborn = [sys.executable, "-c", "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+                "print('up', flush=True); time.sleep(30)"]
+    proc, timed_out = run_bounded(stubborn, 1.0)
+    assert timed_out and proc.returncode == -signal.SIGKILL and proc.stdout == "up\n"
+    proc, timed_out = run_bounded([sys.executable, "-c", "print(1)"], 30)
+    assert not timed_out and proc.returncode == 0 and proc.stdout == "1\n"
+
+
+def test_the_table_names_the_env_budget() -> None:
+    ours = [run(0, True, 150_000, 900.0)]
+    text = table(ours, [], summarize(ours, [], [0]), BUDGETS["LunarLander-v3"])
+    assert "within 200,000 env steps: yes" in text and "150,000" in text
