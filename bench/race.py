@@ -73,23 +73,23 @@ def parse_seeds(text: str) -> list[int]:
 
 def last_line(proc: subprocess.CompletedProcess, timed_out: bool, timeout: float) -> list[str]:
     if timed_out:
-        return [f"stopped after {timeout:.0f} s (RUN_TIMEOUT_S)"]
+        return [f"stopped after {timeout:.0f} s (--run-timeout)"]
     return (proc.stderr or proc.stdout or "").strip().splitlines()[-1:]
 
 
-def run_ours(env_id: str, seed: int, workers: int, overrides: list[str], tmp: Path) -> dict[str, Any]:
+def run_ours(env_id: str, seed: int, workers: int, overrides: list[str], tmp: Path, timeout: float) -> dict[str, Any]:
     run_dir = tmp / f"a2cper-{seed}"
     cmd = [sys.executable, "-m", "a2cper_dist.launch", "--env", env_id, "--workers", str(workers),
            "--seed", str(seed), "--total-env-steps", str(BUDGETS[env_id]), "--run-dir", str(run_dir),
            "--metrics-port", "0", "--set", "checkpoint.every_seconds=0",
            *(a for o in overrides for a in ("--set", o))]
     t0 = time.perf_counter()
-    proc, timed_out = run_bounded(cmd, RUN_TIMEOUT_S[env_id])
+    proc, timed_out = run_bounded(cmd, timeout)
     wall = round(time.perf_counter() - t0, 1)
     try:
         s = json.loads((run_dir / "summary.json").read_text())
     except (OSError, ValueError):
-        return {"seed": seed, "error": last_line(proc, timed_out, RUN_TIMEOUT_S[env_id]), "process_seconds": wall}
+        return {"seed": seed, "error": last_line(proc, timed_out, timeout), "process_seconds": wall}
     return {"seed": seed, "solved": s["solved"], "timed_out": timed_out,
             "solved_at_env_steps": s["solved_at_env_steps"],
             "seconds_to_solve": s["solved_at_seconds"], "startup_seconds": s.get("startup_seconds"),
@@ -98,17 +98,16 @@ def run_ours(env_id: str, seed: int, workers: int, overrides: list[str], tmp: Pa
             "compile": s.get("learner_compile"), "process_seconds": wall}
 
 
-def run_sb3(env_id: str, seed: int) -> dict[str, Any]:
+def run_sb3(env_id: str, seed: int, timeout: float) -> dict[str, Any]:
     t0 = time.perf_counter()
-    proc, timed_out = run_bounded([sys.executable, str(PEER), env_id, str(seed), str(BUDGETS[env_id])],
-                                  RUN_TIMEOUT_S[env_id])
+    proc, timed_out = run_bounded([sys.executable, str(PEER), env_id, str(seed), str(BUDGETS[env_id])], timeout)
     wall = round(time.perf_counter() - t0, 1)
     lines = [line for line in (proc.stdout or "").splitlines() if line.startswith("{")]
     if proc.returncode != 0 or not lines:
-        return {"seed": seed, "error": last_line(proc, timed_out, RUN_TIMEOUT_S[env_id]), "process_seconds": wall}
+        return {"seed": seed, "error": last_line(proc, timed_out, timeout), "process_seconds": wall}
     r = json.loads(lines[-1])
-    return {"seed": seed, "solved": r["solved"], "solved_at_env_steps": r["solved_at_env_steps"],
-            "seconds_to_solve": r["train_seconds_to_solve"],
+    return {"seed": seed, "solved": r["solved"], "timed_out": timed_out, "env_steps": r.get("env_steps"),
+            "solved_at_env_steps": r["solved_at_env_steps"], "seconds_to_solve": r["train_seconds_to_solve"],
             "seconds_to_solve_with_evals": r.get("seconds_to_solve_with_evals"), "last_eval": r["last_eval"],
             "process_seconds": wall}
 
@@ -194,6 +193,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2, help="a2cper_dist env workers (default 2)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="a config override for the a2cper_dist runs (repeatable)")
+    p.add_argument("--run-timeout", type=float, default=None, metavar="SECONDS",
+                   help="stop a run after this long (default 900 s on CartPole, 3600 on LunarLander); a stopped "
+                        "a2cper_dist run keeps its summary, unsolved")
     p.add_argument("--out", default=None, help="JSON path (default bench/results/race-<env>-<timestamp>.json)")
     args = p.parse_args(argv)
     if not args.no_sb3:
@@ -202,6 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         except ImportError:
             p.error("stable-baselines3 is not installed (pip install -e '.[sb3]'), or pass --no-sb3")
     env_id, budget = args.env, BUDGETS[args.env]
+    timeout = args.run_timeout or RUN_TIMEOUT_S[env_id]
     if env_id.startswith("LunarLander"):
         try:
             import Box2D  # noqa: F401
@@ -219,13 +222,13 @@ def main(argv: list[str] | None = None) -> int:
         for who, seed in race_order(seeds, sb3_seeds):
             print(f"  {who} seed {seed} ...", file=sys.stderr, flush=True)
             if who == "sb3":
-                sb3.append(run_sb3(env_id, seed))
+                sb3.append(run_sb3(env_id, seed, timeout))
             else:
-                ours.append(run_ours(env_id, seed, args.workers, args.overrides, Path(tmp)))
+                ours.append(run_ours(env_id, seed, args.workers, args.overrides, Path(tmp), timeout))
             summary = summarize(ours, sb3, common_seeds(ours, sb3))
             doc = {"timestamp": stamp, "argv": sys.argv[1:], "env": env_id, "budget": budget,
-                   "workers": args.workers, "overrides": args.overrides, "a2cper_dist": ours, "sb3": sb3,
-                   "summary": summary}
+                   "run_timeout_s": timeout, "workers": args.workers, "overrides": args.overrides,
+                   "a2cper_dist": ours, "sb3": sb3, "summary": summary}
             out.write_text(json.dumps(doc, indent=2) + "\n")
     print(table(ours, sb3, summary, budget))
     print(f"\nJSON: {out}")

@@ -15,6 +15,7 @@ longer than the zoo's. The evaluation episodes are a2cper_dist's for the same ru
 (``a2cper_dist.runtime.seeding.eval_seeds`` with the default eval.seed_offset of 10,000, written
 out here so the peer imports nothing of the project): both sides are scored on the same episodes."""
 import json
+import signal
 import sys
 import time
 
@@ -74,7 +75,16 @@ class Probe(BaseCallback):
         self.eval_s = 0.0
         self.hit = None
         self.last = None
+        self.stop = False
+        signal.signal(signal.SIGTERM, self.on_sigterm)
+
+    def on_sigterm(self, signum, frame):
+        """Stop training at the next step, so a run stopped from outside still prints its line (unsolved)."""
+        self.stop = True
+
     def _on_step(self):
+        if self.stop:
+            return False
         if self.num_timesteps % 2500 == 0:
             t = time.time()
             self.last = evaluate(self.model)
@@ -94,4 +104,5 @@ print(json.dumps({"peer": "sb3-dqn-zoo", "env": env_id, "seed": seed, "budget": 
                   "solved_at_env_steps": p.hit[0] if p.hit else None,
                   "train_seconds_to_solve": round(p.hit[1], 1) if p.hit else None,
                   "seconds_to_solve_with_evals": round(p.hit[2], 1) if p.hit else None,
-                  "last_eval": p.last, "wall_seconds": round(time.time() - t0, 1)}))
+                  "env_steps": model.num_timesteps, "stopped": p.stop, "last_eval": p.last,
+                  "wall_seconds": round(time.time() - t0, 1)}))
