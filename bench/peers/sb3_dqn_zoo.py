@@ -25,6 +25,11 @@ import torch
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
 
+# A run stopped from outside (SIGTERM, as bench.race does past its time limit) ends its training at the next
+# step and still prints its line, unsolved.
+stop_requested = []
+signal.signal(signal.SIGTERM, lambda signum, frame: stop_requested.append(signum))
+
 ZOO = {
     "CartPole-v1": dict(n=50_000, learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1000,
                         gamma=0.99, target_update_interval=10, train_freq=256, gradient_steps=128,
@@ -75,15 +80,9 @@ class Probe(BaseCallback):
         self.eval_s = 0.0
         self.hit = None
         self.last = None
-        self.stop = False
-        signal.signal(signal.SIGTERM, self.on_sigterm)
-
-    def on_sigterm(self, signum, frame):
-        """Stop training at the next step, so a run stopped from outside still prints its line (unsolved)."""
-        self.stop = True
 
     def _on_step(self):
-        if self.stop:
+        if stop_requested:
             return False
         if self.num_timesteps % 2500 == 0:
             t = time.time()
@@ -104,5 +103,5 @@ print(json.dumps({"peer": "sb3-dqn-zoo", "env": env_id, "seed": seed, "budget": 
                   "solved_at_env_steps": p.hit[0] if p.hit else None,
                   "train_seconds_to_solve": round(p.hit[1], 1) if p.hit else None,
                   "seconds_to_solve_with_evals": round(p.hit[2], 1) if p.hit else None,
-                  "env_steps": model.num_timesteps, "stopped": p.stop, "last_eval": p.last,
+                  "env_steps": model.num_timesteps, "stopped": bool(stop_requested), "last_eval": p.last,
                   "wall_seconds": round(time.time() - t0, 1)}))
