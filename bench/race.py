@@ -78,20 +78,28 @@ def last_line(proc: subprocess.CompletedProcess, timed_out: bool, timeout: float
 
 
 def run_ours(env_id: str, seed: int, workers: int, overrides: list[str], tmp: Path, timeout: float) -> dict[str, Any]:
-    run_dir = tmp / f"a2cper-{seed}"
-    cmd = [sys.executable, "-m", "a2cper_dist.launch", "--env", env_id, "--workers", str(workers),
-           "--seed", str(seed), "--total-env-steps", str(BUDGETS[env_id]), "--run-dir", str(run_dir),
-           "--metrics-port", "0", "--set", "checkpoint.every_seconds=0",
-           *(a for o in overrides for a in ("--set", o))]
-    t0 = time.perf_counter()
-    proc, timed_out = run_bounded(cmd, timeout)
-    wall = round(time.perf_counter() - t0, 1)
-    try:
-        s = json.loads((run_dir / "summary.json").read_text())
-    except (OSError, ValueError):
-        return {"seed": seed, "error": last_line(proc, timed_out, timeout), "process_seconds": wall}
-    return {"seed": seed, "solved": s["solved"], "timed_out": timed_out,
-            "solved_at_env_steps": s["solved_at_env_steps"],
+    """One a2cper_dist run; one that leaves no summary (Ray's start-up failed: it does on an overloaded machine)
+    is started once more, its first error kept."""
+    first_error = None
+    for attempt in (1, 2):
+        run_dir = tmp / f"a2cper-{seed}-{attempt}"
+        cmd = [sys.executable, "-m", "a2cper_dist.launch", "--env", env_id, "--workers", str(workers),
+               "--seed", str(seed), "--total-env-steps", str(BUDGETS[env_id]), "--run-dir", str(run_dir),
+               "--metrics-port", "0", "--set", "checkpoint.every_seconds=0",
+               *(a for o in overrides for a in ("--set", o))]
+        t0 = time.perf_counter()
+        proc, timed_out = run_bounded(cmd, timeout)
+        wall = round(time.perf_counter() - t0, 1)
+        try:
+            s = json.loads((run_dir / "summary.json").read_text())
+            break
+        except (OSError, ValueError):
+            error = last_line(proc, timed_out, timeout)
+            if timed_out or first_error is not None:
+                return {"seed": seed, "error": error, "first_error": first_error, "process_seconds": wall}
+            first_error = error
+    return {"seed": seed, "solved": s["solved"], "timed_out": timed_out, "attempts": attempt,
+            "first_error": first_error, "solved_at_env_steps": s["solved_at_env_steps"],
             "seconds_to_solve": s["solved_at_seconds"], "startup_seconds": s.get("startup_seconds"),
             "updates": s["updates"], "env_steps": s["env_steps"], "updates_per_second": s["updates_per_second"],
             "env_steps_per_second": s["env_steps_per_second"], "last_eval": s["eval_return_mean"],

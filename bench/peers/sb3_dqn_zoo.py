@@ -59,12 +59,15 @@ eval_seeds = np.random.SeedSequence(seed, spawn_key=(EVAL_STREAM, EVAL_SEED_OFFS
 
 
 def evaluate(model):
+    """Mean greedy return over the evaluation episodes; None when a stop was requested meanwhile."""
     env = gym.make(env_id)
     rets = []
     for s in eval_seeds:
         o, _ = env.reset(seed=int(s))
         done, R = False, 0.0
         while not done:
+            if stop_requested:
+                return None
             a, _ = model.predict(o, deterministic=True)
             o, r, term, trunc, _ = env.step(int(a))
             R += r
@@ -86,8 +89,11 @@ class Probe(BaseCallback):
             return False
         if self.num_timesteps % 2500 == 0:
             t = time.time()
-            self.last = evaluate(self.model)
+            mean = evaluate(self.model)
             self.eval_s += time.time() - t
+            if mean is None:
+                return False
+            self.last = mean
             if self.last >= threshold and self.hit is None:
                 self.hit = (self.num_timesteps, time.time() - self.t0 - self.eval_s, time.time() - self.t0)
                 return False
