@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import argparse
 import ast
+import json
 import math
 import signal
+import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +27,7 @@ from bench.race import (
     parse_seeds,
     race_order,
     run_bounded,
+    run_ours,
     summarize,
     table,
 )
@@ -128,3 +132,44 @@ def test_the_table_names_the_env_budget() -> None:
     ours = [run(0, True, 150_000, 900.0)]
     text = table(ours, [], summarize(ours, [], [0]), BUDGETS["LunarLander-v3"])
     assert "within 200,000 env steps: yes" in text and "150,000" in text
+
+
+SUMMARY = {"solved": True, "solved_at_env_steps": 150_000, "solved_at_seconds": 900.0, "startup_seconds": 8.0,
+           "updates": 75_000, "env_steps": 150_000, "updates_per_second": 90.0, "env_steps_per_second": 180.0,
+           "eval_return_mean": 210.0}
+
+
+def fake_launches(outcomes: list[str]):
+    """A stand-in for run_bounded: each launch in turn fails at start-up, times out, or writes its summary."""
+    calls: list[list[str]] = []
+
+    def launch(cmd: list[str], timeout: float) -> tuple[subprocess.CompletedProcess, bool]:
+        calls.append(cmd)
+        outcome = outcomes[len(calls) - 1]
+        if outcome == "summary":
+            run_dir = Path(cmd[cmd.index("--run-dir") + 1])
+            run_dir.mkdir(parents=True)
+            (run_dir / "summary.json").write_text(json.dumps(SUMMARY))
+        err = "Exception: The current node timed out during startup." if outcome == "startup" else ""
+        return subprocess.CompletedProcess(cmd, 1 if outcome == "startup" else 0, "", err), outcome == "timeout"
+
+    return launch, calls
+
+
+def test_a_run_whose_start_up_failed_is_started_once_more(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    launch, calls = fake_launches(["startup", "summary"])
+    monkeypatch.setattr("bench.race.run_bounded", launch)
+    r = run_ours("LunarLander-v3", 1, 2, [], tmp_path, 60)
+    assert len(calls) == 2 and r["attempts"] == 2 and r["solved"] and r["solved_at_env_steps"] == 150_000
+    assert r["first_error"] == ["Exception: The current node timed out during startup."]
+    assert calls[0][calls[0].index("--env") + 1] == "LunarLander-v3" and "200000" in calls[0]
+
+    launch, calls = fake_launches(["startup", "startup"])
+    monkeypatch.setattr("bench.race.run_bounded", launch)
+    r = run_ours("LunarLander-v3", 1, 2, [], tmp_path / "twice", 60)
+    assert len(calls) == 2 and "solved" not in r and r["first_error"] == r["error"]
+
+    launch, calls = fake_launches(["timeout"])
+    monkeypatch.setattr("bench.race.run_bounded", launch)
+    r = run_ours("LunarLander-v3", 1, 2, [], tmp_path / "slow", 60)
+    assert len(calls) == 1 and r["error"] == ["stopped after 60 s (--run-timeout)"]
