@@ -21,6 +21,7 @@ ratios; JSON goes to ``bench/results/``.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import signal
 import statistics
@@ -77,6 +78,16 @@ def last_line(proc: subprocess.CompletedProcess, timed_out: bool, timeout: float
     return (proc.stderr or proc.stdout or "").strip().splitlines()[-1:]
 
 
+def eval_curve(run_dir: Path) -> list[list[float]]:
+    """[env steps, mean greedy return] of every evaluation of a run (its progress.csv): a race cut short
+    compares the sides at the env steps both reached."""
+    try:
+        rows = list(csv.DictReader((run_dir / "progress.csv").open()))
+    except OSError:
+        return []
+    return [[int(r["env_steps"]), round(float(r["eval_return_mean"]), 2)] for r in rows if r.get("eval_return_mean")]
+
+
 def run_ours(env_id: str, seed: int, workers: int, overrides: list[str], tmp: Path, timeout: float) -> dict[str, Any]:
     """One a2cper_dist run; one that leaves no summary (Ray's start-up failed: it does on an overloaded machine)
     is started once more, its first error kept."""
@@ -103,7 +114,7 @@ def run_ours(env_id: str, seed: int, workers: int, overrides: list[str], tmp: Pa
             "seconds_to_solve": s["solved_at_seconds"], "startup_seconds": s.get("startup_seconds"),
             "updates": s["updates"], "env_steps": s["env_steps"], "updates_per_second": s["updates_per_second"],
             "env_steps_per_second": s["env_steps_per_second"], "last_eval": s["eval_return_mean"],
-            "compile": s.get("learner_compile"), "process_seconds": wall}
+            "compile": s.get("learner_compile"), "process_seconds": wall, "evals": eval_curve(run_dir)}
 
 
 def run_sb3(env_id: str, seed: int, timeout: float) -> dict[str, Any]:
@@ -117,7 +128,7 @@ def run_sb3(env_id: str, seed: int, timeout: float) -> dict[str, Any]:
     return {"seed": seed, "solved": r["solved"], "timed_out": timed_out, "env_steps": r.get("env_steps"),
             "solved_at_env_steps": r["solved_at_env_steps"], "seconds_to_solve": r["train_seconds_to_solve"],
             "seconds_to_solve_with_evals": r.get("seconds_to_solve_with_evals"), "last_eval": r["last_eval"],
-            "process_seconds": wall}
+            "process_seconds": wall, "evals": r.get("evals")}
 
 
 def race_order(seeds: list[int], sb3_seeds: list[int]) -> list[tuple[str, int]]:

@@ -83,6 +83,7 @@ class Probe(BaseCallback):
         self.eval_s = 0.0
         self.hit = None
         self.last = None
+        self.evals = []  # [env steps, mean greedy return] of every evaluation
 
     def _on_step(self):
         if stop_requested:
@@ -94,6 +95,7 @@ class Probe(BaseCallback):
             if mean is None:
                 return False
             self.last = mean
+            self.evals.append([self.num_timesteps, round(mean, 2)])
             if self.last >= threshold and self.hit is None:
                 self.hit = (self.num_timesteps, time.time() - self.t0 - self.eval_s, time.time() - self.t0)
                 return False
@@ -110,4 +112,5 @@ print(json.dumps({"peer": "sb3-dqn-zoo", "env": env_id, "seed": seed, "budget": 
                   "train_seconds_to_solve": round(p.hit[1], 1) if p.hit else None,
                   "seconds_to_solve_with_evals": round(p.hit[2], 1) if p.hit else None,
                   "env_steps": model.num_timesteps, "stopped": bool(stop_requested), "last_eval": p.last,
+                  "evals": p.evals,
                   "wall_seconds": round(time.time() - t0, 1)}))

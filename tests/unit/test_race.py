@@ -150,6 +150,8 @@ def fake_launches(outcomes: list[str]):
             run_dir = Path(cmd[cmd.index("--run-dir") + 1])
             run_dir.mkdir(parents=True)
             (run_dir / "summary.json").write_text(json.dumps(SUMMARY))
+            (run_dir / "progress.csv").write_text("env_steps,updates,eval_return_mean\n2504,641,-570.574\n"
+                                                  "5013,1891,\n7540,3153,-35.726\n")
         err = "Exception: The current node timed out during startup." if outcome == "startup" else ""
         return subprocess.CompletedProcess(cmd, 1 if outcome == "startup" else 0, "", err), outcome == "timeout"
 
@@ -162,6 +164,7 @@ def test_a_run_whose_start_up_failed_is_started_once_more(monkeypatch: pytest.Mo
     r = run_ours("LunarLander-v3", 1, 2, [], tmp_path, 60)
     assert len(calls) == 2 and r["attempts"] == 2 and r["solved"] and r["solved_at_env_steps"] == 150_000
     assert r["first_error"] == ["Exception: The current node timed out during startup."]
+    assert r["evals"] == [[2504, -570.57], [7540, -35.73]]  # the eval curve, rows without an evaluation left out
     assert calls[0][calls[0].index("--env") + 1] == "LunarLander-v3" and "200000" in calls[0]
 
     launch, calls = fake_launches(["startup", "startup"])
