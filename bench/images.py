@@ -52,27 +52,11 @@ def image_learner(name: str, encoder: str) -> tuple[Any, SampledBatch]:
 
 def image_child(name: str, encoder: str, calls: int) -> None:
     """In a fresh process: the learner's peak memory over ``calls`` update calls and its token count, as JSON."""
-    import threading
+    from bench.run import peak_update_bytes
 
-    from bench.run import resident_bytes
-
-    torch.set_num_threads(1)
-    before = resident_bytes()
-    peak, done = [before], threading.Event()
-
-    def poll() -> None:
-        while not done.wait(0.001):
-            peak[0] = max(peak[0], resident_bytes())
-
-    watcher = threading.Thread(target=poll, daemon=True)
-    watcher.start()
-    learner, batch = image_learner(name, encoder)
-    for _ in range(calls):
-        learner.update(batch)
-    done.set()
-    watcher.join()
+    used, learner = peak_update_bytes(lambda: image_learner(name, encoder), calls)
     stem = learner.algo.actor.encoder.tokens if encoder == "attention" else None
-    print(json.dumps({"bytes": max(peak[0], resident_bytes()) - before,
+    print(json.dumps({"bytes": used,
                       "tokens": stem.grid[0] * stem.grid[1] if stem is not None else 0,
                       "patch": stem.patch if stem is not None else 0}))
 

@@ -264,14 +264,10 @@ def resident_bytes() -> int:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
-def wide_child(features: int, encoder: str, calls: int) -> None:
-    """In a fresh process: the learner's peak memory over ``calls`` update calls (resident bytes, polled every
-    millisecond, over the process's own before the learner is built), its attention form and its token count;
-    prints them as JSON."""
+def peak_update_bytes(make: Any, calls: int) -> tuple[int, Any]:
+    """The learner ``make()`` returns (with its batch), updated ``calls`` times: its peak resident bytes (polled every
+    millisecond, over the process's own before it was built) and the learner."""
     import threading
-
-    from a2cper_dist.nn import forms
-    from a2cper_dist.nn.networks import group_size
 
     torch.set_num_threads(1)
     before = resident_bytes()
@@ -283,15 +279,25 @@ def wide_child(features: int, encoder: str, calls: int) -> None:
 
     watcher = threading.Thread(target=poll, daemon=True)
     watcher.start()
-    learner, batch = wide_learner(features, encoder)
+    learner, batch = make()
     for _ in range(calls):
         learner.update(batch)
     done.set()
     watcher.join()
+    return max(peak[0], resident_bytes()) - before, learner
+
+
+def wide_child(features: int, encoder: str, calls: int) -> None:
+    """In a fresh process: the learner's peak memory over ``calls`` update calls (``peak_update_bytes``), its
+    attention form and its token count; prints them as JSON."""
+    from a2cper_dist.nn import forms
+    from a2cper_dist.nn.networks import group_size
+
+    used, learner = peak_update_bytes(lambda: wide_learner(features, encoder), calls)
     size = group_size(features, learner.cfg.network.max_tokens)
     form = ("bilinear" if size == 1 and features <= forms.BILINEAR_MAX_TOKENS else "textbook") \
         if encoder == "attention" else "mlp"
-    print(json.dumps({"bytes": max(peak[0], resident_bytes()) - before, "form": form, "tokens": -(-features // size)}))
+    print(json.dumps({"bytes": used, "form": form, "tokens": -(-features // size)}))
 
 
 def wide_memory(features: int, encoder: str, calls: int) -> dict[str, Any]:
