@@ -85,7 +85,12 @@ class ReplayShell:
             self.retired.add(worker)
             cond.notify_all()
 
-    async def sample(self, num_batches: int) -> SampledBatch:
+    async def sample(self, num_batches: int, priorities: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                     ) -> SampledBatch:
+        """``num_batches`` batches once the rate limiter lets them out; ``priorities`` (indices, generations,
+        priorities of earlier batches: ``LearnerLoop`` sends them with its next request) are applied first."""
+        if priorities is not None:
+            self.replay.update_priorities(*priorities)
         cond = self._condition()
         async with cond:
             if not self.replay.limiter.can_sample(num_batches):

@@ -137,7 +137,8 @@ class InProcessBackend:
         return self.board.ref
 
     def checkpoint(self) -> tuple[bytes, bytes]:
-        """(learner bytes, replay bytes), taken between two updates."""
+        """(learner bytes, replay bytes), taken between two updates, the replay with every priority sent."""
+        self.learner_loop.flush()
         return save_learner(self.learner), store.to_bytes(self.replay)
 
     def describe(self) -> str:

@@ -2,8 +2,8 @@
 
 ``WorkerLoop``: step the envs, push each chunk to the replay (at most ``max_pushes_in_flight``
 unanswered), keep one weights long-poll open and adopt what it brings. ``LearnerLoop``: keep one
-sample request in flight (``prefetch``) while the current batch trains, push the priorities back
-(at most two unanswered), publish the weights every ``publish_every`` updates.
+sample request in flight (``prefetch``) while the current batch trains, send its priorities back with
+the next request, publish the weights every ``publish_every`` updates.
 
 A ``step`` never blocks: it returns False when it could not go on (a push or a sample not
 answered yet, the budget spent), and the caller waits (``wait``) or does something else. The Ray
@@ -164,7 +164,9 @@ class LocalReplay:
     def add(self, batch: Any, worker: int | None = None) -> Any:
         return self.store.add(batch)
 
-    def sample(self, num_batches: int) -> Any:
+    def sample(self, num_batches: int, priorities: tuple[Any, Any, Any] | None = None) -> Any:
+        if priorities is not None:
+            self.store.update_priorities(*priorities)
         return self.store.sample(num_batches)
 
     def update_priorities(self, *args: Any) -> Any:
@@ -174,7 +176,7 @@ class LocalReplay:
 def local_replay(replay: Any) -> LocalActor:
     """The replay store in-process: an add waits for the rate limiter to let it in, a sample to let it out."""
     return LocalActor(LocalReplay(replay), {"add": lambda batch, *_: replay.limiter.can_insert(),
-                                            "sample": lambda k: replay.limiter.can_sample(k)})
+                                            "sample": lambda k, *_: replay.limiter.can_sample(k)})
 
 
 # -- the loops ---------------------------------------------------------------------------------------
@@ -258,6 +260,11 @@ class WorkerLoop:
 class LearnerLoop:
     """The learner's loop: sample, update, priorities back, publish.
 
+    The new priorities of a batch go to the replay with the next sample request (``sample(k, priorities)``
+    applies them, then samples): one call per ``batches_per_call`` updates instead of two. With ``prefetch`` the
+    request for the next batches is already out while the current ones train, so a batch's priorities reach the
+    replay before the request after that, as they did when each went on its own call.
+
     ``publish``: called with the learner's new weights (the Ray shell puts them in the object store
     and wakes the long-polls; in-process they go on the board). ``lock``: held around each update,
     so that a checkpoint taken from another thread falls between two.
@@ -269,37 +276,39 @@ class LearnerLoop:
         self.k, self.prefetch, self.publish = batches_per_call, prefetch, publish
         self.lock = lock if lock is not None else contextlib.nullcontext()
         self.next_sample: Any = None
-        self.priority_pushes: collections.deque = collections.deque()
+        self.priorities: tuple[Any, Any, Any] | None = None
+        """(indices, generations, priorities) of the last batches trained on, not sent yet."""
+
+    def _request(self) -> Any:
+        priorities, self.priorities = self.priorities, None
+        return self.t.call(self.replay, "sample", self.k, priorities)
 
     def step(self) -> bool:
         """One update if a sample has answered; False if none has yet."""
         if self.next_sample is None:
-            self.next_sample = self.t.call(self.replay, "sample", self.k)
+            self.next_sample = self._request()
         if not self.t.done(self.next_sample):
             return False
-        sampled: SampledBatch = self.t.get(self.next_sample)
-        self.next_sample = self.t.call(self.replay, "sample", self.k) if self.prefetch else None
+        sampled: SampledBatch = self.t.get(self.next_sample)  # raises what the replay raised on the priorities too
+        self.next_sample = self._request() if self.prefetch else None
         with self.lock:
             before = self.learner.updates
             prios = self.learner.update(sampled)
         if prios is not None:
-            self.priority_pushes.append(self.t.call(self.replay, "update_priorities", sampled.indices,
-                                                    sampled.generations, prios))
-        # Without prefetch the next sample is sent after the priorities, so it samples with them.
-        while len(self.priority_pushes) > 2:
-            while not self.t.done(self.priority_pushes[0], 1.0):
-                pass
-            self.t.get(self.priority_pushes.popleft())
-        self.read_priority_replies()
+            self.priorities = (sampled.indices, sampled.generations, prios)
         if self.learner.should_publish(before):
             self.publish(self.learner.publish())
         return True
 
-    def read_priority_replies(self) -> None:
-        """Reads the priority updates that have answered, oldest first: one that raised in the replay
-        raises here (the learner fails with its error instead of training on without its priorities)."""
-        while self.priority_pushes and self.t.done(self.priority_pushes[0]):
-            self.t.get(self.priority_pushes.popleft())
+    def flush(self) -> None:
+        """Sends the priorities not sent yet on their own and waits for the replay to take them (before a checkpoint
+        of the replay that must hold them)."""
+        if self.priorities is not None:
+            priorities, self.priorities = self.priorities, None
+            handle = self.t.call(self.replay, "update_priorities", *priorities)
+            while not self.t.done(handle, 1.0):
+                pass
+            self.t.get(handle)
 
     def wait(self, timeout: float) -> None:
         """Waits up to ``timeout`` for the sample in flight."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from a2cper_dist import config
@@ -86,15 +87,21 @@ def test_a_worker_stops_at_max_pushes_in_flight_until_the_replay_takes_them():
 
 
 @pytest.mark.parametrize("prefetch", [True, False])
-def test_the_learner_samples_ahead_with_prefetch_and_after_the_priorities_without(prefetch):
+def test_the_learner_samples_ahead_with_prefetch_and_sends_the_priorities_with_the_next_request(prefetch):
     cfg, info, store = _parts([f"learner.prefetch={str(prefetch).lower()}", "learner.batches_per_call=1",
                                "learner.compile=eager"])
     order: list[str] = []
 
+    sampled, sent = [], []
+
     class Recording:
-        def sample(self, k):
-            order.append("sample")
-            return store.sample(k)
+        def sample(self, k, priorities=None):
+            order.append("sample" if priorities is None else "priorities+sample")
+            if priorities is not None:
+                sent.append(priorities)
+                store.update_priorities(*priorities)
+            sampled.append(store.sample(k))
+            return sampled[-1]
 
         def update_priorities(self, *args):
             order.append("priorities")
@@ -106,13 +113,17 @@ def test_the_learner_samples_ahead_with_prefetch_and_after_the_priorities_withou
         worker.step()
         for chunk in worker.take_chunks():
             store.add(chunk)
-    replay = LocalActor(Recording(), {"sample": lambda k: store.limiter.can_sample(k)})
+    replay = LocalActor(Recording(), {"sample": lambda k, *_: store.limiter.can_sample(k)})
     published: list[Weights] = []
     loop = LearnerLoop(Learner(cfg, info.encoder.dim, info.num_actions), replay, t, 1, prefetch, published.append)
     assert loop.step() and loop.step()
-    expected = ["sample", "sample", "priorities", "sample", "priorities"] if prefetch else \
-        ["sample", "priorities", "sample", "priorities"]
+    # one call per update: the first batch's priorities go with the request after the one already out (prefetch)
+    expected = ["sample", "sample", "priorities+sample"] if prefetch else ["sample", "priorities+sample"]
     assert order == expected, order
+    assert np.array_equal(sent[0][0], sampled[0].indices) and np.array_equal(sent[0][1], sampled[0].generations)
+    assert sent[0][2].shape == sampled[0].indices.shape and np.all(sent[0][2] > 0)
+    loop.flush()  # the second batch's, on their own: what a checkpoint of the replay must hold
+    assert order[-1] == "priorities" and loop.priorities is None
 
 
 def test_the_in_process_backend_runs_the_shared_loops():
@@ -219,13 +230,12 @@ def test_an_exception_in_the_replay_s_priority_update_fails_the_learner_loop():
             store.add(chunk)
 
     class BrokenPriorities:
-        def sample(self, k):
+        def sample(self, k, priorities=None):
+            if priorities is not None:
+                raise ValueError("priorities of the wrong shape")
             return store.sample(k)
 
-        def update_priorities(self, *args):
-            raise ValueError("priorities of the wrong shape")
-
-    replay = LocalActor(BrokenPriorities(), {"sample": lambda k: store.limiter.can_sample(k)})
+    replay = LocalActor(BrokenPriorities(), {"sample": lambda k, *_: store.limiter.can_sample(k)})
     loop = LearnerLoop(Learner(cfg, info.encoder.dim, info.num_actions), replay, LocalTransport(), 1, True,
                        lambda weights: None)
     with pytest.raises(ValueError, match="priorities of the wrong shape"):
