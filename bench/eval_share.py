@@ -31,13 +31,17 @@ GOAL = 0.05
 TIMEOUT_S = 1800
 
 
+def process_tree(root: psutil.Process) -> list[psutil.Process]:
+    """``root`` and every descendant; none once ``root`` is gone."""
+    try:
+        return [root, *root.children(recursive=True)]
+    except psutil.Error:
+        return []
+
+
 def tree_cpu(root: psutil.Process, last: dict[int, float]) -> None:
     """Records the CPU seconds (user + system) of ``root`` and every descendant into ``last`` (by pid)."""
-    try:
-        procs = [root, *root.children(recursive=True)]
-    except psutil.Error:
-        return
-    for p in procs:
+    for p in process_tree(root):
         try:
             t = p.cpu_times()
             last[p.pid] = t.user + t.system

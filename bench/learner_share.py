@@ -26,7 +26,6 @@ The ratio is in-system / standalone of the same round, so a busy hour slows both
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import statistics
@@ -38,6 +37,9 @@ from pathlib import Path
 from typing import Any
 
 import psutil
+
+from bench.eval_share import process_tree
+from bench.run import progress_rows
 
 BENCH_DIR = Path(__file__).resolve().parent
 ROOT = BENCH_DIR.parent
@@ -71,11 +73,7 @@ def role(proc: psutil.Process) -> str:
 
 def sample_tree(root: psutil.Process, last: dict[int, tuple[str, float]]) -> None:
     """Records each process of ``root``'s tree: its role and its CPU seconds so far (user + system)."""
-    try:
-        procs = [root, *root.children(recursive=True)]
-    except psutil.Error:
-        return
-    for p in procs:
+    for p in process_tree(root):
         try:
             t = p.cpu_times()
             # A Ray worker process takes its actor's title (ray::Class) only once the actor is created.
@@ -102,8 +100,7 @@ def standalone_rate(sets: list[str], tree: str | None = None) -> dict[str, Any]:
 
 def last_row(run_dir: Path) -> dict[str, str] | None:
     try:
-        with open(run_dir / "progress.csv", newline="") as f:
-            rows = list(csv.DictReader(f))
+        rows = progress_rows(run_dir)
     except OSError:
         return None
     return rows[-1] if rows else None
@@ -134,8 +131,7 @@ def system_run(run_dir: Path, sets: list[str], seed: int, steps: int, skip: int,
     log = proc.communicate()[0]
     if proc.returncode != 0:
         return {"error": f"exit {proc.returncode}", "log_tail": log.strip().splitlines()[-5:]}
-    with open(run_dir / "progress.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = progress_rows(run_dir)
     summary = json.loads((run_dir / "summary.json").read_text())
     rates = [float(r["updates_per_second"]) for r in rows if int(r["env_steps"]) > skip]
     by_role: dict[str, float] = {}
