@@ -110,7 +110,9 @@ def test_baselines_run_through_the_same_ray_runtime(ray_cluster, tmp_path, algo)
     assert summary["algo"] == algo and summary["env_steps"] >= 3000 and summary["updates"] > 0
     replay = summary["replay"]
     if algo == "ac":
-        assert replay["sampled"] == summary["updates"] * cfg.learner.batch_size
+        # The two counts come from one poll of two actors: a batch the queue handed out may not be trained on yet.
+        in_flight = replay["sampled"] - summary["updates"] * cfg.learner.batch_size
+        assert 0 <= in_flight <= cfg.learner.batches_per_call * cfg.learner.batch_size
         assert replay["sampled"] + replay["size"] <= replay["inserted"]
         assert replay["size"] <= replay["capacity"] + cfg.worker.chunk_size
     else:
