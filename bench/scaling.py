@@ -146,7 +146,7 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
     """One fresh cluster, ``workers`` x ``envs`` env copies; see the module docstring."""
     import ray
 
-    from a2cper_dist.runtime import backends
+    from a2cper_dist.runtime import actors, backends
     from a2cper_dist.runtime.backends import RayBackend, startup_concurrency
 
     backends.STARTUP_TIMEOUT_S = STARTUP_TIMEOUT_S
@@ -226,13 +226,15 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
             "adoptions_per_publication": round(len(lags) / max(published, 1), 2),
             "replay_insert_waits": snap.replay.get("insert_waits"),
         })
-        for _ in range(10):  # two callers of one version get the same object (one put), not copies
+        for _ in range(10):  # large weights: two callers of one version get the same object (one put), not copies
             refs = ray.get([backend.learner.newer_weights_ref.remote(-1) for _ in range(2)])
-            a, b = ray.get([refs[0][0], refs[1][0]])
+            a, b = (actors.resolve(r[0]) for r in refs)
             if a.version == b.version:
                 break
-        point["weights_bytes"] = int(sum(np.asarray(x).nbytes for x in a.state.values()))
-        point["same_object_for_every_caller"] = refs[0][0].hex() == refs[1][0].hex()
+        point["weights_bytes"] = actors.weights_nbytes(a)
+        by_ref = isinstance(refs[0][0], ray.ObjectRef)
+        point["weights_transport"] = "one put, a ref per reply" if by_ref else "inline in each reply"
+        point["same_object_for_every_caller"] = refs[0][0].hex() == refs[1][0].hex() if by_ref else None
         ray.get([w.set_budget.remote(0) for w in backend.workers])
         time.sleep(1.0)
         idle0 = {p: cpu_seconds(p) for p in pids["worker"]}

@@ -120,6 +120,28 @@ class ReplayShell:
         return True
 
 
+INLINE_WEIGHTS_BYTES = 96 * 1024
+"""Weights whose arrays hold at most this many bytes travel inside each long-poll's reply (Ray sends a reply under
+100 KiB inline); larger ones are put in the object store once per version and every reply carries the same ref.
+A ref costs each adoption a second lookup through the learner (the owner) and the borrow bookkeeping on both
+sides: ``bench/results/adoption-inline-20261221.json``."""
+
+
+def weights_nbytes(weights: Weights) -> int:
+    """The bytes of a publication's arrays (its state dict and its acting form)."""
+    return sum(np.asarray(a).nbytes for form in (weights.state, weights.acting or {}) for a in form.values())
+
+
+def weights_reply(weights: Weights) -> Weights | ray.ObjectRef:
+    """What the learner's weights calls answer with: the weights themselves when small, else one object-store put."""
+    return weights if weights_nbytes(weights) <= INLINE_WEIGHTS_BYTES else ray.put(weights)
+
+
+def resolve(reply: Any) -> Any:
+    """The weights a reply of ``weights_reply`` stands for."""
+    return ray.get(reply) if isinstance(reply, ray.ObjectRef) else reply
+
+
 class RayTransport:
     """``loops.Transport`` over Ray: a call is ``actor.method.remote``, its handle an ObjectRef."""
 
@@ -132,8 +154,8 @@ class RayTransport:
     def get(self, handle: ray.ObjectRef) -> Any:
         return ray.get(handle)
 
-    def fetch(self, ref: ray.ObjectRef) -> Any:
-        return ray.get(ref)
+    def fetch(self, ref: Any) -> Any:
+        return resolve(ref)
 
 
 class LearnerShell(_Placement):
@@ -154,7 +176,7 @@ class LearnerShell(_Placement):
             load_learner(self.learner, state, source="checkpoint learner.pt")
         self._lock = threading.Lock()  # an update and a checkpoint never interleave
         self._published = threading.Condition()  # around the board: publishes wake the parked long-polls
-        self.board = WeightsBoard(put=ray.put)
+        self.board = WeightsBoard(put=weights_reply)
         self._publish(self.learner.publish())
         self.loop = LearnerLoop(self.learner, replay, RayTransport(), cfg.learner.batches_per_call,
                                 cfg.learner.prefetch, self._publish, self._lock)
@@ -185,12 +207,13 @@ class LearnerShell(_Placement):
         with self._lock:
             return save_learner(self.learner)
 
-    def newer_weights_ref(self, have_version: int) -> list[ray.ObjectRef] | None:
-        """The newest weights as ``[ref]`` when newer than ``have_version``, else None; never waits."""
+    def newer_weights_ref(self, have_version: int) -> list[Any] | None:
+        """The newest weights as ``[reply]`` (``weights_reply``) when newer than ``have_version``, else None; never
+        waits."""
         with self._published:
             return self.board.newer_weights_ref(have_version)
 
-    def wait_newer_weights_ref(self, have_version: int, timeout_s: float = 5.0) -> list[ray.ObjectRef] | None:
+    def wait_newer_weights_ref(self, have_version: int, timeout_s: float = 5.0) -> list[Any] | None:
         """Like ``newer_weights_ref``, but waits up to ``timeout_s`` for a version newer than ``have_version``."""
         with self._published:
             self._published.wait_for(lambda: self.board.newer_than(have_version), timeout_s)

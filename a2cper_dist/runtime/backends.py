@@ -325,7 +325,8 @@ class RayBackend:
         try:
             refs = ray.get(self.learner.newer_weights_ref.remote(have), timeout=30)
             if refs:
-                self._weights = ray.get(refs[0], timeout=30)
+                reply = refs[0]  # the weights, or the ref of their one put (actors.weights_reply)
+                self._weights = ray.get(reply, timeout=30) if isinstance(reply, ray.ObjectRef) else reply
         except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
             raise BackendError(f"cannot fetch the learner's weights: {exc}") from None
         if self._weights is None:

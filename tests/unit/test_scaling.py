@@ -1,5 +1,5 @@
 """What scaling needs of the plain classes: the latency-bound env, async env copies, the weights' adoption lag
-(one put per publication), the per-worker metrics, Ray's start-up concurrency."""
+(one put per publication, or inline when small), the per-worker metrics, Ray's start-up concurrency."""
 
 from __future__ import annotations
 
@@ -99,6 +99,21 @@ def test_a_publication_is_one_put_stamped_with_its_time_whatever_the_number_of_l
     assert len(puts) == 1 and before <= puts[0].published_at <= time.time()
     assert {tuple(p(0)) for p in polls} == {(1,)}  # every worker's poll answers with the one ref
     assert len(puts) == 1
+
+
+def test_small_weights_travel_inline_and_large_ones_as_one_put(monkeypatch):
+    from a2cper_dist.runtime import actors
+
+    puts = []
+    monkeypatch.setattr(actors.ray, "put", lambda w: puts.append(w) or f"ref{len(puts)}")
+    cfg = config.load(None, [])
+    actor = build_actor(cfg.network, 4, 2)
+    small = Weights(1, 0, state_to_numpy(actor), acting=numpy_form(actor, 4))
+    assert 0 < actors.weights_nbytes(small) <= actors.INLINE_WEIGHTS_BYTES
+    assert actors.weights_reply(small) is small and not puts and actors.resolve(small) is small
+    large = small._replace(state={**small.state, "big": np.zeros(actors.INLINE_WEIGHTS_BYTES // 4, np.float32)})
+    assert actors.weights_nbytes(large) == actors.weights_nbytes(small) + actors.INLINE_WEIGHTS_BYTES
+    assert actors.weights_reply(large) == "ref1" and puts == [large]
 
 
 def test_a_worker_reports_each_adoption_with_its_lag_once():
