@@ -121,10 +121,13 @@ class ReplayShell:
 
 
 INLINE_WEIGHTS_BYTES = 96 * 1024
-"""Weights whose arrays hold at most this many bytes travel inside each long-poll's reply (Ray sends a reply under
-100 KiB inline); larger ones are put in the object store once per version and every reply carries the same ref.
-A ref costs each adoption a second lookup through the learner (the owner) and the borrow bookkeeping on both
-sides: ``bench/results/adoption-inline-20261221.json``."""
+"""Weights whose arrays hold at most this many bytes may travel inside each long-poll's reply (Ray sends a reply
+under 100 KiB inline); larger ones are put in the object store once per version and every reply carries the same
+ref. A ref costs each adoption a second lookup through the learner (the owner) and the borrow bookkeeping on both
+sides, about twice the CPU: ``bench/results/adoption-inline-20261221.json``."""
+INLINE_PUBLICATION_BYTES = 2 * 1024 * 1024
+"""...and only while one copy per worker stays under this many bytes a publication: past it (CartPole's 66 KB at 32
+workers and more) the learner's outgoing bytes would grow with the workers, so a put goes to each node once."""
 
 
 def weights_nbytes(weights: Weights) -> int:
@@ -132,9 +135,11 @@ def weights_nbytes(weights: Weights) -> int:
     return sum(np.asarray(a).nbytes for form in (weights.state, weights.acting or {}) for a in form.values())
 
 
-def weights_reply(weights: Weights) -> Weights | ray.ObjectRef:
-    """What the learner's weights calls answer with: the weights themselves when small, else one object-store put."""
-    return weights if weights_nbytes(weights) <= INLINE_WEIGHTS_BYTES else ray.put(weights)
+def weights_reply(weights: Weights, copies: int = 1) -> Weights | ray.ObjectRef:
+    """What the learner's weights calls answer with: the weights themselves when small enough to send ``copies``
+    times (one per worker), else one object-store put."""
+    n = weights_nbytes(weights)
+    return weights if n <= INLINE_WEIGHTS_BYTES and n * copies <= INLINE_PUBLICATION_BYTES else ray.put(weights)
 
 
 def resolve(reply: Any) -> Any:
@@ -176,7 +181,7 @@ class LearnerShell(_Placement):
             load_learner(self.learner, state, source="checkpoint learner.pt")
         self._lock = threading.Lock()  # an update and a checkpoint never interleave
         self._published = threading.Condition()  # around the board: publishes wake the parked long-polls
-        self.board = WeightsBoard(put=weights_reply)
+        self.board = WeightsBoard(put=lambda w: weights_reply(w, cfg.worker.num_workers))
         self._publish(self.learner.publish())
         self.loop = LearnerLoop(self.learner, replay, RayTransport(), cfg.learner.batches_per_call,
                                 cfg.learner.prefetch, self._publish, self._lock)

@@ -114,6 +114,8 @@ def test_small_weights_travel_inline_and_large_ones_as_one_put(monkeypatch):
     large = small._replace(state={**small.state, "big": np.zeros(actors.INLINE_WEIGHTS_BYTES // 4, np.float32)})
     assert actors.weights_nbytes(large) == actors.weights_nbytes(small) + actors.INLINE_WEIGHTS_BYTES
     assert actors.weights_reply(large) == "ref1" and puts == [large]
+    many = actors.INLINE_PUBLICATION_BYTES // actors.weights_nbytes(small) + 1  # one copy per worker: too many bytes
+    assert actors.weights_reply(small, many - 1) is small and actors.weights_reply(small, many) == "ref2"
 
 
 def test_a_worker_reports_each_adoption_with_its_lag_once():
