@@ -1,14 +1,16 @@
-"""bench.adoption and bench.wakeups: bad arguments are refused without a traceback; table 1's rows are measured."""
+"""bench.adoption, bench.wakeups and bench.compile_cost: bad arguments are refused without a traceback; the wakeups
+table's rows are measured."""
 
 from __future__ import annotations
 
-from bench import adoption, wakeups
+from bench import adoption, compile_cost, wakeups
 
 
 def test_bad_arguments_are_refused_before_anything_starts(capsys):
     assert adoption.main(["--subscribers", "0"]) == 2
     assert adoption.main(["--ways", "ref,copies"]) == 2
     assert wakeups.main(["--steps", "0"]) == 2
+    assert compile_cost.main(["--set", "learner.batch_size=0"]) == 2
     assert "--subscribers >= 1" in capsys.readouterr().err
 
 
