@@ -202,6 +202,8 @@ class LearnerShell(_Placement):
                 if not self.loop.step():
                     self.loop.wait(WAIT_SLICE_S)
         except Exception as exc:  # reported through stats(); the driver decides
+            if self._stop.is_set():
+                return  # the run is stopping: the replay may already be gone, nothing to report
             self._error = f"{type(exc).__name__}: {exc}"
             raise
 

@@ -33,6 +33,9 @@ from a2cper_dist.runtime.worker import EnvWorker
 POLL_INTERVAL_S = 0.25
 STARTUP_TIMEOUT_S = 180.0
 WORKER_STATS_WAIT_S = 1.0
+STOP_GRACE_S = 3.0
+"""How long ``stop`` lets the workers' and the learner's loops end before it kills the actors (a loop sees its
+stop within ``actors.WAIT_SLICE_S``, or once its current update or step is done)."""
 STOP_WAIT_S = 10.0
 
 
@@ -360,11 +363,15 @@ class RayBackend:
         started next on the same cluster finds their resources free (one actor's failure stops no other)."""
         ray = self.ray
         actors = [*self.workers, self.learner, self.replay]
+        stops = []
         for actor in [*self.workers, self.learner]:
             try:
-                actor.stop.remote()
+                stops.append(actor.stop.remote())
             except Exception:  # already dead or unreachable: the kill below is what counts
                 pass
+        # Their loops end before the replay goes: a learner whose sample request met a killed replay printed a
+        # traceback at the end of a run that had solved. A dead or cut-off actor only delays the kill by this wait.
+        ray.wait(stops, num_returns=len(stops), timeout=STOP_GRACE_S)
         self._kill_all(actors)
         deadline = time.monotonic() + STOP_WAIT_S
         for actor in actors:
