@@ -371,7 +371,10 @@ class RayBackend:
                 pass
         # Their loops end before the replay goes: a learner whose sample request met a killed replay printed a
         # traceback at the end of a run that had solved. A dead or cut-off actor only delays the kill by this wait.
-        ray.wait(stops, num_returns=len(stops), timeout=STOP_GRACE_S)
+        try:
+            ray.wait(stops, num_returns=len(stops), timeout=STOP_GRACE_S)
+        except Exception:  # the cluster is going or gone: the kills and the shutdown below still run
+            pass
         self._kill_all(actors)
         deadline = time.monotonic() + STOP_WAIT_S
         for actor in actors:
