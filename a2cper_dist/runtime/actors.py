@@ -142,9 +142,9 @@ def weights_reply(weights: Weights, copies: int = 1) -> Weights | ray.ObjectRef:
     return weights if n <= INLINE_WEIGHTS_BYTES and n * copies <= INLINE_PUBLICATION_BYTES else ray.put(weights)
 
 
-def resolve(reply: Any) -> Any:
-    """The weights a reply of ``weights_reply`` stands for."""
-    return ray.get(reply) if isinstance(reply, ray.ObjectRef) else reply
+def resolve(reply: Any, timeout: float | None = None) -> Any:
+    """The weights a reply of ``weights_reply`` stands for (``timeout``: of the fetch of a ref)."""
+    return ray.get(reply, timeout=timeout) if isinstance(reply, ray.ObjectRef) else reply
 
 
 class RayTransport:

@@ -323,13 +323,14 @@ class RayBackend:
 
     def latest_weights(self) -> Weights:
         """The newest published weights (fetched only when newer than the ones the driver holds)."""
+        from a2cper_dist.runtime.actors import resolve
+
         ray = self.ray
         have = -1 if self._weights is None else self._weights.version
         try:
             refs = ray.get(self.learner.newer_weights_ref.remote(have), timeout=30)
             if refs:
-                reply = refs[0]  # the weights, or the ref of their one put (actors.weights_reply)
-                self._weights = ray.get(reply, timeout=30) if isinstance(reply, ray.ObjectRef) else reply
+                self._weights = resolve(refs[0], timeout=30)  # inline, or one put's ref (actors.weights_reply)
         except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
             raise BackendError(f"cannot fetch the learner's weights: {exc}") from None
         if self._weights is None:
