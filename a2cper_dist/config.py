@@ -169,6 +169,12 @@ class WorkerConfig:
     """How a worker steps its ``envs_per_worker`` copies: ``sync`` (one after another, in the worker's process) or
     ``async`` (each in a subprocess, all at once: for an env whose step waits, a simulator or a server; see
     docs/scaling.md)."""
+    workers_per_process: int = 1
+    """Env workers that share one Ray actor process, each stepping in its own thread (>= 1). Each Ray worker
+    process costs CPU of its own whatever it runs (its core worker's threads, the wake-ups of its main thread):
+    past a few workers per core, sharing a process (4, say) lets the env work fill the cores instead
+    (docs/scaling.md). A shell of several asks for their ``resources.worker_cpus`` summed; a restart or a crash
+    of the process restarts all of them (each counts it); a retired one stops while the others go on."""
     startup_concurrency: int = 0
     """Ray worker processes the embedded cluster starts at once; 0 keeps Ray's default (the core count). Each
     process imports the package (the learner's also torch, about 2 s of CPU), so on a machine without idle
@@ -489,6 +495,7 @@ def validate(cfg: Config) -> None:
     _check(w.envs_per_worker >= 1, f"worker.envs_per_worker (--envs-per-worker) must be >= 1, got {w.envs_per_worker}")
     _check(w.n_step >= 1, f"worker.n_step must be >= 1, got {w.n_step}")
     _check(w.max_restarts >= 0, f"worker.max_restarts must be >= 0, got {w.max_restarts}")
+    _check(w.workers_per_process >= 1, f"worker.workers_per_process must be >= 1, got {w.workers_per_process}")
     _check(1 <= w.min_workers <= w.num_workers,
            f"worker.min_workers ({w.min_workers}) must be in [1, worker.num_workers] = [1, {w.num_workers}]")
     _check(w.unhealthy_after_s > 0, f"worker.unhealthy_after_s must be > 0, got {w.unhealthy_after_s}")

@@ -42,6 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"algorithm (default: {d.run.algo}); the baselines start from their own defaults "
                         "(python -m a2cper_dist.config --algo NAME shows them)")
     p.add_argument("--workers", type=int, default=None, help=f"env-worker actors (default: {d.worker.num_workers})")
+    p.add_argument("--workers-per-process", type=int, default=None,
+                   help="env workers sharing one Ray process, each in its own thread (default: "
+                        f"{d.worker.workers_per_process}); with many more workers than cores, sharing saves each "
+                        "process's own CPU (16 workers on 2 cores: 8 per process, docs/scaling.md)")
     p.add_argument("--envs-per-worker", type=int, default=None,
                    help="env copies per worker, stepped with one batched inference "
                         f"(default: {d.worker.envs_per_worker})")
@@ -109,8 +113,9 @@ def resume_config(args: argparse.Namespace) -> tuple[Config, Path, list[str]]:
     path = run_dir / "config.yaml"
     if not path.is_file():
         raise ConfigError(f"--resume {run_dir}: no config.yaml there; is it a run directory?")
-    given = [f"--{name.replace('_', '-')}" for name in ("env", "algo", "workers", "envs_per_worker", "config", "seed",
-                                                       "total_env_steps", "run_dir") if getattr(args, name) is not None]
+    given = [f"--{name.replace('_', '-')}" for name in ("env", "algo", "workers", "workers_per_process",
+                                                       "envs_per_worker", "config", "seed", "total_env_steps",
+                                                       "run_dir") if getattr(args, name) is not None]
     if given:
         raise ConfigError(f"--resume uses the run's saved config; instead of {', '.join(given)} use --set")
     saved = config_mod.load_yaml(path)
@@ -134,6 +139,7 @@ def resolve_config(args: argparse.Namespace) -> tuple[Config, Path | None]:
     path = Path(args.config) if args.config else default_config_file(env_id)
     flags = [f"run.env_id={env_id}"] if args.env or path is None else []
     for flag, key in (("algo", "run.algo"), ("workers", "worker.num_workers"),
+                      ("workers_per_process", "worker.workers_per_process"),
                       ("envs_per_worker", "worker.envs_per_worker"),
                       ("seed", "run.seed"), ("total_env_steps", "run.total_env_steps")):
         value = getattr(args, flag)

@@ -158,6 +158,7 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
     t0 = time.time()
     backend = RayBackend(cfg, info, None, NODE_IP)
     point: dict[str, Any] = {"workers": workers, "envs_per_worker": envs, "vector_env": vector_env,
+                             "workers_per_process": cfg.worker.workers_per_process, "processes": len(backend.shells),
                              "env_copies": workers * envs,
                              "startup_concurrency": startup_concurrency(cfg) or os.cpu_count(),
                              "actors_ready_s": round(time.time() - t0, 2)}
@@ -173,7 +174,7 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
             return point
         pids = {"driver": [os.getpid()], "learner": [ray.get(backend.learner.pid.remote())],
                 "replay": [ray.get(backend.replay.pid.remote())],
-                "worker": ray.get([w.pid.remote() for w in backend.workers]), **ray_processes()}
+                "worker": ray.get([w.pid.remote() for w in backend.shells]), **ray_processes()}
         pids["env_subprocesses"] = descendants(pids["worker"])
         point["worker_nice"] = nice(pids["worker"][0])
         seen: dict[int, int] = {}
@@ -235,17 +236,17 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
         by_ref = isinstance(refs[0][0], ray.ObjectRef)
         point["weights_transport"] = "one put, a ref per reply" if by_ref else "inline in each reply"
         point["same_object_for_every_caller"] = refs[0][0].hex() == refs[1][0].hex() if by_ref else None
-        ray.get([w.set_budget.remote(0) for w in backend.workers])
+        ray.get([w.set_budget.remote(0, None, slot) for w, slot in zip(backend.workers, backend.slots)])
         time.sleep(1.0)
         idle0 = {p: cpu_seconds(p) for p in pids["worker"]}
         time.sleep(IDLE_S)
         idle = [(cpu_seconds(p) - idle0[p]) / IDLE_S for p in pids["worker"]]
         mem = [memory_mb(p) for p in pids["worker"]]
         env_mem = [memory_mb(p) for p in pids["env_subprocesses"]]
-        point.update({
-            "worker_idle_cpu_cores": round(float(np.mean(idle)), 4),
-            "worker_rss_mb": round(float(np.mean([m[0] for m in mem])), 1),
-            "worker_pss_mb": round(float(np.mean([m[1] for m in mem])), 1),
+        point.update({  # per worker: a process's share when several workers share it (worker.workers_per_process)
+            "worker_idle_cpu_cores": round(sum(idle) / workers, 4),
+            "worker_rss_mb": round(sum(m[0] for m in mem) / workers, 1),
+            "worker_pss_mb": round(sum(m[1] for m in mem) / workers, 1),
             "env_subprocess_pss_mb_per_worker": round(sum(m[1] for m in env_mem) / workers, 1),
         })
         return point
@@ -320,8 +321,10 @@ def table(points: list[dict[str, Any]]) -> str:
                          f"(concurrency {p['startup_concurrency']}) |" + " |" * 14)
             continue
         c, lag = p["cpu_us_per_env_step"], p["adoption_lag"]
+        shared = f", {p['workers_per_process']}/process" if p.get("workers_per_process", 1) > 1 else ""
         lines.append(
-            f"| {p['workers']} x {p['envs_per_worker']}{' (again)' if p.get('repeat') else ''} | {p['vector_env']} | "
+            f"| {p['workers']} x {p['envs_per_worker']}{shared}{' (again)' if p.get('repeat') else ''} | "
+            f"{p['vector_env']} | "
             f"{p['startup_s']} | {p['env_steps_per_second']:,.0f} | {p.get('linear_env_steps_per_second', 0):,.0f} | "
             f"{100 * p.get('share_of_linear', 0):.0f}% | {c['worker']:.0f} | {c['replay']:.0f} | {c['learner']:.0f} | "
             f"{c['driver']:.0f} | {c.get('raylet', 0) + c.get('gcs', 0):.0f} | {c.get('env_subprocesses', 0):.0f} | "
@@ -338,12 +341,18 @@ def plot(points: list[dict[str, Any]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     narrow = [p for p in points if p["vector_env"] == "sync" and "linear_env_steps_per_second" in p
-              and not p.get("repeat")]
+              and not p.get("repeat") and p.get("workers_per_process", 1) == 1]
+    shared = [p for p in points if p["vector_env"] == "sync" and "linear_env_steps_per_second" in p
+              and p.get("workers_per_process", 1) > 1]
     wide = [p for p in points if p["vector_env"] == "async" and "linear_env_steps_per_second" in p]
     fig, ax = plt.subplots(figsize=(7, 4.5))
     ns = [p["streams"] for p in narrow]
     ax.plot(ns, [p["linear_env_steps_per_second"] for p in narrow], "k--", label="linear (N x the 1-worker rate)")
     ax.plot(ns, [p["env_steps_per_second"] for p in narrow], "o-", label="N workers x 4 sync envs")
+    for k in sorted({p["workers_per_process"] for p in shared}):
+        mine = [p for p in shared if p["workers_per_process"] == k]
+        ax.plot([p["streams"] for p in mine], [p["env_steps_per_second"] for p in mine], "^-",
+                label=f"the same, {k} workers per process")
     for p in wide:
         ax.plot([p["streams"]], [p["env_steps_per_second"]], "s", color="C1")
         ax.annotate(f"{p['workers']}x{p['envs_per_worker']} async", (p["streams"], p["env_steps_per_second"]),
@@ -376,6 +385,10 @@ def parse_wide(text: str) -> list[tuple[int, int]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workers", default="1,2,4,8,16,32", help="worker counts of the narrow sweep (4 sync envs each)")
+    ap.add_argument("--per-process", default="",
+                    help="worker.workers_per_process values of the narrow sweep (e.g. 1,4: each worker count with "
+                         "one process per worker, then with 4 workers per process; the 1-worker point runs once); "
+                         "empty: the config's")
     ap.add_argument("--wide", default="1x8,1x32,4x8", help="WxE points: W workers of E async env copies")
     ap.add_argument("--seconds", type=float, default=20.0, help="measured seconds per point (after 4 s of warm-up)")
     ap.add_argument("--startup", default="2,16", help="worker counts also started with every process at once "
@@ -400,8 +413,9 @@ def main(argv: list[str] | None = None) -> int:
         wide = parse_wide(args.wide)
         startup = [] if args.no_startup else [int(x) for x in args.startup.split(",") if x]
         rllib = [int(x) for x in args.rllib.split(",") if x]
-        if any(n < 1 for n in narrow + startup + rllib) or args.seconds <= 0:
-            raise ValueError("worker counts must be >= 1 and --seconds > 0")
+        per_process = [int(x) for x in args.per_process.split(",") if x]
+        if any(n < 1 for n in narrow + startup + rllib + per_process) or args.seconds <= 0:
+            raise ValueError("worker counts and --per-process values must be >= 1 and --seconds > 0")
         config_mod.load(None, args.set)
     except (ValueError, config_mod.ConfigError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -414,7 +428,10 @@ def main(argv: list[str] | None = None) -> int:
                   if line.startswith("{")]
     started = time.time()
     plan: list[tuple[int, int, str, float, list[str], bool, dict[str, Any]]]
-    plan = [(n, 4, "sync", args.seconds, args.set, True, {}) for n in narrow]
+    plan = [(n, 4, "sync", args.seconds, [*args.set, f"worker.workers_per_process={k}"], True,
+             {"workers_per_process": k}) for k in per_process for n in narrow if k == 1 or n > 1]
+    if not per_process:
+        plan = [(n, 4, "sync", args.seconds, args.set, True, {}) for n in narrow]
     plan += [(w, e, "async", args.seconds, args.set, True, {}) for w, e in wide]
     if 1 in narrow or any(p["workers"] == 1 and p["vector_env"] == "sync" for p in points):
         plan.append((1, 4, "sync", args.seconds, args.set, True, {"repeat": True}))

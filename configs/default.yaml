@@ -62,6 +62,7 @@ worker:
   unhealthy_after_s: 30.0  # A worker that has not answered the driver for this long is reported unhealthy (and not waited for).
   max_pushes_in_flight: 2  # Pushes a worker may have unacknowledged before it waits.
   vector_env: sync  # How a worker steps its envs_per_worker copies: sync (one after another, in the worker's process) or async (each in a subprocess, all at once: for an env whose step waits, a simulator or a server; see docs/scaling.md).
+  workers_per_process: 1  # Env workers that share one Ray actor process, each stepping in its own thread (>= 1). Each Ray worker process costs CPU of its own whatever it runs (its core worker's threads, the wake-ups of its main thread): past a few workers per core, sharing a process (4, say) lets the env work fill the cores instead (docs/scaling.md). A shell of several asks for their resources.worker_cpus summed; a restart or a crash of the process restarts all of them (each counts it); a retired one stops while the others go on.
   startup_concurrency: 0  # Ray worker processes the embedded cluster starts at once; 0 keeps Ray's default (the core count). Each process imports the package (the learner's also torch, about 2 s of CPU), so on a machine without idle cores a higher value starts them no faster (docs/scaling.md); a joined cluster (--address) keeps its own setting.
 
 baselines:

@@ -159,9 +159,6 @@ class RayTransport:
     def get(self, handle: ray.ObjectRef) -> Any:
         return ray.get(handle)
 
-    def fetch(self, ref: Any) -> Any:
-        return resolve(ref)
-
 
 class LearnerShell(_Placement):
     """Runs ``loops.LearnerLoop`` in a thread: one sample request stays in flight while the current batch trains.
@@ -181,7 +178,8 @@ class LearnerShell(_Placement):
             load_learner(self.learner, state, source="checkpoint learner.pt")
         self._lock = threading.Lock()  # an update and a checkpoint never interleave
         self._published = threading.Condition()  # around the board: publishes wake the parked long-polls
-        self.board = WeightsBoard(put=lambda w: weights_reply(w, cfg.worker.num_workers))
+        processes = -(-cfg.worker.num_workers // cfg.worker.workers_per_process)  # one long-poll each: LongPollFeed
+        self.board = WeightsBoard(put=lambda w: weights_reply(w, processes))
         self._publish(self.learner.publish())
         self.loop = LearnerLoop(self.learner, replay, RayTransport(), cfg.learner.batches_per_call,
                                 cfg.learner.prefetch, self._publish, self._lock)
@@ -237,83 +235,165 @@ class LearnerShell(_Placement):
         self._thread.join(timeout=5)
 
 
-class EnvWorkerShell(_Placement):
-    """Runs ``loops.WorkerLoop`` in a thread until its share of the env-step budget is spent."""
+class LongPollFeed:
+    """``loops.WeightsFeed`` over Ray, one per worker process: a thread keeps one ``wait_newer_weights_ref`` call
+    parked on the learner and holds the newest weights it brought, which every worker of the process adopts at its
+    next step. The learner then answers each publication once per process, not once per worker, and a worker's step
+    makes no Ray call for its weights."""
 
-    def __init__(self, cfg: Config, index: int, replay_name: str, learner_name: str, max_env_steps: int,
-                 segment: int = 0, start_env_steps: int = 0) -> None:
+    CALL_TIMEOUT_S = 60.0
+    """A long-poll the learner has not answered in this long (its own wait is 5 s) is sent again."""
+
+    def __init__(self, learner: Any, stop: threading.Event) -> None:
+        self.learner, self.stop = learner, stop
+        self.weights: Weights | None = None
+        self.error: BaseException | None = None
+        self._came = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="weights", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            while not self.stop.is_set():
+                have = -1 if self.weights is None else self.weights.version
+                call = self.learner.wait_newer_weights_ref.remote(have)
+                try:
+                    reply = ray.get(call, timeout=self.CALL_TIMEOUT_S)
+                except ray.exceptions.GetTimeoutError:
+                    continue  # its node vanished without a word, say: ask again (a dead learner raises)
+                if reply:
+                    self.weights = resolve(reply[0], timeout=self.CALL_TIMEOUT_S)
+                    self._came.set()
+                else:
+                    self.stop.wait(0.05)  # nothing newer: its wait timed out, or the learner is stopping
+        except Exception as exc:  # each worker's next step raises it: the supervisor restarts the process
+            self.error = exc
+            self._came.set()
+
+    def newer(self, have_version: int) -> Weights | None:
+        if self.error is not None:
+            raise self.error
+        weights = self.weights
+        return weights if weights is not None and weights.version > have_version else None
+
+    def first(self, timeout: float) -> Weights | None:
+        self._came.wait(timeout)
+        return self.newer(-1)
+
+
+class _WorkerSlot:
+    """One env worker of a shell: its ``loops.WorkerLoop``, run in a thread of its own until its budget is spent."""
+
+    def __init__(self, cfg: Config, index: int, replay: Any, feed: LongPollFeed, max_env_steps: int, segment: int,
+                 start_env_steps: int, incarnation: int, carried: bool) -> None:
+        self.worker = EnvWorker(cfg, index, segment, start_env_steps, incarnation)
+        self.stop = threading.Event()
+        self.error: str | None = None
+        self.lock = threading.Lock()
+        self.loop = WorkerLoop(self.worker, replay, feed, RayTransport(), cfg.worker.max_pushes_in_flight,
+                               max_env_steps, self.lock, adopts_at_episode_end(cfg))
+        # Ray re-runs __init__ with the first incarnation's arguments: a re-created worker adopts the newest
+        # weights, then waits for the driver's first budget, which carries how far the run got (schedules
+        # such as DQN's epsilon go on from there, not from the segment's start).
+        self.carried = threading.Event()
+        if carried:
+            self.carried.set()
+        self.running = True
+        self.thread = self._start()
+
+    def _start(self) -> threading.Thread:
+        thread = threading.Thread(target=self._loop, name=f"worker-{self.worker.index}", daemon=True)
+        thread.start()
+        return thread
+
+    def set_budget(self, max_env_steps: int, run_env_steps: int | None) -> None:
+        with self.lock:
+            self.loop.budget = max_env_steps
+            if not self.carried.is_set() and run_env_steps is not None:
+                self.worker.start_env_steps = run_env_steps
+                self.carried.set()
+            if not self.running and self.error is None and not self.stop.is_set() and not self.loop.spent():
+                self.running = True
+                self.thread = self._start()
+
+    def _loop(self) -> None:
+        try:
+            self.loop.start()
+            while not self.carried.wait(WAIT_SLICE_S):
+                if self.stop.is_set():
+                    return
+            while not self.stop.is_set():
+                with self.lock:
+                    if self.loop.spent():
+                        self.running = False  # under the lock: set_budget then knows to start a new loop
+                        return
+                if not self.loop.step():
+                    self.loop.wait(WAIT_SLICE_S)
+        except Exception as exc:  # the supervisor restarts this actor, and the driver prints this one line
+            self.error = f"{type(exc).__name__}: {exc}"
+            self.running = False
+
+    def halt(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+
+
+class EnvWorkerShell(_Placement):
+    """Hosts the env workers ``indices`` (``worker.workers_per_process`` of them, or fewer in the last shell), each
+    running ``loops.WorkerLoop`` in its own thread until its share of the env-step budget is spent.
+
+    A method's ``slot`` is the worker's place in ``indices``. A restart re-creates the whole process, so every
+    worker of the shell begins a new incarnation (the incarnation id is the shell's).
+    """
+
+    def __init__(self, cfg: Config, indices: list[int], replay_name: str, learner_name: str,
+                 max_env_steps: list[int], segment: int = 0, start_env_steps: int = 0) -> None:
         self.cfg = cfg
         self.incarnation = uuid.uuid4().hex
         # A re-created actor seeds its envs from its own incarnation number: it must not replay the first's episodes.
         with warnings.catch_warnings():  # Ray 2.61 warns that the property reads its deprecated actor_id
             warnings.simplefilter("ignore", DeprecationWarning)
             again = ray.get_runtime_context().was_current_actor_reconstructed
-        self.worker = EnvWorker(cfg, index, segment, start_env_steps, int(self.incarnation[:8], 16) if again else 0)
         # Looked up by name rather than passed in: Ray keeps handle arguments in the object store,
         # which a restarted actor could lose.
         self.replay, self.learner = ray.get_actor(replay_name), ray.get_actor(learner_name)
         self._stop = threading.Event()
-        self._error: str | None = None
-        self._lock = threading.Lock()
-        self.loop = WorkerLoop(self.worker, self.replay, self.learner, RayTransport(),
-                               cfg.worker.max_pushes_in_flight, max_env_steps, self._lock, adopts_at_episode_end(cfg))
-        # Ray re-runs __init__ with the first incarnation's arguments: a re-created worker adopts the newest
-        # weights, then waits for the driver's first budget, which carries how far the run got (schedules
-        # such as DQN's epsilon go on from there, not from the segment's start).
-        self._carried = threading.Event()
-        if not again:
-            self._carried.set()
-        self._running = True
-        self._thread = threading.Thread(target=self._loop, name=f"worker-{index}", daemon=True)
-        self._thread.start()
+        self.feed = LongPollFeed(self.learner, self._stop)
+        reseed = int(self.incarnation[:8], 16) if again else 0
+        self.slots = [_WorkerSlot(cfg, index, self.replay, self.feed, budget, segment, start_env_steps, reseed,
+                                  carried=not again) for index, budget in zip(indices, max_env_steps, strict=True)]
 
-    def set_budget(self, max_env_steps: int, run_env_steps: int | None = None) -> None:
-        """This incarnation's env-step budget (the supervisor's share for it); a loop that had spent
-        a smaller one starts again. ``run_env_steps``: the run's env steps so far, which a re-created
+    def set_budget(self, max_env_steps: int, run_env_steps: int | None = None, slot: int = 0) -> None:
+        """The env-step budget of worker ``slot``'s incarnation (the supervisor's share for it); a loop that had
+        spent a smaller one starts again. ``run_env_steps``: the run's env steps so far, which a re-created
         incarnation's schedules start from (it steps only once it has them)."""
-        with self._lock:
-            self.loop.budget = max_env_steps
-            if not self._carried.is_set() and run_env_steps is not None:
-                self.worker.start_env_steps = run_env_steps
-                self._carried.set()
-            if not self._running and self._error is None and not self._stop.is_set() and not self.loop.spent():
-                self._running = True
-                self._thread = threading.Thread(target=self._loop, name=f"worker-{self.worker.index}", daemon=True)
-                self._thread.start()
+        self.slots[slot].set_budget(max_env_steps, run_env_steps)
 
-    def _loop(self) -> None:
-        try:
-            self.loop.start()
-            while not self._carried.wait(WAIT_SLICE_S):
-                if self._stop.is_set():
-                    return
-            while not self._stop.is_set():
-                with self._lock:
-                    if self.loop.spent():
-                        self._running = False  # under the lock: set_budget then knows to start a new loop
-                        return
-                if not self.loop.step():
-                    self.loop.wait(WAIT_SLICE_S)
-        except Exception as exc:  # the supervisor restarts this actor, and the driver prints this one line
-            self._error = f"{type(exc).__name__}: {exc}"
-            self._running = False
+    def schedule_env_steps(self, slot: int = 0) -> int:
+        """The run's env steps as worker ``slot``'s schedules (DQN's epsilon) see them."""
+        s = self.slots[slot]
+        with s.lock:
+            return s.worker.run_env_steps()
 
-    def schedule_env_steps(self) -> int:
-        """The run's env steps as this worker's schedules (DQN's epsilon) see them."""
-        with self._lock:
-            return self.worker.run_env_steps()
-
-    def stats(self) -> tuple[EpisodeStats, str | None, bool, str]:
-        """(episode stats, error or None, whether the loop is still running, incarnation id).
+    def stats(self, slot: int = 0) -> tuple[EpisodeStats, str | None, bool, str]:
+        """Worker ``slot``'s (episode stats, error or None, whether its loop is still running, incarnation id).
 
         The incarnation id is new each time Ray (re)creates the actor, so the driver can count restarts.
         """
-        with self._lock:
-            return self.worker.stats(), self._error, self._running, self.incarnation
+        s = self.slots[slot]
+        with s.lock:
+            return s.worker.stats(), s.error, s.running, self.incarnation
+
+    def retire(self, slot: int) -> None:
+        """Stops worker ``slot`` for good (the driver retired it; the others of the shell go on)."""
+        self.slots[slot].stop.set()
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=5)
+        for s in self.slots:
+            s.stop.set()
+        for s in self.slots:
+            s.halt()
 
 
 TASK_EVENTS = False

@@ -76,6 +76,26 @@ def fits(demand: dict[str, float], free: dict[str, float]) -> bool:
     return all(free.get(key, 0.0) >= value for key, value in demand.items() if value > 0)
 
 
+def shell_groups(num_workers: int, per_process: int) -> list[list[int]]:
+    """The worker indices each env-worker shell hosts: ``per_process`` consecutive ones (the last shell fewer)."""
+    return [list(range(first, min(first + per_process, num_workers))) for first in range(0, num_workers, per_process)]
+
+
+def shell_name(indices: list[int]) -> str:
+    return f"worker {indices[0]}" if len(indices) == 1 else f"workers {indices[0]}-{indices[-1]}"
+
+
+def shared_process_hint(num_workers: int, per_process: int, cpus: float) -> str | None:
+    """A line for a run with many more worker processes than the cluster's CPUs (None otherwise): each process
+    costs CPU of its own, and sharing processes is what lets the workers scale there."""
+    processes = -(-num_workers // per_process)
+    if cpus <= 0 or processes <= 4 * cpus:
+        return None
+    suggest = max(2, -(-num_workers // max(int(cpus), 1)))
+    return (f"{num_workers} env workers in {processes} processes on {cpus:g} CPUs: each Ray process costs CPU of its "
+            f"own; --workers-per-process {suggest} (worker.workers_per_process) shares them (docs/scaling.md)")
+
+
 def segment(resume: Resume | None) -> int:
     """Which segment of the run this is (0, then one more each resume): its envs get other seeds."""
     return 0 if resume is None else resume.resumes
@@ -103,8 +123,7 @@ class InProcessBackend:
         replay = local_replay(self.replay)
         self.board = WeightsBoard()
         self.board.publish(self.learner.publish())
-        board = self.board.local_actor()
-        self.worker_loops = [WorkerLoop(w, replay, board, transport, cfg.worker.max_pushes_in_flight, budget,
+        self.worker_loops = [WorkerLoop(w, replay, self.board, transport, cfg.worker.max_pushes_in_flight, budget,
                                         at_episode_end=adopts_at_episode_end(cfg))
                              for w, budget in zip(self.workers, self.budgets)]
         self.learner_loop = LearnerLoop(self.learner, replay, transport, lr.batches_per_call, lr.prefetch,
@@ -178,6 +197,9 @@ class RayBackend:
         self._classes = remote_classes(cfg)
         start = resume.env_steps if resume else 0
         n = cfg.worker.num_workers
+        hint = shared_process_hint(n, cfg.worker.workers_per_process, ray.cluster_resources().get("CPU", 0.0))
+        if hint:
+            print(f"a2cper_dist: {hint}", flush=True)
         self.supervisor = Supervisor(n, cfg.run.total_env_steps - start, cfg.worker.unhealthy_after_s)
         for attempt in (1, 2):
             actors = self._start_actors(info, resume, start)
@@ -214,18 +236,28 @@ class RayBackend:
                                                                   resume.learner if resume else None)
         # Inside a placement group (a tune trial's) the workers stay in it; SPREAD would take them out.
         spread = "SPREAD" if ray.util.get_current_placement_group() is None else None
-        self.workers = [Worker.options(scheduling_strategy=spread).remote(
-            cfg, i, replay_name, learner_name, self.supervisor.workers[i].share, segment(resume), start)
-            for i in range(cfg.worker.num_workers)]
-        return [self.replay, self.learner, *self.workers]
+        self.groups = shell_groups(cfg.worker.num_workers, cfg.worker.workers_per_process)
+        shares = [w.share for w in self.supervisor.workers]
+        self.shells = [Worker.options(scheduling_strategy=spread, num_cpus=cfg.resources.worker_cpus * len(idx)).remote(
+            cfg, idx, replay_name, learner_name, [shares[i] for i in idx], segment(resume), start)
+            for idx in self.groups]
+        self.shell_of = [g for g, idx in enumerate(self.groups) for _ in idx]
+        """Worker index -> its shell's place in ``shells``."""
+        self.slots = [slot for idx in self.groups for slot in range(len(idx))]
+        """Worker index -> its place in its shell."""
+        self.workers = [self.shells[g] for g in self.shell_of]
+        """Worker index -> its shell's handle (several indices share one with ``worker.workers_per_process`` > 1)."""
+        return [self.replay, self.learner, *self.shells]
 
     def _demands(self, late: list[str]) -> dict[str, float]:
         """What the late actors ask of the cluster, summed by resource."""
         res = self.cfg.resources
         total: dict[str, float] = {}
         for name in late:
+            hosted = [len(idx) for idx in self.groups if shell_name(idx) == name] or [1]
             ask = {"replay": {"CPU": res.replay_cpus, **res.replay_resources},
-                   "learner": {"CPU": res.learner_cpus, **res.learner_resources}}.get(name, {"CPU": res.worker_cpus})
+                   "learner": {"CPU": res.learner_cpus, **res.learner_resources}}.get(
+                name, {"CPU": res.worker_cpus * hosted[0]})
             for key, value in ask.items():
                 total[key] = total.get(key, 0.0) + value
         return total
@@ -239,7 +271,7 @@ class RayBackend:
             return [], {}
         except ray.exceptions.GetTimeoutError:
             _, waiting = ray.wait(refs, num_returns=len(refs), timeout=1, fetch_local=False)
-            names = ["replay", "learner", *(f"worker {i}" for i in range(len(actors) - 2))]
+            names = ["replay", "learner", *(shell_name(idx) for idx in self.groups)]
             # read before the kills give the started actors' resources back
             return [name for name, ref in zip(names, refs) if ref in waiting], ray.available_resources()
         except ray.exceptions.RayActorError as exc:
@@ -286,7 +318,7 @@ class RayBackend:
                 # that did arrive (the driver was busy: an evaluation, a checkpoint) is read below.
                 self._stats_refs[i] = None
             if self._stats_refs[i] is None and not sup.workers[i].retired:
-                self._stats_refs[i] = w.stats.remote()
+                self._stats_refs[i] = w.stats.remote(self.slots[i])
                 if sent is None:  # a call asked again keeps the time of the first: silence is measured from it
                     self._stats_sent[i] = now
         pending = [r for r in self._stats_refs if r is not None]
@@ -303,22 +335,34 @@ class RayBackend:
                 sup.failed(i, type(exc).__name__, dead=isinstance(exc, ray.exceptions.ActorDiedError))
                 continue
             sup.answered(i, s, err, loop_alive, incarnation)
+        restarted: set[int] = set()
         for i in sup.to_restart(self._stats_sent):
             # A dead loop or a hung process: Ray re-creates the actor (within worker.max_restarts),
-            # or, with its restarts spent, it dies and the supervisor retires it.
-            ray.kill(self.workers[i], no_restart=False)
-            sup.restart_sent(i)
-            self._stats_refs[i], self._stats_sent[i] = None, None
+            # or, with its restarts spent, it dies and the supervisor retires it. The shell's other
+            # workers restart with it: asked for too, so that their silence meanwhile asks no second one.
+            g = self.shell_of[i]
+            if g not in restarted:
+                restarted.add(g)
+                ray.kill(self.shells[g], no_restart=False)
+                for j in self.groups[g]:
+                    if not sup.workers[j].retired:
+                        sup.restart_sent(j)
+                        self._stats_refs[j], self._stats_sent[j] = None, None
         for i in sup.to_kill():
             # Retired: its share went to the live workers, so whatever it still steps is counted nowhere.
-            # Killed for good (no restart), and the replay drops any push of it still on its way.
-            self._kill_all([self.workers[i]])
+            # Its loop is stopped (its shell killed for good, no restart, once none of its workers is live),
+            # and the replay drops any push of it still on its way.
+            g = self.shell_of[i]
+            if all(sup.workers[j].retired for j in self.groups[g]):
+                self._kill_all([self.shells[g]])
+            else:
+                self.shells[g].retire.remote(self.slots[i])
             self.replay.retire_worker.remote(i)
             sup.kill_sent(i)
             self._stats_refs[i], self._stats_sent[i] = None, None
         run_env_steps = self._start_env_steps + sum(w.env_steps for w in sup.workers)
         for i, budget in sup.budgets():
-            self.workers[i].set_budget.remote(budget, run_env_steps)
+            self.workers[i].set_budget.remote(budget, run_env_steps, self.slots[i])
             sup.budget_sent(i, budget)
 
     def latest_weights(self) -> Weights:
@@ -349,23 +393,24 @@ class RayBackend:
         """Node id of each actor."""
         ray = self.ray
         try:
-            learner, replay, *workers = ray.get([a.node_id.remote() for a in [self.learner, self.replay,
-                                                                               *self.workers]], timeout=30)
+            learner, replay, *shells = ray.get([a.node_id.remote() for a in [self.learner, self.replay,
+                                                                              *self.shells]], timeout=30)
         except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
             raise BackendError(f"cannot ask the actors where they run: {exc}") from None
-        return {"learner": learner, "replay": replay, "workers": workers}
+        return {"learner": learner, "replay": replay, "workers": [shells[g] for g in self.shell_of]}
 
     def describe(self) -> str:
         nodes = len(set(self.placement()["workers"]))
-        return f"Ray {self.ray.__version__}, {len(self.workers)} env workers on {nodes} node(s)"
+        shared = f" in {len(self.shells)} processes" if len(self.shells) < len(self.workers) else ""
+        return f"Ray {self.ray.__version__}, {len(self.workers)} env workers{shared} on {nodes} node(s)"
 
     def stop(self) -> None:
         """Stops every actor, and waits (up to ``STOP_WAIT_S``) until Ray reports each dead, so that a run
         started next on the same cluster finds their resources free (one actor's failure stops no other)."""
         ray = self.ray
-        actors = [*self.workers, self.learner, self.replay]
+        actors = [*self.shells, self.learner, self.replay]
         stops = []
-        for actor in [*self.workers, self.learner]:
+        for actor in [*self.shells, self.learner]:
             try:
                 stops.append(actor.stop.remote())
             except Exception:  # already dead or unreachable: the kill below is what counts

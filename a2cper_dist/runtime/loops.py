@@ -1,7 +1,8 @@
 """The two data loops, written once, with the transport injected: Ray actors, or direct calls in one process.
 
 ``WorkerLoop``: step the envs, push each chunk to the replay (at most ``max_pushes_in_flight``
-unanswered), keep one weights long-poll open and adopt what it brings. ``LearnerLoop``: keep one
+unanswered), and adopt the newest weights its ``WeightsFeed`` holds (the ``WeightsBoard`` itself
+in-process; on Ray one long-poll per process, ``actors.LongPollFeed``, kept open by a thread). ``LearnerLoop``: keep one
 sample request in flight (``prefetch``) while the current batch trains, send its priorities back with
 the next request, publish the weights every ``publish_every`` updates.
 
@@ -10,7 +11,7 @@ answered yet, the budget spent), and the caller waits (``wait``) or does somethi
 shells call ``step`` in their thread; the in-process backend calls the workers' and the
 learner's in turn, through ``LocalTransport``, which runs each call on the object itself as
 soon as the object could have answered it: a replay add once the rate limiter lets it in, a
-sample once it lets it out, a weights long-poll once a newer version is published. No Ray here.
+sample once it lets it out. No Ray here.
 """
 
 from __future__ import annotations
@@ -42,9 +43,6 @@ class Transport(Protocol):
 
     def get(self, handle: Any) -> Any:
         """The answer of a call that is done (its exception raised)."""
-
-    def fetch(self, ref: Any) -> Any:
-        """The value behind a reference a call answered with (Ray's object refs; itself in-process)."""
 
 
 # -- in one process -----------------------------------------------------------------------------------
@@ -92,9 +90,6 @@ class LocalTransport:
             raise handle.error
         return handle.value
 
-    def fetch(self, ref: Any) -> Any:
-        return ref
-
     def drain(self) -> None:
         """Runs every pending call that may run, and again while one answered (it may let others run)."""
         progressed = True
@@ -110,6 +105,16 @@ class LocalTransport:
                 except Exception as exc:  # handed to whoever gets the call's value, as Ray does
                     handle.error = exc
                 handle.finished, progressed = True, True
+
+
+class WeightsFeed(Protocol):
+    """Where a worker finds new weights: asked at each step, so it never waits."""
+
+    def newer(self, have_version: int) -> Weights | None:
+        """The newest weights when newer than ``have_version``, else None (raises what stopped the feed)."""
+
+    def first(self, timeout: float) -> Weights | None:
+        """The first weights, waiting up to ``timeout`` seconds for them (None if none came)."""
 
 
 class WeightsBoard:
@@ -140,13 +145,13 @@ class WeightsBoard:
         """``[ref]`` of the newest weights when newer than ``have_version``, else None; never waits."""
         return [self.ref] if self.version > have_version else None
 
-    def wait_newer_weights_ref(self, have_version: int, timeout_s: float = 5.0) -> list[Any] | None:
-        """The long-poll's in-process form: it does NOT wait by itself (it answers like ``newer_weights_ref``);
-        ``LocalTransport`` runs it only once ``newer_than(have_version)``, through ``local_actor``'s wait."""
-        return self.newer_weights_ref(have_version)
+    def newer(self, have_version: int) -> Weights | None:
+        """``WeightsFeed`` in-process, where ``put`` keeps the weights themselves: a worker sees a publication at its
+        next step."""
+        return self.ref if self.version > have_version else None
 
-    def local_actor(self) -> LocalActor:
-        return LocalActor(self, {"wait_newer_weights_ref": lambda have, *_: self.newer_than(have)})
+    def first(self, timeout: float = 0.0) -> Weights | None:
+        return self.ref
 
 
 def adopts_at_episode_end(cfg: Config) -> bool:
@@ -185,24 +190,28 @@ def local_replay(replay: Any) -> LocalActor:
 class WorkerLoop:
     """One env worker's loop: steps, pushes, weights.
 
-    ``budget``: env steps this incarnation may take (the shell changes it). ``lock``: held while the
-    worker steps or adopts weights (a shell's stats calls read the worker from another thread).
+    ``feed``: where new weights appear (``WeightsFeed``). ``budget``: env steps this incarnation may take (the
+    shell changes it). ``lock``: held while the worker steps or adopts weights (a shell's stats calls read the
+    worker from another thread).
     """
 
-    def __init__(self, worker: EnvWorker, replay: Any, learner: Any, transport: Transport,
+    FIRST_WEIGHTS_S = 1.0
+
+    def __init__(self, worker: EnvWorker, replay: Any, feed: WeightsFeed, transport: Transport,
                  max_pushes_in_flight: int, budget: int, lock: Any = None, at_episode_end: bool = False) -> None:
-        self.worker, self.replay, self.learner, self.t = worker, replay, learner, transport
+        self.worker, self.replay, self.feed, self.t = worker, replay, feed, transport
         self.max_pushes, self.budget = max_pushes_in_flight, budget
         self.lock = lock if lock is not None else contextlib.nullcontext()
         self.at_episode_end = at_episode_end
         """Each env adopts new weights at its own episode end (``baselines.staleness=episode``)."""
         self.held: Weights | None = None
         self.pushes: collections.deque = collections.deque()
-        self.poll: Any = None
 
     def start(self) -> None:
-        """Adopts the newest weights before the first step."""
-        self._adopt(self.t.get(self._wait(self.t.call(self.learner, "newer_weights_ref", -1))))
+        """Adopts the first weights before the first step (waits for them)."""
+        while (weights := self.feed.first(self.FIRST_WEIGHTS_S)) is None:
+            pass
+        self._set(weights)
 
     def step(self) -> bool:
         """One step of every env and its chunks sent; False if the budget is spent or the replay has not
@@ -211,16 +220,12 @@ class WorkerLoop:
             with self.lock:
                 if self.worker.offer_at_episode_ends(self.held):  # False while an env acts with older weights
                     self.held = None
-        if self.poll is None:
-            have = self.worker.newest_version if self.held is None else self.held.version
-            self.poll = self.t.call(self.learner, "wait_newer_weights_ref", have)
-        elif self.t.done(self.poll):
-            refs = self.t.get(self.poll)
-            self.poll = None
-            if refs and self.at_episode_end:
-                self.held = self.t.fetch(refs[0])
+        newer = self.feed.newer(self.worker.newest_version if self.held is None else self.held.version)
+        if newer is not None:
+            if self.at_episode_end:
+                self.held = newer
             else:
-                self._adopt(refs)
+                self._set(newer)
         while len(self.pushes) >= self.max_pushes and self.t.done(self.pushes[0]):  # asked only when full
             self.t.get(self.pushes.popleft())
         if len(self.pushes) >= self.max_pushes or self.worker.env_steps >= self.budget:
@@ -241,15 +246,6 @@ class WorkerLoop:
 
     def spent(self) -> bool:
         return self.worker.env_steps >= self.budget
-
-    def _wait(self, handle: Any) -> Any:
-        while not self.t.done(handle, 1.0):
-            pass
-        return handle
-
-    def _adopt(self, refs: list[Any] | None) -> None:
-        if refs:
-            self._set(self.t.fetch(refs[0]))
 
     def _set(self, weights: Weights) -> None:
         with self.lock:

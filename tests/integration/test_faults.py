@@ -1,5 +1,6 @@
 """Faults caused for real on the shared cluster: a SIGKILLed env worker comes back and training goes on."""
 
+import json
 import os
 import signal
 
@@ -57,6 +58,34 @@ def test_killed_worker_restarts_with_the_latest_weights(ray_cluster, tmp_path):
     assert any("restarts [1, 0]" in line for line in lines), lines
 
 
+def test_workers_sharing_a_killed_process_restart_together_and_the_run_ends(ray_cluster, tmp_path):
+    """worker.workers_per_process=2: 3 workers in 2 processes; SIGKILL the first: workers 0 and 1 each count one
+    restart, both step again with published weights, and worker 2 (its own process) goes on untouched."""
+    ray = ray_cluster
+    cfg = config.load(None, ["run.total_env_steps=6000", "run.early_stop=false", "eval.every_env_steps=100000",
+                             "eval.episodes=2", "replay.min_size=500", "worker.num_workers=3",
+                             "worker.workers_per_process=2"])
+    seen: dict = {}
+
+    def kill_shared(backend, snap):
+        if "pids" not in seen:
+            seen["pids"] = ray.get([w.pid.remote() for w in backend.workers], timeout=30)
+        if "killed" not in seen and sum(s.env_steps for s in snap.workers) > 1500:
+            os.kill(seen["pids"][0], signal.SIGKILL)
+            seen["killed"] = [s.env_steps for s in snap.workers]
+        if "killed" in seen and snap.restarts[:2] == [1, 1] and "after" not in seen:
+            seen["after"] = list(snap.workers)
+
+    summary = Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lambda line: None, on_poll=kill_shared).run()
+    pids = seen["pids"]
+    assert pids[0] == pids[1] != pids[2]  # two processes for three workers
+    assert "after" in seen, "the shared process's workers never both restarted"
+    assert summary["worker_restarts"] == 2 and summary["workers_alive"] == 3 and summary["env_steps"] >= 6000
+    assert all(s.weights_version >= 1 for s in seen["after"][:2])  # the new incarnations adopted published weights
+    workers = json.loads((tmp_path / "summary.json").read_text())
+    assert workers["status"] in {"solved", "budget spent"}
+
+
 def test_worker_that_keeps_dying_is_retired_and_the_run_stops_below_min_workers(ray_cluster, tmp_path):
     from a2cper_dist.runtime.backends import BackendError
 
@@ -70,8 +99,6 @@ def test_worker_that_keeps_dying_is_retired_and_the_run_stops_below_min_workers(
     with pytest.raises(BackendError, match="fewer than worker.min_workers=2"):
         Driver(cfg, check_env(cfg.run.env_id), tmp_path, echo=lambda line: None, on_poll=kill_worker_zero).run()
     assert len(kills) == 2
-    import json
-
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["status"] == "failed"
 

@@ -49,16 +49,13 @@ def test_a_local_call_runs_once_its_target_could_answer_it_in_the_order_sent():
         t.get(failing)
 
 
-def test_a_long_poll_answers_when_a_newer_version_is_published_or_the_board_closes():
-    board, t = WeightsBoard(), LocalTransport()
+def test_the_board_is_the_in_process_weights_feed_each_version_seen_once():
+    board = WeightsBoard()
+    assert board.first() is None and board.newer(-1) is None
     board.publish(Weights(0, 0, {}))
-    poll = t.call(board.local_actor(), "wait_newer_weights_ref", 0)
-    assert not t.done(poll)
+    assert board.first().version == 0 and board.newer(-1).version == 0 and board.newer(0) is None
     board.publish(Weights(1, 10, {}))
-    assert t.done(poll) and t.get(poll)[0].version == 1
-    again = t.call(board.local_actor(), "wait_newer_weights_ref", 1)
-    board.closed = True
-    assert t.done(again) and t.get(again) is None
+    assert board.newer(0).version == 1 and board.newer(1) is None
 
 
 def _parts(overrides: list[str]):
@@ -75,7 +72,7 @@ def test_a_worker_stops_at_max_pushes_in_flight_until_the_replay_takes_them():
     board, t = WeightsBoard(), LocalTransport()
     learner = Learner(cfg, 4, 2)
     board.publish(learner.publish())
-    loop = WorkerLoop(EnvWorker(cfg, 0), replay, board.local_actor(), t, 2, budget=10_000)
+    loop = WorkerLoop(EnvWorker(cfg, 0), replay, board, t, 2, budget=10_000)
     loop.start()
     steps = 0
     while loop.step():
@@ -174,10 +171,10 @@ def test_with_staleness_episode_each_env_adopts_new_weights_at_its_own_episode_e
     assert adopts_at_episode_end(cfg) and not adopts_at_episode_end(config.load(None, ["baselines.staleness=episode"]))
     board, t = WeightsBoard(), LocalTransport()
     board.publish(Learner(cfg, 4, 2).publish()._replace(version=0, updates=0))
-    loop = WorkerLoop(EnvWorker(cfg, 0), LocalActor(LocalReplay(store)), board.local_actor(), t, 100, budget=10_000,
+    loop = WorkerLoop(EnvWorker(cfg, 0), LocalActor(LocalReplay(store)), board, t, 100, budget=10_000,
                       at_episode_end=True)
     loop.start()
-    loop.step()  # opens the long-poll
+    loop.step()
     board.publish(board.ref._replace(version=1, updates=5))
     versions, ended = [], []
     for _ in range(300):  # step 0 takes the answer in, step 1 offers it to the envs

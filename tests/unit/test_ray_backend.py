@@ -74,6 +74,8 @@ def backend(workers: list[Actor], learner: Actor | None = None, clock: Clock | N
     b.ray, b.cfg = FakeRay(), config.load(None, [])
     b.supervisor = Supervisor(len(workers), 1_000, 5.0, clock or time.monotonic)
     b.workers, b.learner, b.replay = workers, learner or Actor(), Actor()
+    b.shells, b.groups = workers, [[i] for i in range(len(workers))]
+    b.shell_of, b.slots = list(range(len(workers))), [0] * len(workers)
     b._stats_refs, b._stats_sent = [None] * len(workers), [None] * len(workers)
     b._unhealthy_s, b._weights, b._start_env_steps = 5.0, None, 0
     return b
@@ -81,9 +83,9 @@ def backend(workers: list[Actor], learner: Actor | None = None, clock: Clock | N
 
 def test_a_reply_that_arrived_is_read_even_when_the_call_is_older_than_unhealthy_after_s() -> None:
     """After a long driver pause (an evaluation), the answer is there: it must count, not be asked again."""
-    w = Actor(stats=Method(lambda: Ref((stats(123), None, True, "inc-a"))))
+    w = Actor(stats=Method(lambda slot: Ref((stats(123), None, True, "inc-a"))))
     b = backend([w])
-    b._stats_refs[0], b._stats_sent[0] = w.stats.remote(), time.monotonic() - 100.0
+    b._stats_refs[0], b._stats_sent[0] = w.stats.remote(0), time.monotonic() - 100.0
     w.stats.calls.clear()
     b._poll_workers()
     assert b.supervisor.workers[0].raw.env_steps == 123 and b.supervisor.workers[0].incarnation == "inc-a"
@@ -91,7 +93,7 @@ def test_a_reply_that_arrived_is_read_even_when_the_call_is_older_than_unhealthy
 
 
 def test_a_call_that_has_not_answered_for_unhealthy_after_s_is_asked_again() -> None:
-    w = Actor(stats=Method(lambda: Ref(ready=False)))
+    w = Actor(stats=Method(lambda slot: Ref(ready=False)))
     b = backend([w])
     first_sent = time.monotonic() - 100.0
     b._stats_refs[0], b._stats_sent[0] = Ref(ready=False), first_sent
@@ -100,7 +102,7 @@ def test_a_call_that_has_not_answered_for_unhealthy_after_s_is_asked_again() -> 
 
 
 def test_a_retired_worker_is_killed_for_good_once_and_the_replay_drops_its_pushes() -> None:
-    workers = [Actor(stats=Method(lambda: Ref(ready=False))) for _ in range(2)]
+    workers = [Actor(stats=Method(lambda slot: Ref(ready=False))) for _ in range(2)]
     clock = Clock()
     b = backend(workers, clock=clock)
     b.supervisor.failed(0, "ActorUnavailableError", dead=False)  # its node is cut off ...
@@ -140,16 +142,16 @@ def test_ray_failures_in_the_getters_are_one_line_backend_errors(error: BaseExce
 
 def test_a_new_incarnation_s_budget_carries_the_run_s_env_steps() -> None:
     """A re-created worker starts its schedules (DQN's epsilon) from the run's env steps, not its segment's start."""
-    workers = [Actor(stats=Method(lambda: Ref((stats(300), None, True, "a")))),
-               Actor(stats=Method(lambda: Ref((stats(200), None, True, "b"))))]
+    workers = [Actor(stats=Method(lambda slot: Ref((stats(300), None, True, "a")))),
+               Actor(stats=Method(lambda slot: Ref((stats(200), None, True, "b"))))]
     b = backend(workers)
     b._start_env_steps = 10_000  # a resumed segment
     b._poll_workers()
-    assert workers[0].set_budget.calls == [(500, 10_500)] and workers[1].set_budget.calls == [(500, 10_500)]
-    workers[0].stats = Method(lambda: Ref((stats(0), None, True, "a2")))  # Ray re-created worker 0
+    assert workers[0].set_budget.calls == [(500, 10_500, 0)] and workers[1].set_budget.calls == [(500, 10_500, 0)]
+    workers[0].stats = Method(lambda slot: Ref((stats(0), None, True, "a2")))  # Ray re-created worker 0
     b._poll_workers()
     b._poll_workers()
-    assert workers[0].set_budget.calls[-1] == (200, 10_500)  # what it left of its share; the run's steps so far
+    assert workers[0].set_budget.calls[-1] == (200, 10_500, 0)  # what it left of its share; the run's steps so far
 
 
 def started(monkeypatch: pytest.MonkeyPatch, free: dict[str, float], never_ready: str) -> tuple[list, FakeRay]:
@@ -183,7 +185,7 @@ def started(monkeypatch: pytest.MonkeyPatch, free: dict[str, float], never_ready
     monkeypatch.setattr(actors, "remote_classes", lambda cfg: (Cls("replay"), Cls("learner"), Cls("worker")))
     monkeypatch.setattr(backends.embedded, "claim", lambda: False)
     for name, fn in (("is_initialized", lambda: True), ("get", get), ("wait", fake.wait), ("kill", fake.kill),
-                     ("available_resources", lambda: free)):
+                     ("available_resources", lambda: free), ("cluster_resources", lambda: free)):
         monkeypatch.setattr(ray, name, fn)
     monkeypatch.setattr(ray.util, "get_current_placement_group", lambda: None)
     return made, fake
@@ -207,3 +209,75 @@ def test_actors_the_cluster_has_no_room_for_are_not_started_again(monkeypatch) -
     with pytest.raises(BackendError, match=r"not running after 180 s \(learner\).*available: \{'CPU': 0.5\}"):
         RayBackend(config.load(None, ["worker.num_workers=2"]), check_env("CartPole-v1"), "x:1", "127.0.0.2")
     assert len(made) == 4 and [a for a, _ in fake.killed] == made
+
+
+def shared(n: int, per_process: int, clock: Clock | None = None, answer: Any = None) -> tuple[RayBackend, list[Actor]]:
+    """A backend whose ``n`` workers share shells of ``per_process`` (``worker.workers_per_process``); each shell's
+    stats calls answer ``answer(slot)``."""
+    from a2cper_dist.runtime.backends import shell_groups
+
+    groups = shell_groups(n, per_process)
+    shells = [Actor(stats=Method(answer)) for _ in groups]
+    for s in shells:
+        s.retire = Method()
+    b = backend([shells[i // per_process] for i in range(n)], clock=clock)
+    b.shells, b.groups = shells, groups
+    b.shell_of, b.slots = [i // per_process for i in range(n)], [i % per_process for i in range(n)]
+    return b, shells
+
+
+def test_shell_groups_hold_consecutive_workers_and_the_last_one_the_rest() -> None:
+    from a2cper_dist.runtime.backends import shell_groups
+
+    assert shell_groups(5, 2) == [[0, 1], [2, 3], [4]] and shell_groups(3, 1) == [[0], [1], [2]]
+    assert shell_groups(2, 4) == [[0, 1]]
+
+
+def test_each_worker_of_a_shared_shell_is_asked_for_its_own_slot() -> None:
+    b, shells = shared(4, 2, answer=lambda slot: Ref((stats(10 * (slot + 1)), None, True, "inc")))
+    b._poll_workers()
+    assert [len(s.stats.calls) for s in shells] == [2, 2] and shells[0].stats.calls == [(0,), (1,)]
+    assert [w.raw.env_steps for w in b.supervisor.workers] == [10, 20, 10, 20]
+    assert sorted(shells[1].set_budget.calls) == [(250, 60, 0), (250, 60, 1)]  # each slot's own share
+
+
+def test_one_restart_of_a_shared_shell_restarts_its_workers_once() -> None:
+    """A worker whose loop died restarts its process, so its shell's other worker restarts too: killed once, and
+    the other's silence while the process comes back asks no second restart."""
+    clock = Clock()
+    answers = {0: (stats(5), "ValueError: boom", False, "a"), 1: (stats(5), None, True, "a")}
+    b, shells = shared(2, 2, clock, lambda slot: Ref(answers[slot]))
+    b._poll_workers()
+    assert b.ray.killed == [(shells[0], False)]
+    shells[0].stats = Method(lambda slot: Ref(ready=False))  # the process is coming back
+    clock.t += b.supervisor.unhealthy_after_s + 1
+    b._poll_workers()
+    clock.t += b.supervisor.unhealthy_after_s + 1
+    b._poll_workers()
+    assert b.ray.killed == [(shells[0], False)]
+
+
+def test_a_retired_worker_of_a_shared_shell_stops_alone_until_its_shell_has_no_live_worker() -> None:
+    clock = Clock()
+    b, shells = shared(4, 2, clock, lambda slot: Ref(ready=False))
+    sup = b.supervisor
+    sup.failed(1, "ActorUnavailableError", dead=False)
+    clock.t += sup.retire_after_s + 1
+    sup.failed(1, "ActorUnavailableError", dead=False)
+    for j in (0, 2, 3):
+        sup.answered(j, stats(0), None, True, "a")  # the others are fine
+    b._poll_workers()
+    assert shells[0].retire.calls == [(1,)] and b.ray.killed == [] and b.replay.retire_worker.calls == [(1,)]
+    sup.failed(0, "ActorDiedError", dead=True)
+    b._poll_workers()
+    assert b.ray.killed == [(shells[0], True)] and shells[0].retire.calls == [(1,)]
+    assert b.replay.retire_worker.calls == [(1,), (0,)] and shells[1].retire.calls == []
+
+
+def test_many_more_worker_processes_than_cpus_get_a_hint_to_share_them() -> None:
+    from a2cper_dist.runtime.backends import shared_process_hint
+
+    hint = shared_process_hint(16, 1, 2.0)
+    assert hint is not None and "16 env workers in 16 processes on 2 CPUs" in hint and "--workers-per-process 8" in hint
+    assert shared_process_hint(8, 1, 2.0) is None and shared_process_hint(16, 8, 2.0) is None
+    assert shared_process_hint(64, 1, 32.0) is None and shared_process_hint(2, 1, 0.0) is None

@@ -17,7 +17,7 @@ from a2cper_dist.nn.policy import build_actor, numpy_form, state_to_numpy
 from a2cper_dist.research import latency_env
 from a2cper_dist.runtime.backends import startup_concurrency
 from a2cper_dist.runtime.envs import make_vector_env
-from a2cper_dist.runtime.loops import LocalTransport, WeightsBoard
+from a2cper_dist.runtime.loops import WeightsBoard
 from a2cper_dist.runtime.types import EpisodeStats, TransitionBatch, Weights
 from a2cper_dist.runtime.worker import EnvWorker
 from a2cper_dist.telemetry.metrics import MetricsServer, PerWorker, RunMetrics
@@ -93,7 +93,7 @@ def test_config_checks_the_new_worker_fields():
 def test_a_publication_is_one_put_stamped_with_its_time_whatever_the_number_of_long_polls():
     puts = []
     board = WeightsBoard(put=lambda w: puts.append(w) or len(puts))
-    polls = [board.wait_newer_weights_ref for _ in range(32)]
+    polls = [board.newer_weights_ref for _ in range(32)]
     before = time.time()
     board.publish(Weights(1, 10, {}))
     assert len(puts) == 1 and before <= puts[0].published_at <= time.time()
@@ -124,10 +124,10 @@ def test_a_worker_reports_each_adoption_with_its_lag_once():
     actor = build_actor(cfg.network, 4, 2)
     state, acting = state_to_numpy(actor), numpy_form(actor, 4)
     assert w.set_weights(Weights(1, 0, state, acting=acting))  # never published (published_at 0): no lag to report
-    board, t = WeightsBoard(), LocalTransport()
+    board = WeightsBoard()
     board.publish(Weights(2, 5, state, acting=acting))
     time.sleep(0.05)
-    weights = t.get(t.call(board.local_actor(), "wait_newer_weights_ref", 1))[0]
+    weights = board.newer(1)
     assert w.set_weights(weights)
     (version, lag), = w.stats().adoptions
     assert version == 2 and 0.05 <= lag < 5.0
