@@ -174,3 +174,28 @@ def test_repair_removes_only_unfinished_builds_nobody_is_working_on(tmp_path: Pa
     assert not (tmp_path / "ab" / "clinked.main_CxxBuild").exists()
     assert repair_inductor_cache([tmp_path]) == ["cbusy.h.gch"]
     assert repair_inductor_cache([tmp_path / "missing"]) == []
+
+
+def test_what_the_function_memoizes_on_its_first_call_is_made_before_the_trace(monkeypatch) -> None:
+    """A cache that the function fills on its first call, filled during the trace instead (by it, or by an eager
+    update on another thread), failed the compile: an eager call comes first."""
+    import torch
+
+    import a2cper_dist.nn.compiled as c
+
+    memo: dict[str, int] = {}
+    seen: list[dict[str, int]] = []
+
+    def fn(x: torch.Tensor) -> torch.Tensor:
+        memo.setdefault("layout", 1)
+        return x + memo["layout"]
+
+    def fake_compile(f, **kwargs):
+        seen.append(dict(memo))
+        return f
+
+    monkeypatch.setattr(c.torch, "compile", fake_compile)
+    monkeypatch.setattr(c.shutil, "which", lambda name: "/usr/bin/" + name)
+    compiled = c.Compiled(fn, "blocking", torch.device("cpu"), "memo")
+    compiled.warm_up((torch.ones(4),), backward=False)
+    assert seen == [{"layout": 1}] and compiled.status().startswith("compiled")
