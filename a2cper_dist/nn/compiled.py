@@ -255,12 +255,13 @@ class Compiled:
         # the parameter names), so the trace finds it made: a cache filled during the trace, by the trace or by
         # an eager update on the learner's thread, failed the compile ("Guard failed on the same frame it was
         # created": 1-worker runs of bench.solve, whose first update fell inside the background compile).
-        with torch.no_grad():
-            self.fn(*args)
         for attempt in range(2):
             if not self.cuda_graphs:
                 repair_inductor_cache()
             try:
+                if attempt == 0:
+                    with torch.no_grad():
+                        self.fn(*args)
                 twin = torch.compile(self.fn, **self._options)
                 with self._inductor_options(), torch.enable_grad() if backward else torch.no_grad():
                     out = twin(*args)
