@@ -251,14 +251,15 @@ class Compiled:
 
     def _compile_now(self, args: tuple, backward: bool) -> None:
         t0 = time.perf_counter()
-        # One eager call first fills what the function memoizes on its first call (``forms._layout``'s parse of
-        # the parameter names), so the trace finds it made: a cache filled during the trace, by the trace or by
-        # an eager update on the learner's thread, failed the compile ("Guard failed on the same frame it was
-        # created": 1-worker runs of bench.solve, whose first update fell inside the background compile).
         for attempt in range(2):
             if not self.cuda_graphs:
                 repair_inductor_cache()
             try:
+                # One eager call first fills what the function memoizes on its first call (``forms._layout``'s
+                # parse of the parameter names), so the trace finds it made: a cache filled during the trace, by
+                # the trace or by an eager update on the learner's thread, failed the compile ("Guard failed on
+                # the same frame it was created": 1-worker runs of bench.solve, whose first update fell inside the
+                # background compile). It fails like the compile: the run goes on eager.
                 if attempt == 0:
                     with torch.no_grad():
                         self.fn(*args)

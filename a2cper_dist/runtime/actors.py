@@ -333,8 +333,7 @@ class _WorkerSlot:
             self.error = f"{type(exc).__name__}: {exc}"
             self.running = False
 
-    def halt(self) -> None:
-        self.stop.set()
+    def join(self) -> None:
         self.thread.join(timeout=5)
 
 
@@ -390,10 +389,10 @@ class EnvWorkerShell(_Placement):
 
     def stop(self) -> None:
         self._stop.set()
-        for s in self.slots:
+        for s in self.slots:  # every loop told first, so they end together
             s.stop.set()
         for s in self.slots:
-            s.halt()
+            s.join()
 
 
 TASK_EVENTS = False

@@ -253,11 +253,11 @@ class RayBackend:
         """What the late actors ask of the cluster, summed by resource."""
         res = self.cfg.resources
         total: dict[str, float] = {}
+        hosted = {shell_name(idx): len(idx) for idx in self.groups}
         for name in late:
-            hosted = [len(idx) for idx in self.groups if shell_name(idx) == name] or [1]
             ask = {"replay": {"CPU": res.replay_cpus, **res.replay_resources},
                    "learner": {"CPU": res.learner_cpus, **res.learner_resources}}.get(
-                name, {"CPU": res.worker_cpus * hosted[0]})
+                name, {"CPU": res.worker_cpus * hosted.get(name, 1)})
             for key, value in ask.items():
                 total[key] = total.get(key, 0.0) + value
         return total

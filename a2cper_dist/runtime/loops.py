@@ -143,7 +143,7 @@ class WeightsBoard:
 
     def newer_weights_ref(self, have_version: int) -> list[Any] | None:
         """``[ref]`` of the newest weights when newer than ``have_version``, else None; never waits."""
-        return [self.ref] if self.version > have_version else None
+        return [self.ref] if self.newer(have_version) is not None else None
 
     def newer(self, have_version: int) -> Weights | None:
         """``WeightsFeed`` in-process, where ``put`` keeps the weights themselves: a worker sees a publication at its
