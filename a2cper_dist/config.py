@@ -173,8 +173,10 @@ class WorkerConfig:
     """Env workers that share one Ray actor process, each stepping in its own thread (>= 1). Each Ray worker
     process costs CPU of its own whatever it runs (its core worker's threads, the wake-ups of its main thread):
     past a few workers per core, sharing a process (4, say) lets the env work fill the cores instead
-    (docs/scaling.md). A shell of several asks for their ``resources.worker_cpus`` summed; a restart or a crash
-    of the process restarts all of them (each counts it); a retired one stops while the others go on."""
+    (docs/scaling.md). A shell of several asks for their ``resources.worker_cpus`` summed; a kill, crash or hang
+    of the process restarts all of them (each counts it; these restarts count per process); a worker whose loop
+    fails (its env raised) restarts alone in its thread, with ``max_restarts`` of its own; a retired one stops
+    while the others go on."""
     startup_concurrency: int = 0
     """Ray worker processes the embedded cluster starts at once; 0 keeps Ray's default (the core count). Each
     process imports the package (the learner's also torch, about 2 s of CPU), so on a machine without idle

@@ -285,8 +285,13 @@ class _WorkerSlot:
     """One env worker of a shell: its ``loops.WorkerLoop``, run in a thread of its own until its budget is spent."""
 
     def __init__(self, cfg: Config, index: int, replay: Any, feed: LongPollFeed, max_env_steps: int, segment: int,
-                 start_env_steps: int, incarnation: int, carried: bool) -> None:
+                 start_env_steps: int, incarnation: int, carried: bool, incarnation_id: str,
+                 restarts: int = 0) -> None:
         self.worker = EnvWorker(cfg, index, segment, start_env_steps, incarnation)
+        self.incarnation_id = incarnation_id
+        """What ``stats`` reports: new at each restart of the process, or of this loop alone (``restarts``)."""
+        self.restarts = restarts
+        """Restarts of this loop alone inside the live process (``EnvWorkerShell.restart``)."""
         self.stop = threading.Event()
         self.error: str | None = None
         self.lock = threading.Lock()
@@ -336,13 +341,21 @@ class _WorkerSlot:
     def join(self) -> None:
         self.thread.join(timeout=5)
 
+    def close(self) -> None:
+        """Closes the envs of a loop that has ended (a vector env's subprocesses with them)."""
+        try:
+            self.worker.close()
+        except Exception:  # the env that failed the loop may fail its close too: the new loop has envs of its own
+            pass
+
 
 class EnvWorkerShell(_Placement):
     """Hosts the env workers ``indices`` (``worker.workers_per_process`` of them, or fewer in the last shell), each
     running ``loops.WorkerLoop`` in its own thread until its share of the env-step budget is spent.
 
-    A method's ``slot`` is the worker's place in ``indices``. A restart re-creates the whole process, so every
-    worker of the shell begins a new incarnation (the incarnation id is the shell's).
+    A method's ``slot`` is the worker's place in ``indices``. A restart of the process (a kill, a hang) re-creates
+    every worker of the shell, each a new incarnation; a loop that failed while the process lives is restarted alone
+    in its thread (``restart``), so the shell's other workers go on and keep their restarts.
     """
 
     def __init__(self, cfg: Config, indices: list[int], replay_name: str, learner_name: str,
@@ -359,8 +372,27 @@ class EnvWorkerShell(_Placement):
         self._stop = threading.Event()
         self.feed = LongPollFeed(self.learner, self._stop)
         reseed = int(self.incarnation[:8], 16) if again else 0
+        self.segment = segment
         self.slots = [_WorkerSlot(cfg, index, self.replay, self.feed, budget, segment, start_env_steps, reseed,
-                                  carried=not again) for index, budget in zip(indices, max_env_steps, strict=True)]
+                                  carried=not again, incarnation_id=self.incarnation)
+                      for index, budget in zip(indices, max_env_steps, strict=True)]
+
+    def restart(self, slot: int) -> bool:
+        """Starts worker ``slot`` again in its thread after its loop failed, the shell's other workers untouched:
+        new envs with seeds of a new incarnation, the newest weights, and a new incarnation id, so the driver counts
+        the restart; it steps once the driver has sent its budget. False, and nothing done, once the worker has had
+        ``worker.max_restarts`` restarts of its own in this process (the driver then retires it)."""
+        old = self.slots[slot]
+        if old.restarts >= self.cfg.worker.max_restarts:
+            return False
+        old.stop.set()
+        old.join()
+        old.close()
+        restarts = old.restarts + 1
+        self.slots[slot] = _WorkerSlot(self.cfg, old.worker.index, self.replay, self.feed, 0, self.segment,
+                                       old.worker.start_env_steps, int(uuid.uuid4().hex[:8], 16), carried=False,
+                                       incarnation_id=f"{self.incarnation}-{restarts}", restarts=restarts)
+        return True
 
     def set_budget(self, max_env_steps: int, run_env_steps: int | None = None, slot: int = 0) -> None:
         """The env-step budget of worker ``slot``'s incarnation (the supervisor's share for it); a loop that had
@@ -377,11 +409,12 @@ class EnvWorkerShell(_Placement):
     def stats(self, slot: int = 0) -> tuple[EpisodeStats, str | None, bool, str]:
         """Worker ``slot``'s (episode stats, error or None, whether its loop is still running, incarnation id).
 
-        The incarnation id is new each time Ray (re)creates the actor, so the driver can count restarts.
+        The incarnation id is new each time Ray (re)creates the actor and each time the loop is restarted alone
+        (``restart``), so the driver can count restarts.
         """
         s = self.slots[slot]
         with s.lock:
-            return s.worker.stats(), s.error, s.running, self.incarnation
+            return s.worker.stats(), s.error, s.running, s.incarnation_id
 
     def retire(self, slot: int) -> None:
         """Stops worker ``slot`` for good (the driver retired it; the others of the shell go on)."""

@@ -33,6 +33,9 @@ from a2cper_dist.runtime.worker import EnvWorker
 POLL_INTERVAL_S = 0.25
 STARTUP_TIMEOUT_S = 180.0
 WORKER_STATS_WAIT_S = 1.0
+WORKER_RESTART_WAIT_S = 30.0
+"""How long the driver waits for a shared process to restart one worker's failed loop (its new envs built) before
+it restarts the whole process instead."""
 STOP_GRACE_S = 3.0
 """How long ``stop`` lets the workers' and the learner's loops end before it kills the actors (a loop sees its
 stop within ``actors.WAIT_SLICE_S``, or once its current update or step is done)."""
@@ -340,7 +343,11 @@ class RayBackend:
             # A dead loop or a hung process: Ray re-creates the actor (within worker.max_restarts),
             # or, with its restarts spent, it dies and the supervisor retires it. The shell's other
             # workers restart with it: asked for too, so that their silence meanwhile asks no second one.
+            # A loop that failed in a shared process that still answers is restarted alone, in its thread.
             g = self.shell_of[i]
+            if g not in restarted and len(self.groups[g]) > 1 and sup.workers[i].loop_failed and \
+                    self._restart_in_place(i):
+                continue
             if g not in restarted:
                 restarted.add(g)
                 ray.kill(self.shells[g], no_restart=False)
@@ -364,6 +371,22 @@ class RayBackend:
         for i, budget in sup.budgets():
             self.workers[i].set_budget.remote(budget, run_env_steps, self.slots[i])
             sup.budget_sent(i, budget)
+
+    def _restart_in_place(self, i: int) -> bool:
+        """Asks worker ``i``'s shell to restart its failed loop alone (``EnvWorkerShell.restart``); a worker whose
+        own restarts are spent is retired. False where the shell could not (the process restarts instead)."""
+        sup = self.supervisor
+        try:
+            again = self.ray.get(self.shells[self.shell_of[i]].restart.remote(self.slots[i]),
+                                 timeout=WORKER_RESTART_WAIT_S)
+        except Exception:  # the process died or hangs meanwhile, or the new envs failed to build: restart the process
+            return False
+        if again:
+            sup.restart_sent(i)
+        else:
+            sup.failed(i, f"its restarts are spent (worker.max_restarts={self.cfg.worker.max_restarts})", dead=True)
+        self._stats_refs[i], self._stats_sent[i] = None, None
+        return True
 
     def latest_weights(self) -> Weights:
         """The newest published weights (fetched only when newer than the ones the driver holds)."""

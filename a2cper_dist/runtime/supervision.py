@@ -51,6 +51,8 @@ class _Worker:
     cause: str | None = None
     """Why it was last restarted (a failed loop's error, or silence): named again if it is retired."""
     restart_pending: bool = False
+    loop_failed: bool = False
+    """The pending restart is for a loop that failed while its process answers (not for silence)."""
     restarted_from: str | None = None
     """The incarnation a restart was last asked for (one restart per incarnation)."""
     budget_sent: tuple[str | None, int] | None = None
@@ -103,7 +105,7 @@ class Supervisor:
         w.incarnation = incarnation
         w.raw = stats  # the incarnation's totals; returns/lengths: the episodes since its previous answer
         if error and not loop_alive:
-            self._ask_restart(i, f"loop failed: {error}")
+            self._ask_restart(i, f"loop failed: {error}", loop_failed=True)
 
     def failed(self, i: int, reason: str, dead: bool) -> None:
         """A call to worker ``i`` raised: the actor is ``dead`` for good (its restarts are spent: it is
@@ -139,11 +141,11 @@ class Supervisor:
         w = self.workers[i]
         w.restart_pending, w.restarted_from = False, w.incarnation
 
-    def _ask_restart(self, i: int, reason: str) -> None:
+    def _ask_restart(self, i: int, reason: str, loop_failed: bool = False) -> None:
         w = self.workers[i]
         if w.retired or w.restart_pending or w.restarted_from == w.incarnation:
             return
-        w.restart_pending, w.error, w.cause = True, reason, reason
+        w.restart_pending, w.error, w.cause, w.loop_failed = True, reason, reason, loop_failed
         self.events.append(f"worker {i} {reason}: restarting it")
 
     def to_kill(self) -> list[int]:

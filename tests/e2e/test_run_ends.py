@@ -29,8 +29,10 @@ def launch(run_dir: Path, crash: str, *args: str) -> tuple[subprocess.CompletedP
 
 
 def test_a_loop_killed_by_the_env_is_restarted_and_the_run_ends(tmp_path):
-    proc, _ = launch(tmp_path / "run", f"once:{tmp_path}:300", "--total-env-steps", "4000",
-                     "--set", "eval.every_env_steps=4000", "--set", "eval.episodes=2")
+    """The two workers share a process: the one whose env raised restarts alone, in its thread (one restart in
+    all; a restart of the process would count one for each)."""
+    proc, _ = launch(tmp_path / "run", f"once:{tmp_path}:300", "--total-env-steps", "4000", "--workers-per-process",
+                     "2", "--set", "eval.every_env_steps=4000", "--set", "eval.episodes=2")
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert (tmp_path / "crashed").exists()
     (failed,) = [line for line in proc.stdout.splitlines() if "restarting it" in line]

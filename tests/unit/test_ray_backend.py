@@ -242,19 +242,53 @@ def test_each_worker_of_a_shared_shell_is_asked_for_its_own_slot() -> None:
 
 
 def test_one_restart_of_a_shared_shell_restarts_its_workers_once() -> None:
-    """A worker whose loop died restarts its process, so its shell's other worker restarts too: killed once, and
-    the other's silence while the process comes back asks no second restart."""
+    """A hung process restarts as a whole, so both of its workers restart: killed once, and their silence while
+    the process comes back asks no second restart."""
     clock = Clock()
-    answers = {0: (stats(5), "ValueError: boom", False, "a"), 1: (stats(5), None, True, "a")}
-    b, shells = shared(2, 2, clock, lambda slot: Ref(answers[slot]))
+    b, shells = shared(2, 2, clock, lambda slot: Ref((stats(5), None, True, "a")))
+    b._poll_workers()
+    shells[0].stats = Method(lambda slot: Ref(ready=False))  # hung
+    clock.t += b.supervisor.unhealthy_after_s + 1
     b._poll_workers()
     assert b.ray.killed == [(shells[0], False)]
+    assert all(w.restarted_from == "a" for w in b.supervisor.workers)
     shells[0].stats = Method(lambda slot: Ref(ready=False))  # the process is coming back
     clock.t += b.supervisor.unhealthy_after_s + 1
     b._poll_workers()
     clock.t += b.supervisor.unhealthy_after_s + 1
     b._poll_workers()
     assert b.ray.killed == [(shells[0], False)]
+
+
+def failing_first(restart: Ref) -> tuple[RayBackend, list[Actor]]:
+    """Two workers in one shell, worker 0's loop failed (the process answers); the shell's restart answers
+    ``restart``."""
+    answers = {0: (stats(5), "ValueError: boom", False, "a"), 1: (stats(5), None, True, "a")}
+    b, shells = shared(2, 2, Clock(), lambda slot: Ref(answers[slot]))
+    shells[0].restart = Method(lambda slot: restart)
+    return b, shells
+
+
+def test_a_failed_loop_in_a_shared_shell_restarts_alone_and_its_sibling_goes_on() -> None:
+    b, shells = failing_first(Ref(True))
+    b._poll_workers()
+    assert shells[0].restart.calls == [(0,)] and b.ray.killed == []
+    shells[0].stats = Method(lambda slot: Ref((stats(0), None, True, "a-1" if slot == 0 else "a")))
+    b._poll_workers()
+    assert b.supervisor.restarts() == [1, 0]
+    assert (495, 5, 0) in shells[0].set_budget.calls  # the new loop's budget: its share of 500 less the 5 steps taken
+
+
+@pytest.mark.parametrize("answer, killed, retired", [
+    (Ref(False), [], (0,)),  # its own restarts spent: retired, the process and its sibling go on
+    (Ref(error=RuntimeError("the env would not build")), "the process", ()),  # the process restarts instead
+])
+def test_a_failed_loop_whose_shell_cannot_restart_it(answer: Ref, killed: Any, retired: tuple) -> None:
+    b, shells = failing_first(answer)
+    b._poll_workers()
+    assert b.ray.killed == ([(shells[0], False)] if killed == "the process" else killed)
+    assert b.supervisor.retired() == retired
+    assert shells[0].retire.calls == [(0,) for _ in retired] and b.supervisor.alive() == 2 - len(retired)
 
 
 def test_a_retired_worker_of_a_shared_shell_stops_alone_until_its_shell_has_no_live_worker() -> None:
