@@ -59,10 +59,10 @@ def build(env_id: str, runners: int, envs_per_runner: int, seed: int, intensity:
                                  "head_fcnet_hiddens": [256], "head_fcnet_bias_initializer": "zeros_"})
         .debugging(seed=seed, log_level="ERROR")
     )
-    if eval_episodes:
-        config = config.evaluation(evaluation_interval=None, evaluation_num_env_runners=0,
-                                   evaluation_duration=eval_episodes, evaluation_duration_unit="episodes",
-                                   evaluation_config={"explore": False})
+    if eval_episodes:  # on the driver's local env runner, as ours evaluates in the driver: it needs an env of its own
+        config = config.env_runners(create_env_on_local_worker=True).evaluation(
+            evaluation_interval=None, evaluation_num_env_runners=0, evaluation_duration=eval_episodes,
+            evaluation_duration_unit="episodes", evaluation_config={"explore": False})
     return config.build_algo()
 
 
