@@ -12,6 +12,7 @@ import os
 import re
 import socket
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -206,6 +207,20 @@ def check_checkpoint(checkpoint, cfg: Config, info) -> None:
     learner_on_cpu(cfg, info.encoder.dim, info.num_actions, checkpoint.learner, str(checkpoint.path / "learner.pt"))
 
 
+def _import_ahead() -> None:
+    """Imports, in a thread while ``ray.init`` waits for Ray's processes to boot, what the driver's checks then
+    need: torch (1.6 s here) and the torch._dynamo and torch._inductor (1.8 s) that a build on the meta device
+    (``nn.policy.planned_bytes``' parameter count) pulls in. The driver's own imports then find them loaded, or wait
+    for this thread; a failure is left to them to report."""
+    try:
+        import torch
+
+        with torch.device("meta"):
+            torch.empty(1).normal_()
+    except Exception:
+        pass
+
+
 def start_ray_early(args: argparse.Namespace) -> None:
     """Starts a fresh run's embedded Ray before torch is imported, so that Ray's processes boot meanwhile.
 
@@ -225,6 +240,7 @@ def start_ray_early(args: argparse.Namespace) -> None:
                                                       and not 0 <= args.metrics_port <= 65535):
             return  # the tensorboard check imports torch anyway; a bad port is refused before Ray, by main
         check_env(cfg.run.env_id, cfg.env)
+        threading.Thread(target=_import_ahead, name="import-ahead", daemon=True).start()
         embedded.start(cfg, netaddr.node_ip(args.node_ip, embedded=True, echo=lambda line: None))
     except Exception:
         return

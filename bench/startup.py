@@ -12,7 +12,8 @@ Each round runs, one after the other, each in a fresh interpreter:
   --no-early-stop`` (metrics and checkpoints off); ``startup_seconds`` of its ``summary.json``: from
   the top of ``a2cper_dist.launch`` (before Ray is imported) to the first env step of any worker. Once
   as shipped (the embedded Ray started before the driver imports torch), once with
-  ``A2CPER_EARLY_RAY=0`` (Ray started by the backend, after the imports, as before).
+  ``A2CPER_EARLY_RAY=0`` (Ray started by the backend, after the imports, as before; ``--no-late-ray`` skips it), and
+  once per ``--variant NAME@DIR``: another checkout's package (the code before a change) in the same round.
 - **imports** (where the difference goes): a fresh interpreter importing what each actor process
   imports: ``ray``; ``torch``; ``a2cper_dist.runtime.actors`` (the module Ray imports in every actor
   process to find the actor classes).
@@ -69,12 +70,16 @@ def bare_ray() -> float | None:
                                       timeout=TIMEOUT_S))
 
 
-def ours(tmp: Path, index: int, env: dict[str, str] | None = None) -> dict[str, Any]:
+def ours(tmp: Path, index: int, env: dict[str, str] | None = None, checkout: Path | None = None) -> dict[str, Any]:
+    """One launch, from this checkout or (``checkout``) another one's package (its directory first on PYTHONPATH)."""
     run_dir = tmp / f"run-{index}"
+    if checkout is not None:
+        env = {**(env or {}), "PYTHONPATH": os.pathsep.join([str(checkout), os.environ.get("PYTHONPATH", "")])}
     cmd = [sys.executable, "-m", "a2cper_dist.launch", "--workers", "2", "--total-env-steps", "2000",
            "--no-early-stop", "--run-dir", str(run_dir), "--metrics-port", "0", "--set", "checkpoint.every_seconds=0"]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S, env={**os.environ, **(env or {})})
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S, env={**os.environ, **(env or {})},
+                          cwd=checkout)
     wall = time.perf_counter() - t0
     try:
         s = json.loads((run_dir / "summary.json").read_text())
@@ -97,24 +102,40 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.startup", description=__doc__.split("\n")[0])
     p.add_argument("--rounds", type=int, default=3, help="alternating rounds (default 3)")
     p.add_argument("--no-imports", action="store_true", help="skip the import rows")
+    p.add_argument("--no-late-ray", action="store_true", help="skip the A2CPER_EARLY_RAY=0 row")
+    p.add_argument("--variant", action="append", default=[], metavar="NAME@DIR",
+                   help="also launch another checkout's package in each round (a row of its own, e.g. the code "
+                        "before a change: before@/path/to/checkout); repeatable")
     p.add_argument("--out", default=None, help="JSON path (default bench/results/startup-<timestamp>.json)")
     args = p.parse_args(argv)
     if args.rounds < 1:
         print(f"error: --rounds must be >= 1, got {args.rounds}", file=sys.stderr)
         return 2
-    rows: dict[str, list[Any]] = {"bare_ray": [], "a2cper_dist": [], "a2cper_dist_ray_after_imports": []}
+    variants = {}
+    for v in args.variant:
+        name, _, where = v.partition("@")
+        if not name or not Path(where, "a2cper_dist").is_dir():
+            print(f"error: --variant takes NAME@DIR with DIR a checkout (DIR/a2cper_dist), got {v!r}", file=sys.stderr)
+            return 2
+        variants[f"a2cper_dist at {name}"] = Path(where).resolve()
+    rows: dict[str, list[Any]] = {"bare_ray": [], "a2cper_dist": [], "a2cper_dist_ray_after_imports": [],
+                                  **{k: [] for k in variants}}
     imports: dict[str, list[float | None]] = {m: [] for m in IMPORTS}
     with tempfile.TemporaryDirectory(prefix="a2cper-startup-") as tmp:
         for i in range(args.rounds):
             rows["bare_ray"].append(bare_ray())
             rows["a2cper_dist"].append(ours(Path(tmp), 2 * i))
-            rows["a2cper_dist_ray_after_imports"].append(ours(Path(tmp), 2 * i + 1, {"A2CPER_EARLY_RAY": "0"}))
+            if not args.no_late_ray:
+                rows["a2cper_dist_ray_after_imports"].append(ours(Path(tmp), 2 * i + 1, {"A2CPER_EARLY_RAY": "0"}))
+            for k, (name, where) in enumerate(variants.items()):
+                rows[name].append(ours(Path(tmp), 1000 * (k + 1) + i, checkout=where))
             if not args.no_imports:
                 for m in IMPORTS:
                     imports[m].append(import_seconds(m))
-            print(f"  round {i + 1}: bare {rows['bare_ray'][-1]}, a2cper_dist {rows['a2cper_dist'][-1]} "
-                  f"(Ray after the imports: {rows['a2cper_dist_ray_after_imports'][-1]}), "
-                  f"imports {[v[-1] for v in imports.values() if v]}", file=sys.stderr, flush=True)
+            print(f"  round {i + 1}: bare {rows['bare_ray'][-1]}, a2cper_dist {rows['a2cper_dist'][-1]}, "
+                  + "".join(f"{name} {r[-1]}, " for name, r in rows.items() if name not in ("bare_ray", "a2cper_dist")
+                            and r)
+                  + f"imports {[v[-1] for v in imports.values() if v]}", file=sys.stderr, flush=True)
     bare = median(rows["bare_ray"])
     ours_s = median([r["startup_seconds"] for r in rows["a2cper_dist"]])
     late_s = median([r["startup_seconds"] for r in rows["a2cper_dist_ray_after_imports"]])
@@ -129,6 +150,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"ratio a2cper_dist / bare Ray: {ratio:.2f} (goal <= {GOAL})" if ratio else "ratio: -")
     if late_s and bare:
         print(f"ratio with Ray started after the imports: {late_s / bare:.2f}")
+    per_variant = {}
+    for name in variants:
+        v_s = median([r["startup_seconds"] for r in rows[name]])
+        per_variant[name] = {"median": v_s, "ratio": v_s / bare if v_s and bare else None,
+                             "ratio_per_round": [r["startup_seconds"] / b if r["startup_seconds"] and b else None
+                                                 for r, b in zip(rows[name], rows["bare_ray"])]}
+        print(f"{name}: median {v_s}, ratio {per_variant[name]['ratio']}")
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else BENCH_DIR / "results" / f"startup-{stamp}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -137,7 +165,10 @@ def main(argv: list[str] | None = None) -> int:
                                "medians": {"bare_ray": bare, "a2cper_dist": ours_s,
                                            "a2cper_dist_ray_after_imports": late_s,
                                            **{f"import {m}": median(v) for m, v in imports.items()}},
-                               "ratio": ratio, "ratio_ray_after_imports": late_s / bare if late_s and bare else None},
+                               "ratio": ratio, "ratio_ray_after_imports": late_s / bare if late_s and bare else None,
+                               "ratio_per_round": [r["startup_seconds"] / b if r["startup_seconds"] and b else None
+                                                   for r, b in zip(rows["a2cper_dist"], rows["bare_ray"])],
+                               "variants": per_variant},
                               indent=2) + "\n")
     print(f"JSON: {out}")
     return 0

@@ -94,6 +94,7 @@ def test_launch_hands_the_driver_the_checked_node_ip(monkeypatch, tmp_path, caps
 
     monkeypatch.setattr(driver, "Driver", FakeDriver)
     monkeypatch.setattr(netaddr, "can_bind", lambda host: binds)
+    monkeypatch.setattr(launch, "start_ray_early", lambda args: None)  # the fake driver would never shut it down
     assert launch.main([*argv, "--run-dir", str(tmp_path / "run"), "--metrics-port", "0"]) == 0
     assert FakeDriver.seen["node_ip"] == expected
     assert ("uses 127.0.0.1" in capsys.readouterr().out) == (expected == "127.0.0.1")
