@@ -87,12 +87,14 @@ def throughput(algo: Any, seconds: float, warmup_s: float) -> dict[str, Any]:
 def solve(algo: Any, threshold: float, max_env_steps: int, eval_every: int, t_launch: float) -> dict[str, Any]:
     next_eval, steps, evals = eval_every, 0, []
     while steps < max_env_steps:
-        steps = sampled(algo.train())
+        trained = algo.train()
+        steps = sampled(trained)
         if steps >= next_eval:
             next_eval += eval_every
             res = algo.evaluate()
             ret = res.get("env_runners", {}).get("episode_return_mean")
-            evals.append((steps, ret))
+            # (env steps, greedy mean, the training episodes' mean with exploration)
+            evals.append((steps, ret, trained.get("env_runners", {}).get("episode_return_mean")))
             if ret is not None and ret >= threshold:
                 return {"solved": True, "solved_at_env_steps": steps,
                         "solved_at_seconds": round(time.time() - t_launch, 1), "evals": evals}
