@@ -99,9 +99,8 @@ class Sampler:
 class NumpyPolicy(Sampler):
     """An env worker's acting network: a ``NumpyNetwork`` over the arrays a weights version carries.
 
-    Before its first ``load`` its outputs are all 0 (uniform under the softmax): a fresh off-policy run's workers
-    act so until the learner's first weights reach them (``loops.steps_before_weights``), and a worker stepped by
-    hand.
+    Before its first ``load`` its outputs are all 0 (uniform under the softmax). The loops load the
+    newest weights before a worker's first step, so only a worker stepped by hand acts so.
 
     Args:
         encoder, num_heads: as ``NumpyNetwork``'s.

@@ -25,7 +25,7 @@ import ray
 from a2cper_dist.config import Config
 from a2cper_dist.replay import store
 from a2cper_dist.replay.store import make_store
-from a2cper_dist.runtime.loops import LearnerLoop, WeightsBoard, WorkerLoop, adopts_at_episode_end, steps_before_weights
+from a2cper_dist.runtime.loops import LearnerLoop, WeightsBoard, WorkerLoop, adopts_at_episode_end
 from a2cper_dist.runtime.types import EpisodeStats, SampledBatch, TransitionBatch, Weights
 from a2cper_dist.runtime.worker import EnvWorker
 
@@ -303,7 +303,6 @@ class _WorkerSlot:
         self.carried = threading.Event()
         if carried:
             self.carried.set()
-        self.wait_for_weights = not steps_before_weights(cfg, not carried or segment > 0 or start_env_steps > 0)
         self.running = True
         self.thread = self._start()
 
@@ -324,7 +323,7 @@ class _WorkerSlot:
 
     def _loop(self) -> None:
         try:
-            self.loop.start(self.wait_for_weights)
+            self.loop.start()
             while not self.carried.wait(WAIT_SLICE_S):
                 if self.stop.is_set():
                     return

@@ -154,14 +154,6 @@ class WeightsBoard:
         return self.ref
 
 
-def steps_before_weights(cfg: Config, resumed_or_restarted: bool) -> bool:
-    """Whether a worker steps before the learner's first weights reach it, acting uniformly meanwhile (the replay
-    records its behaviour probabilities, as for every step): only in a fresh run's first incarnation of an off-policy
-    algorithm, whose first transitions fill the replay's ``min_size`` while the learner process still imports torch
-    and builds its networks. A resumed run, a restarted worker and an on-policy algorithm wait for the weights."""
-    return not resumed_or_restarted and cfg.run.algo not in ON_POLICY
-
-
 def adopts_at_episode_end(cfg: Config) -> bool:
     """Whether the workers hold new weights until an episode ends (on-policy algorithms, ``staleness=episode``)."""
     return cfg.run.algo in ON_POLICY and cfg.baselines.staleness == "episode"
@@ -215,13 +207,8 @@ class WorkerLoop:
         self.held: Weights | None = None
         self.pushes: collections.deque = collections.deque()
 
-    def start(self, wait: bool = True) -> None:
-        """Adopts the first weights before the first step: waits for them, or with ``wait`` False takes them only if
-        they are there already (the worker then acts uniformly until they come, its steps adopting them as any)."""
-        if not wait:
-            if (weights := self.feed.newer(-1)) is not None:
-                self._set(weights)
-            return
+    def start(self) -> None:
+        """Adopts the first weights before the first step (waits for them)."""
         while (weights := self.feed.first(self.FIRST_WEIGHTS_S)) is None:
             pass
         self._set(weights)

@@ -83,36 +83,6 @@ def test_a_worker_stops_at_max_pushes_in_flight_until_the_replay_takes_them():
     assert loop.worker.weights_version == board.version >= 0  # adopted the published weights first
 
 
-def test_a_fresh_worker_steps_uniformly_before_the_first_weights_and_adopts_them_when_they_come():
-    class Recorder:
-        def __init__(self) -> None:
-            self.batches: list = []
-
-        def add(self, batch, worker=None) -> int:
-            self.batches.append(batch)
-            return len(batch)
-
-    cfg, _, _ = _parts([])
-    board, replay = WeightsBoard(), Recorder()
-    loop = WorkerLoop(EnvWorker(cfg, 0), LocalActor(replay), board, LocalTransport(), 2, budget=10_000)
-    loop.start(wait=False)  # no weights yet: returns at once
-    for _ in range(8):
-        assert loop.step()
-    assert loop.worker.weights_version == -1 and replay.batches
-    assert all(np.allclose(b.behaviour_probs, 0.5) for b in replay.batches)  # uniform over 2 actions, recorded
-    board.publish(Learner(cfg, 4, 2).publish())
-    assert loop.step() and loop.worker.weights_version == board.version >= 0
-
-
-def test_only_a_fresh_off_policy_worker_steps_before_the_weights():
-    from a2cper_dist.runtime.loops import steps_before_weights
-
-    assert steps_before_weights(config.load(None, []), resumed_or_restarted=False)
-    assert steps_before_weights(config.load(None, ["run.algo=dqn"]), resumed_or_restarted=False)
-    assert not steps_before_weights(config.load(None, []), resumed_or_restarted=True)
-    assert not steps_before_weights(config.load(None, ["run.algo=ac"]), resumed_or_restarted=False)
-
-
 @pytest.mark.parametrize("prefetch", [True, False])
 def test_the_learner_samples_ahead_with_prefetch_and_sends_the_priorities_with_the_next_request(prefetch):
     cfg, info, store = _parts([f"learner.prefetch={str(prefetch).lower()}", "learner.batches_per_call=1",
