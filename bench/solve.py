@@ -15,8 +15,8 @@ turn (so a drift in the machine's load shifts every count alike). With several `
 row also gives its median seconds and env steps to solve as ratios to the first count's row.
 ``--rllib`` adds the peer after our counts of each seed: RLlib's DQN with its tuned CartPole settings and that many
 env runners (``bench/peers/rllib_dqn.py solve``: the same greedy 20-episode criterion every 2,500 env steps, the
-budget ``run.total_env_steps`` if set, else 100k), from a venv with ``ray[rllib]`` (bench/README.md); its rows are
-``rllib-dqn`` with ``runners``, its ratios to our first count's row.
+budget ``run.total_env_steps`` if set, else 100k), from a venv with ``ray[rllib]`` (bench/README.md); its rows have
+``who`` ``rllib-dqn`` and its env runners as ``workers``, its ratios to our first count's row.
 Prints a table and writes JSON (every summary, plus the medians).
 """
 
@@ -99,12 +99,12 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--workers, --seeds and --rllib take comma-separated integers (counts >= 1), got "
                 f"{args.workers!r}, {args.seeds!r}, {args.rllib!r}")
     out = Path(args.out) if args.out else BENCH_DIR / "results" / f"solve-{time.strftime('%Y%m%d-%H%M%S')}.json"
+    entries = [*((c, "a2cper") for c in counts), *((r, "rllib-dqn") for r in peers)]
+    """(workers or env runners, who): each seed runs every entry in this order."""
     runs, rows = [], []
     with tempfile.TemporaryDirectory(prefix="a2cper-solve-") as tmp:
         for env_id in args.envs.split(","):
-            jobs = [(s, w, who) for s in seeds for w, who in [*((c, "a2cper") for c in counts),
-                                                               *((r, "rllib-dqn") for r in peers)]]
-            for seed, workers, who in jobs:
+            for seed, workers, who in ((s, w, who) for s in seeds for w, who in entries):
                 if who == "a2cper":
                     s = {**run_one(env_id, seed, workers, Path(tmp) / f"{env_id}-{seed}-{workers}", extra),
                          "workers": workers}
@@ -118,8 +118,7 @@ def main(argv: list[str] | None = None) -> int:
                         f"eval {s.get('eval_return_mean')}  steps/s {s.get('env_steps_per_second')}  "
                         f"updates/s {s.get('updates_per_second')}")
                 print(line, file=sys.stderr, flush=True)
-    for env_id, workers, who in ((e, w, who) for e in args.envs.split(",")
-                                 for w, who in [*((c, "a2cper") for c in counts), *((r, "rllib-dqn") for r in peers)]):
+    for env_id, workers, who in ((e, w, who) for e in args.envs.split(",") for w, who in entries):
         env_runs = [r for r in runs if r["env_id"] == env_id and r["workers"] == workers and r["who"] == who]
         solved = [r for r in env_runs if r.get("solved")]
         steps_target, seconds_target = TARGETS.get(env_id, (None, None))

@@ -93,6 +93,11 @@ def import_seconds(module: str) -> float | None:
                                       text=True, timeout=TIMEOUT_S))
 
 
+def ratios(runs: list[dict[str, Any]], bare: list[float | None]) -> list[float | None]:
+    """Each round's start-up over the bare Ray of the same round (None where either is missing)."""
+    return [r["startup_seconds"] / b if r["startup_seconds"] and b else None for r, b in zip(runs, bare)]
+
+
 def median(values: list[float | None]) -> float | None:
     got = [v for v in values if v is not None]
     return statistics.median(got) if got else None
@@ -154,8 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in variants:
         v_s = median([r["startup_seconds"] for r in rows[name]])
         per_variant[name] = {"median": v_s, "ratio": v_s / bare if v_s and bare else None,
-                             "ratio_per_round": [r["startup_seconds"] / b if r["startup_seconds"] and b else None
-                                                 for r, b in zip(rows[name], rows["bare_ray"])]}
+                             "ratio_per_round": ratios(rows[name], rows["bare_ray"])}
         print(f"{name}: median {v_s}, ratio {per_variant[name]['ratio']}")
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else BENCH_DIR / "results" / f"startup-{stamp}.json"
@@ -166,8 +170,7 @@ def main(argv: list[str] | None = None) -> int:
                                            "a2cper_dist_ray_after_imports": late_s,
                                            **{f"import {m}": median(v) for m, v in imports.items()}},
                                "ratio": ratio, "ratio_ray_after_imports": late_s / bare if late_s and bare else None,
-                               "ratio_per_round": [r["startup_seconds"] / b if r["startup_seconds"] and b else None
-                                                   for r, b in zip(rows["a2cper_dist"], rows["bare_ray"])],
+                               "ratio_per_round": ratios(rows["a2cper_dist"], rows["bare_ray"]),
                                "variants": per_variant},
                               indent=2) + "\n")
     print(f"JSON: {out}")
