@@ -270,6 +270,14 @@ class LongPollFeed:
             self.error = exc
             self._came.set()
 
+    def offer(self, weights: Weights) -> None:
+        """Weights to act with until the learner's first come (``learner.initial_weights``); ignored once any came.
+        (Should the learner's land between the check and the set, the next long-poll asks newer than these and
+        brings the learner's again.)"""
+        if self.weights is None:
+            self.weights = weights
+            self._came.set()
+
     def newer(self, have_version: int) -> Weights | None:
         if self.error is not None:
             raise self.error
@@ -393,6 +401,12 @@ class EnvWorkerShell(_Placement):
                                        old.worker.start_env_steps, int(uuid.uuid4().hex[:8], 16), carried=False,
                                        incarnation_id=f"{self.incarnation}-{restarts}", restarts=restarts)
         return True
+
+    def take_initial_weights(self, weights: Weights) -> None:
+        """A fresh run's first weights from the driver (``learner.initial_weights``): the workers step with them
+        while the learner's process still starts. A method, not a constructor argument: a re-created shell is not
+        handed them again, and Ray need not keep them for its restarts."""
+        self.feed.offer(weights)
 
     def set_budget(self, max_env_steps: int, run_env_steps: int | None = None, slot: int = 0) -> None:
         """The env-step budget of worker ``slot``'s incarnation (the supervisor's share for it); a loop that had

@@ -185,6 +185,7 @@ class RayBackend:
         import ray
 
         from a2cper_dist.runtime.actors import remote_classes
+        from a2cper_dist.runtime.learner import initial_weights
 
         self.ray = ray
         self.cfg = cfg
@@ -204,6 +205,9 @@ class RayBackend:
         if hint:
             print(f"a2cper_dist: {hint}", flush=True)
         self.supervisor = Supervisor(n, cfg.run.total_env_steps - start, cfg.worker.unhealthy_after_s)
+        self._initial = None if resume else ray.put(initial_weights(cfg, info.encoder.dim, info.num_actions))
+        """A fresh run's workers act with these until the learner's first weights come (``learner.initial_weights``):
+        they need not wait for the learner's process to start. A resumed run's workers wait for the learner's."""
         for attempt in (1, 2):
             actors = self._start_actors(info, resume, start)
             late, free = self._wait_ready(actors)
@@ -244,6 +248,9 @@ class RayBackend:
         self.shells = [Worker.options(scheduling_strategy=spread, num_cpus=cfg.resources.worker_cpus * len(idx)).remote(
             cfg, idx, replay_name, learner_name, [shares[i] for i in idx], segment(resume), start)
             for idx in self.groups]
+        if self._initial is not None:
+            for shell in self.shells:  # runs once the shell's __init__ has returned: its loops wait for weights then
+                shell.take_initial_weights.remote(self._initial)
         self.shell_of = [g for g, idx in enumerate(self.groups) for _ in idx]
         """Worker index -> its shell's place in ``shells``."""
         self.slots = [slot for idx in self.groups for slot in range(len(idx))]

@@ -25,6 +25,18 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def initial_weights(cfg: Config, obs_dim: int, num_actions: int) -> Weights:
+    """The acting network a fresh run's learner starts from, built as ``Learner`` builds it (same seed, same order;
+    the networks are initialised on the CPU whatever the learner's device), as version 0: the driver hands it to
+    the env workers, so they step while the learner's process still starts, and the learner's first publication
+    (version 1) then replaces it. It is never published (``published_at`` 0: no adoption lag counts it). The
+    caller's torch RNG is left as it was."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seeding.learner_seed(cfg.run.seed))
+        acting = algos.get(cfg.run.algo)(cfg, obs_dim, num_actions, torch.device("cpu")).acting
+    return Weights(0, 0, state_to_numpy(acting), acting=numpy_form(acting, obs_dim))
+
+
 class Learner:
     """Owns the algorithm (its networks and optimizer) and the counters the driver reports."""
 
@@ -34,8 +46,8 @@ class Learner:
         self.obs_dim = obs_dim
         torch.set_num_threads(cfg.learner.torch_threads)
         heap.fix_mmap_threshold(cfg.learner.malloc_mmap_threshold)
-        torch.manual_seed(seeding.learner_seed(cfg.run.seed))
         self.device = pick_device(cfg.learner.device)
+        torch.manual_seed(seeding.learner_seed(cfg.run.seed))
         self.algo: Algorithm = algos.get(cfg.run.algo)(cfg, obs_dim, num_actions, self.device)
         mode = cfg.learner.compile
         self.algo.compile(auto_compile if mode == "auto" else mode)

@@ -88,3 +88,25 @@ def test_publish_counts_versions():
     assert (w1.version, w1.updates) == (2, 3)
     assert set(w1.state) == set(lr.algo.actor.state_dict())
     assert not lr.should_publish(lr.updates)
+
+
+@pytest.mark.parametrize("algo", ["a2cper", "dqn", "ac", "acer", "reinforce"])
+def test_the_drivers_initial_weights_are_the_learners_first_publication(algo):
+    """What a fresh run's workers act with before the learner has started (``initial_weights``, built in the driver)
+    is the network the learner then publishes first, array for array, and the driver's own torch RNG is untouched."""
+    from a2cper_dist.runtime.learner import initial_weights
+
+    cfg = config.load(None, ["learner.device=cpu", f"run.algo={algo}", "run.seed=3"])
+    torch.manual_seed(123)
+    initial = initial_weights(cfg, obs_dim=4, num_actions=2)
+    after = torch.rand(3)
+    torch.manual_seed(123)
+    assert torch.equal(after, torch.rand(3))
+    first = Learner(cfg, obs_dim=4, num_actions=2).publish()
+    assert (initial.version, initial.published_at, first.version) == (0, 0.0, 1)
+    for ours, theirs in ((initial.state, first.state), (initial.acting or {}, first.acting or {})):
+        assert set(ours) == set(theirs) and ours
+        for key in ours:
+            np.testing.assert_array_equal(ours[key], theirs[key], err_msg=key)
+    other = initial_weights(config.load(None, ["learner.device=cpu", f"run.algo={algo}", "run.seed=4"]), 4, 2)
+    assert any(not np.array_equal(other.state[k], initial.state[k]) for k in initial.state)  # the seed decides

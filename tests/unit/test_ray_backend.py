@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import numpy as np
 import pytest
 import ray
 
@@ -53,8 +54,10 @@ class Method:
 
 class Actor:
     def __init__(self, **methods: Method) -> None:
-        for name in ("stats", "set_budget", "retire_worker", "newer_weights_ref", "node_id"):
+        for name in ("stats", "set_budget", "retire_worker", "newer_weights_ref", "node_id", "take_initial_weights"):
             setattr(self, name, methods.get(name, Method()))
+        for name, method in methods.items():
+            setattr(self, name, method)
 
 
 def stats(steps: int) -> EpisodeStats:
@@ -185,6 +188,7 @@ def started(monkeypatch: pytest.MonkeyPatch, free: dict[str, float], never_ready
     monkeypatch.setattr(actors, "remote_classes", lambda cfg: (Cls("replay"), Cls("learner"), Cls("worker")))
     monkeypatch.setattr(backends.embedded, "claim", lambda: False)
     for name, fn in (("is_initialized", lambda: True), ("get", get), ("wait", fake.wait), ("kill", fake.kill),
+                     ("put", lambda value: Ref(value)),
                      ("available_resources", lambda: free), ("cluster_resources", lambda: free)):
         monkeypatch.setattr(ray, name, fn)
     monkeypatch.setattr(ray.util, "get_current_placement_group", lambda: None)
@@ -200,6 +204,55 @@ def test_actors_that_do_not_start_while_the_cluster_has_room_are_started_once_mo
     assert [a for a, _ in fake.killed] == made[:4]  # the first set, all of it, for good
     assert b.learner is made[5] and b.replay is made[4] and b.workers == made[6:]
     assert "(learner)" in capsys.readouterr().out
+
+
+def test_a_fresh_run_hands_every_shell_the_learners_initial_weights_once(monkeypatch) -> None:
+    from a2cper_dist.runtime.envs import check_env
+
+    made, _ = started(monkeypatch, {"CPU": 4.0}, never_ready="none")
+    cfg = config.load(None, ["worker.num_workers=3", "worker.workers_per_process=2"])
+    RayBackend(cfg, check_env("CartPole-v1"), "x:1", "127.0.0.2")
+    shells = [a for a in made if a.kind == "worker"]
+    assert len(shells) == 2
+    refs = [call for s in shells for call in s.take_initial_weights.calls]
+    assert len(refs) == 2 and refs[0] == refs[1]  # one put, one call per shell
+    assert refs[0][0].value.version == 0 and refs[0][0].value.acting
+
+
+def test_the_long_poll_acts_with_offered_weights_until_the_learner_s_come(monkeypatch) -> None:
+    """``LongPollFeed.offer``: a shell's workers take the driver's initial weights while the learner has not answered;
+    the learner's first publication replaces them, and an offer after it is ignored."""
+    import threading
+
+    from a2cper_dist.runtime import actors
+    from a2cper_dist.runtime.types import Weights
+
+    answer = threading.Event()
+    first = Weights(1, 0, {"w": np.ones(1)})
+
+    def get(call, timeout=None):  # the learner's long-poll: no answer until ``answer`` is set
+        if not answer.wait(timeout=min(timeout or 5.0, 5.0)):
+            raise ray.exceptions.GetTimeoutError()
+        return [first] if call[0] < 1 else None
+
+    monkeypatch.setattr(actors.ray, "get", get)
+    stop = threading.Event()
+    feed = actors.LongPollFeed(Actor(wait_newer_weights_ref=Method(lambda have: (have,))), stop)
+    try:
+        assert feed.first(0.05) is None
+        initial = Weights(0, 0, {"w": np.zeros(1)})
+        feed.offer(initial)
+        assert feed.first(0.0) is initial and feed.newer(-1) is initial
+        answer.set()
+        deadline = time.monotonic() + 5
+        while feed.newer(0) is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert feed.newer(0) is first
+        feed.offer(initial)
+        assert feed.newer(-1) is first
+    finally:
+        stop.set()
+        answer.set()
 
 
 def test_actors_the_cluster_has_no_room_for_are_not_started_again(monkeypatch) -> None:
