@@ -211,7 +211,13 @@ def _import_ahead() -> None:
     """Imports, in a thread while ``ray.init`` waits for Ray's processes to boot, what the driver's checks then
     need: torch (1.6 s here) and the torch._dynamo and torch._inductor (1.8 s) that a build on the meta device
     (``nn.policy.planned_bytes``' parameter count) pulls in. The driver's own imports then find them loaded, or wait
-    for this thread; a failure is left to them to report."""
+    for this thread; a failure is left to them to report. The thread runs at a lower priority (nice 10, this
+    thread alone), so that Ray's booting processes get the cores first: 0.3 s sooner to the first env step in
+    each of 4 rounds (``bench/results/startup-import-thread-niced-20261221.json``)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)  # Linux: this thread only; Ray's boot first
+    except (AttributeError, OSError):
+        pass
     try:
         import torch
 
