@@ -60,6 +60,10 @@ class EnvConfig:
     """How an image observation (a rank-3 integer Box in [0, 255]) is laid out: ``hwc``, ``chw``, or ``auto``
     (channels first only when the first axis is shorter than the last; a tie such as (10, 10, 10) is channels
     last)."""
+    image_high: float = 0.0
+    """The most an image observation's values reach, which the networks divide them by; 0: the Box's own high (255
+    for frames). A grid of indices declared as a [0, 255] Box (MiniGrid's object, colour and state indices reach
+    10) otherwise reaches the networks as values of at most 0.04."""
 
 
 @dataclass(frozen=True)
@@ -448,6 +452,7 @@ def validate(cfg: Config) -> None:
     r, n, lr, rp, w, e, res = cfg.run, cfg.network, cfg.learner, cfg.replay, cfg.worker, cfg.eval, cfg.resources
     _check(r.algo in ALGOS, f"run.algo (--algo) must be one of {', '.join(ALGOS)}; got {r.algo!r}")
     _check(r.total_env_steps >= 1, f"run.total_env_steps must be >= 1, got {r.total_env_steps}")
+    _check(cfg.env.image_high >= 0, f"env.image_high must be >= 0 (0: the Box's high), got {cfg.env.image_high}")
     _check(cfg.env.image_layout in ("auto", "hwc", "chw"),
            f"env.image_layout must be auto, hwc or chw, got {cfg.env.image_layout!r}")
     _check(n.encoder in ("attention", "mlp"), f"network.encoder must be 'attention' or 'mlp', got {n.encoder!r}")

@@ -13,6 +13,7 @@ run:
 env:
   wrappers: []  # Gymnasium observation wrappers applied in order in front of every copy of the env (workers, evaluation, video, a trained policy): a list of {name: ResizeObservation, kwargs: {shape: [12, 12]}}; names from GrayscaleObservation, ResizeObservation (needs the images extra), FrameStackObservation, FilterObservation, FlattenObservation.
   image_layout: auto  # How an image observation (a rank-3 integer Box in [0, 255]) is laid out: hwc, chw, or auto (channels first only when the first axis is shorter than the last; a tie such as (10, 10, 10) is channels last).
+  image_high: 0.0  # The most an image observation's values reach, which the networks divide them by; 0: the Box's own high (255 for frames). A grid of indices declared as a [0, 255] Box (MiniGrid's object, colour and state indices reach 10) otherwise reaches the networks as values of at most 0.04.
 
 network:
   encoder: attention  # attention (feature tokens + self-attention) or mlp (the no-attention ablation).

@@ -15,6 +15,12 @@ env:
   # stem (an image beside the direction would be flat features).
   wrappers:
     - {name: FilterObservation, kwargs: {filter_keys: [image]}}
+  # The grid holds indices (object up to 10, colour up to 5, state up to 2) in a Box declared [0, 255]: read as
+  # value / 10, not / 255. The mlp below solved seeds 0 / 1 at 15.4k / 20.5k env steps so (bench.race, 21 Dec,
+  # race-minigrid-mlp-high10-*.json) against 50.5k / 55.9k at 1/255; seed 2 solved neither way in 100k (0.34
+  # and 0.82 at the end). With it the attention encoder learns too (train return 0.5 by 35k; a greedy 0.53 at
+  # 100k, unsolved), where at 1/255 it stayed at the random policy's level.
+  image_high: 10
 network:
   # The mlp encoder (the no-attention ablation: the image's 147 values flattened and scaled), because it is the
   # one that solved (seed 0, bench.race, docs/results.md): 50.5k env steps to a greedy 0.92, train return

@@ -104,7 +104,8 @@ class ObsEncoder:
     ``nn.features.Features`` that carries the cardinalities to the networks.
 
     An image (``is_image``) stays ``uint8`` in its own layout (``image_layout``), one row of
-    H * W * C values: its ``Features.image`` tells the networks its shape and scale (1 / high), and
+    H * W * C values: its ``Features.image`` tells the networks its shape and scale (1 / ``image_high``, else
+    1 / the Box's high), and
     they scale it. A grey frame is one channel; a stack of S frames of C channels is one image of
     S * C channels.
 
@@ -120,7 +121,8 @@ class ObsEncoder:
             image, ...), naming the space and its key.
     """
 
-    def __init__(self, space: gym.Space, layout: str = "auto", key: str = "", part: bool = False) -> None:
+    def __init__(self, space: gym.Space, layout: str = "auto", key: str = "", part: bool = False,
+                 image_high: float = 0.0) -> None:
         self.space, self.key = space, key
         self.path: tuple = ()
         """Where the observation sits in what the env returns: a one-part Dict's key, else ()."""
@@ -137,7 +139,7 @@ class ObsEncoder:
             leaves = _leaves(space, key)
             if len(leaves) == 1 and not key:  # one part (FilterObservation kept one key) is the observation
                 ((name, path, sub),) = leaves
-                self.__init__(sub, layout, name)  # type: ignore[misc]  # encoded as that space alone (an image too)
+                self.__init__(sub, layout, name, image_high=image_high)  # type: ignore[misc]  # as that space alone
                 self.path = path
                 return
             self.leaves = [(path, ObsEncoder(sub, layout, name, part=True)) for name, path, sub in leaves]
@@ -171,7 +173,7 @@ class ObsEncoder:
             h, w, c = frame if order == "hwc" else (frame[1], frame[2], frame[0])
             self.fold = stack > 1 and order == "hwc"  # [S, H, W, C] -> rows of [H, W, S*C] (a uint8 copy)
             c *= stack
-            high = float(np.max(box.high))
+            high = image_high or float(np.max(box.high))
             self.dim = Features(h * w * c, image=Image(h, w, c, order, 1.0 / high if high > 0 else 1.0))
             if self.dim > MAX_IMAGE_VALUES:
                 where = f"observation key {key!r}: {space}" if key else f"observation space {space}"
@@ -299,7 +301,7 @@ def check_env(env_id: str, env_cfg: EnvConfig | None = None) -> EnvInfo:
     try:
         if not isinstance(env.action_space, gym.spaces.Discrete):
             raise EnvError(f"env {spec.id!r} has action space {env.action_space}; A2CPER needs a Discrete one")
-        encoder = ObsEncoder(env.observation_space, env_cfg.image_layout)
+        encoder = ObsEncoder(env.observation_space, env_cfg.image_layout, image_high=env_cfg.image_high)
         space = env.action_space
         return EnvInfo(spec.id, encoder, int(space.n), int(space.start), spec.reward_threshold,
                        spec.max_episode_steps, env_cfg)

@@ -67,6 +67,17 @@ def test_check_env_finds_the_image_of_the_marked_cell_env() -> None:
     assert info.encoder.dim.image == Image(10, 10, 2, "hwc", 1.0 / 255.0) and info.num_actions == 2
 
 
+def test_env_image_high_sets_the_scale_a_grid_of_indices_is_read_at() -> None:
+    """MiniGrid declares its grid of indices (at most 10) as a [0, 255] Box: ``env.image_high`` says what it reaches."""
+    cfg = config.load(None, ["env.image_high=10"])
+    info = check_env("tests.synthetic_envs:MarkedCell-v0", cfg.env)
+    assert info.encoder.dim.image == Image(10, 10, 2, "hwc", 0.1)
+    grid = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (7, 7, 3), np.uint8)})  # a one-part Dict, as MiniGrid's
+    assert ObsEncoder(grid, image_high=10).dim.image == Image(7, 7, 3, "hwc", 0.1)
+    with pytest.raises(ConfigError, match="env.image_high must be >= 0"):
+        config.load(None, ["env.image_high=-1"])
+
+
 def _image_batch(n: int, f: int, start: int = 0) -> TransitionBatch:
     ids = np.arange(start, start + n)
     obs = (ids[:, None] + np.arange(f)[None]) % 256
