@@ -105,9 +105,8 @@ class ObsEncoder:
 
     An image (``is_image``) stays ``uint8`` in its own layout (``image_layout``), one row of
     H * W * C values: its ``Features.image`` tells the networks its shape and scale (1 / ``image_high``, else
-    1 / the Box's high), and
-    they scale it. A grey frame is one channel; a stack of S frames of C channels is one image of
-    S * C channels.
+    1 / the Box's high), and they scale it. A grey frame is one channel; a stack of S frames of C channels is one
+    image of S * C channels.
 
     A ``Dict`` or ``Tuple`` observation (nested too) is its leaves side by side in one float32 row,
     in the space's key order, each encoded as it would be alone (an image part too: its values as

@@ -25,16 +25,27 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def build_algorithm(cfg: Config, obs_dim: int, num_actions: int, device: torch.device) -> Algorithm:
+    """The run's algorithm, its networks initialised from the run's seed (on the CPU, then moved to ``device``): the
+    same weights wherever it is built, the learner's process or the driver (``initial_weights``)."""
+    torch.manual_seed(seeding.learner_seed(cfg.run.seed))
+    return algos.get(cfg.run.algo)(cfg, obs_dim, num_actions, device)
+
+
+def acting_weights(acting: torch.nn.Module, obs_dim: int, version: int, updates: int) -> Weights:
+    """The acting network as a weights version (CPU numpy arrays): its state dict, and the form the workers act
+    with (``Weights.acting``)."""
+    return Weights(version, updates, state_to_numpy(acting), acting=numpy_form(acting, obs_dim))
+
+
 def initial_weights(cfg: Config, obs_dim: int, num_actions: int) -> Weights:
-    """The acting network a fresh run's learner starts from, built as ``Learner`` builds it (same seed, same order;
-    the networks are initialised on the CPU whatever the learner's device), as version 0: the driver hands it to
-    the env workers, so they step while the learner's process still starts, and the learner's first publication
+    """The acting network a fresh run's learner starts from (``build_algorithm``), as version 0: the driver hands it
+    to the env workers, so they step while the learner's process still starts, and the learner's first publication
     (version 1) then replaces it. It is never published (``published_at`` 0: no adoption lag counts it). The
     caller's torch RNG is left as it was."""
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seeding.learner_seed(cfg.run.seed))
-        acting = algos.get(cfg.run.algo)(cfg, obs_dim, num_actions, torch.device("cpu")).acting
-    return Weights(0, 0, state_to_numpy(acting), acting=numpy_form(acting, obs_dim))
+        acting = build_algorithm(cfg, obs_dim, num_actions, torch.device("cpu")).acting
+    return acting_weights(acting, obs_dim, version=0, updates=0)
 
 
 class Learner:
@@ -47,8 +58,7 @@ class Learner:
         torch.set_num_threads(cfg.learner.torch_threads)
         heap.fix_mmap_threshold(cfg.learner.malloc_mmap_threshold)
         self.device = pick_device(cfg.learner.device)
-        torch.manual_seed(seeding.learner_seed(cfg.run.seed))
-        self.algo: Algorithm = algos.get(cfg.run.algo)(cfg, obs_dim, num_actions, self.device)
+        self.algo: Algorithm = build_algorithm(cfg, obs_dim, num_actions, self.device)
         mode = cfg.learner.compile
         self.algo.compile(auto_compile if mode == "auto" else mode)
         self.weights_version = 0
@@ -89,12 +99,9 @@ class Learner:
                 "update_seconds": self.update_seconds.to_dict(), **self.metrics}
 
     def publish(self) -> Weights:
-        """The acting network as a new weights version (CPU numpy arrays): its state dict, and the form the
-        workers act with (``Weights.acting``)."""
+        """The acting network as a new weights version (``acting_weights``)."""
         self.weights_version += 1
-        acting = self.algo.acting
-        return Weights(self.weights_version, self.updates, state_to_numpy(acting),
-                       acting=numpy_form(acting, self.obs_dim))
+        return acting_weights(self.algo.acting, self.obs_dim, self.weights_version, self.updates)
 
     def should_publish(self, updates_before: int) -> bool:
         every = self.cfg.learner.publish_every

@@ -54,9 +54,8 @@ class Method:
 
 class Actor:
     def __init__(self, **methods: Method) -> None:
-        for name in ("stats", "set_budget", "retire_worker", "newer_weights_ref", "node_id", "take_initial_weights"):
-            setattr(self, name, methods.get(name, Method()))
-        for name, method in methods.items():
+        defaults = ("stats", "set_budget", "retire_worker", "newer_weights_ref", "node_id", "take_initial_weights")
+        for name, method in {**{n: Method() for n in defaults}, **methods}.items():
             setattr(self, name, method)
 
 
