@@ -12,6 +12,7 @@ import torch
 
 from a2cper_dist.config import NetworkConfig
 from a2cper_dist.nn.policy import ActingPolicy, build_actor
+from a2cper_dist.research import distractor_env
 from a2cper_dist.runtime.envs import EnvError, ObsEncoder, check_env, make_vector_env, resolve_env_id
 from a2cper_dist.use.episodes import Evaluator
 
@@ -128,6 +129,37 @@ def test_check_env_discrete_observations() -> None:
     info = check_env("FrozenLake-v1")
     assert info.encoder.kind == "embed" and info.encoder.dim == 1 and info.num_actions == 4
     assert info.encoder.dim.cardinalities == (16,)
+
+
+def test_the_distractor_env_is_cartpole_among_noise_features() -> None:
+    env_id = f"a2cper_dist.research.distractor_env:{distractor_env.ENV_ID}"
+    info = check_env(env_id)
+    assert info.encoder.dim == 64 and info.num_actions == 2 and info.reward_threshold == 475.0
+    assert distractor_env.state_positions(64) == (0, 16, 32, 48)  # one per group of 8 features: tokens 0, 2, 4, 6
+    env, ref = gym.make(distractor_env.ENV_ID), gym.make("CartPole-v1")
+    obs, _ = env.reset(seed=5)
+    ref_obs, _ = ref.reset(seed=5)
+    positions = list(distractor_env.state_positions(64))
+    noise = np.delete(obs, positions)
+    np.testing.assert_array_equal(obs[positions], ref_obs)
+    again, _ = gym.make(distractor_env.ENV_ID).reset(seed=5)
+    np.testing.assert_array_equal(again, obs)  # the seed decides the noise too
+    done = False
+    for t in range(200):
+        a = t % 3 % 2
+        obs, reward, terminated, truncated, _ = env.step(a)
+        ref_obs, ref_reward, ref_terminated, ref_truncated, _ = ref.step(a)
+        np.testing.assert_array_equal(obs[positions], ref_obs)  # CartPole's own dynamics and rewards
+        assert (reward, terminated, truncated) == (ref_reward, ref_terminated, ref_truncated)
+        assert not np.array_equal(np.delete(obs, positions), noise)  # a fresh draw every step
+        if terminated or truncated:
+            done = True
+            break
+    assert done
+    assert 0.8 < noise.std() < 1.2 and env.observation_space.shape == (64,)
+    assert distractor_env.DistractorCartPole(features=16).observation_space.shape == (16,)
+    with pytest.raises(ValueError, match="features"):
+        distractor_env.DistractorCartPole(features=3)
 
 
 def test_check_env_rejects_continuous_actions() -> None:
