@@ -10,9 +10,11 @@
 
 Each run is ``python -m a2cper_dist.launch --env ENV --seed S --workers N`` in a subprocess, with
 the env's config file (or ``--config``); the table reads the runs' summary.json. Runs go one at a
-time, so each has the machine to itself: seed by seed and, within a seed, every worker count in
-turn (so a drift in the machine's load shifts every count alike). With several ``--workers``, each
-row also gives its median seconds and env steps to solve as ratios to the first count's row.
+time, so each has the machine to itself: seed by seed and, within a seed, every env and every worker
+count in turn (so a drift in the machine's load shifts every env and count alike, and two envs in one
+command compare their rates: ``--envs a2cper_dist.research.distractor_env:DistractorCartPole-v1,CartPole-v1``).
+With several ``--workers``, each row also gives its median seconds and env steps to solve as ratios to the
+first count's row.
 ``--rllib`` adds the peer after our counts of each seed: RLlib's DQN with its tuned CartPole settings and that many
 env runners (``bench/peers/rllib_dqn.py solve``: the same greedy 20-episode criterion every 2,500 env steps, the
 budget ``run.total_env_steps`` if set, else 100k), from a venv with ``ray[rllib]`` (bench/README.md); its rows have
@@ -32,7 +34,8 @@ import time
 from pathlib import Path
 
 BENCH_DIR = Path(__file__).resolve().parent
-TARGETS = {"CartPole-v1": (25_000, 60.0), "Acrobot-v1": (50_000, None), "MountainCar-v0": (60_000, None)}
+TARGETS = {"CartPole-v1": (25_000, 60.0), "Acrobot-v1": (50_000, None), "MountainCar-v0": (60_000, None),
+           "a2cper_dist.research.distractor_env:DistractorCartPole-v1": (20_000, None)}  # issue 19's wide goal
 
 
 def run_one(env_id: str, seed: int, workers: int, run_dir: Path, extra: list[str]) -> dict:
@@ -77,7 +80,7 @@ def median(values: list[float]) -> float | None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.solve", description=__doc__.splitlines()[0])
-    p.add_argument("--envs", default=",".join(TARGETS), help="comma-separated env ids")
+    p.add_argument("--envs", default="CartPole-v1,Acrobot-v1,MountainCar-v0", help="comma-separated env ids")
     p.add_argument("--seeds", default="0,1,2", help="comma-separated seeds")
     p.add_argument("--workers", default="2", help="env workers: a count, or comma-separated counts (default 2)")
     p.add_argument("--config", default=None, help="config file for every run (default: the env's own)")
@@ -103,8 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     """(workers or env runners, who): each seed runs every entry in this order."""
     runs, rows = [], []
     with tempfile.TemporaryDirectory(prefix="a2cper-solve-") as tmp:
-        for env_id in args.envs.split(","):
-            for seed, workers, who in ((s, w, who) for s in seeds for w, who in entries):
+        for seed, env_id in ((sd, e) for sd in seeds for e in args.envs.split(",")):
+            for workers, who in entries:
                 if who == "a2cper":
                     s = {**run_one(env_id, seed, workers, Path(tmp) / f"{env_id}-{seed}-{workers}", extra),
                          "workers": workers}
