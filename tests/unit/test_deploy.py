@@ -474,7 +474,7 @@ def test_ci_ends_only_what_it_started():
     assert subprocess.run(["bash", "-n", str(ci)], capture_output=True).returncode == 0
     for broad in ("pkill", "killall", "ray stop", "kill 0", "kill -- -"):
         assert broad not in code, f".ci/run must not {broad!r}: it would end processes it did not start"
-    assert "setsid --wait pytest -ra &" in code and 'TEST_SID=$!' in code and 'wait "$TEST_SID"' in code
+    assert "setsid --wait pytest -ra --durations=25 &" in code and 'TEST_SID=$!' in code and 'wait "$TEST_SID"' in code
     assert "$2 == sid" in code and 'kill -TERM "$DOCKERD_PID"' in code  # the session's processes; dockerd by pid
     assert 'pip install -e ".[test]"' in code and 'exit "$rc"' in code  # installs itself, exits with pytest's code
     assert "policy-rc.d" in code  # the packaged Prometheus is never started, so nothing needs stopping
