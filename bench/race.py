@@ -94,14 +94,17 @@ def last_line(proc: subprocess.CompletedProcess, timed_out: bool, timeout: float
     return (proc.stderr or proc.stdout or "").strip().splitlines()[-1:]
 
 
-def eval_curve(run_dir: Path) -> list[list[float]]:
+def eval_curve(run_dir: Path, column: str = "eval_return_mean") -> list[list[float]]:
     """[env steps, mean greedy return] of every evaluation of a run (its progress.csv): a race cut short
-    compares the sides at the env steps both reached."""
+    compares the sides at the env steps both reached. With ``column="train_return_mean"``, the training
+    curve (the mean return of the episodes acted in each progress row), which the run directory, removed at
+    the race's end, would otherwise take with it."""
     try:
         rows = list(csv.DictReader((run_dir / "progress.csv").open()))
     except OSError:
         return []
-    return [[int(r["env_steps"]), round(float(r["eval_return_mean"]), 2)] for r in rows if r.get("eval_return_mean")]
+    points = [[int(r["env_steps"]), round(float(r[column]), 2)] for r in rows if r.get(column)]
+    return [p for p in points if p[1] == p[1]]  # no NaN (a row before any episode ended)
 
 
 def a2cper_config(env_id: str) -> Path | None:
@@ -155,7 +158,8 @@ def run_ours(env_id: str, seed: int, workers: int, overrides: list[str], tmp: Pa
             "seconds_to_solve": s["solved_at_seconds"], "startup_seconds": s.get("startup_seconds"),
             "updates": s["updates"], "env_steps": s["env_steps"], "updates_per_second": s["updates_per_second"],
             "env_steps_per_second": s["env_steps_per_second"], "last_eval": s["eval_return_mean"],
-            "compile": s.get("learner_compile"), "process_seconds": wall, "evals": eval_curve(run_dir)}
+            "compile": s.get("learner_compile"), "process_seconds": wall, "evals": eval_curve(run_dir),
+            "train_returns": eval_curve(run_dir, "train_return_mean")}
 
 
 def run_sb3(env_id: str, seed: int, timeout: float) -> dict[str, Any]:

@@ -28,6 +28,7 @@ from bench.race import (
     SEEDS,
     a2cper_config,
     common_seeds,
+    eval_curve,
     parse_seeds,
     peer_args,
     race_order,
@@ -39,6 +40,14 @@ from bench.race import (
 from bench.race import main as race_main
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def test_the_curves_kept_from_a_run_directory_skip_rows_without_a_value(tmp_path: Path) -> None:
+    (tmp_path / "progress.csv").write_text("env_steps,eval_return_mean,train_return_mean\n"
+                                           "500,,nan\n2500,101.25,22.5\n3000,,31.0\n")
+    assert eval_curve(tmp_path) == [[2500, 101.25]]
+    assert eval_curve(tmp_path, "train_return_mean") == [[2500, 22.5], [3000, 31.0]]
+    assert eval_curve(tmp_path / "missing") == []
 
 
 def run(seed: int, solved: bool, steps: int | None, seconds: float | None) -> dict:
