@@ -5,6 +5,7 @@
     python -m bench.race --env LunarLander-v3     # seeds 0-2 a side, 200k env steps each
     python -m bench.race --env MiniGrid-DoorKey-5x5-v0   # seeds 0-2 a side, 100k env steps each, against PPO
     python -m bench.race --no-sb3                 # without stable-baselines3
+    python -m bench.race --no-a2cper --sb3-seeds 3  # the peer alone
     python -m bench.race --config configs/cartpole-tuned.yaml --sb3-seeds 0,1,2,3,4,5 --cold-cache
 
 One run after the other, nothing else of the benchmark running meanwhile, seed by seed (a2cper_dist's
@@ -195,7 +196,7 @@ def summarize(ours: list[dict[str, Any]], sb3: list[dict[str, Any]], common: lis
     out: dict[str, Any] = {"common_seeds": common,
                            "a2cper_median_seconds": median_of(ours_c, "seconds_to_solve"),
                            "a2cper_median_env_steps": median_of(ours_c, "solved_at_env_steps"),
-                           "a2cper_all_solved_within_budget": all(r.get("solved") for r in ours),
+                           "a2cper_all_solved_within_budget": all(r.get("solved") for r in ours) if ours else None,
                            "a2cper_seeds": [r["seed"] for r in ours]}
     if sb3_c:
         out["sb3_median_train_seconds"] = median_of(sb3_c, "seconds_to_solve")
@@ -241,9 +242,9 @@ def table(ours: list[dict[str, Any]], sb3: list[dict[str, Any]], summary: dict[s
 
 
 def common_seeds(ours: list[dict[str, Any]], sb3: list[dict[str, Any]]) -> list[int]:
-    """The seeds both sides ran (a2cper_dist's alone without SB3): what the medians compare."""
-    mine = [r["seed"] for r in ours]
-    return sorted(set(mine) & {r["seed"] for r in sb3}) if sb3 else mine
+    """The seeds both sides ran (one side's alone when the other ran none): what the medians compare."""
+    mine, theirs = [r["seed"] for r in ours], [r["seed"] for r in sb3]
+    return sorted(set(mine) & set(theirs)) if mine and theirs else mine or theirs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -255,6 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sb3-seeds", type=parse_seeds, default=None,
                    help="SB3 seeds (default 0-2); medians are compared over the seeds both ran")
     p.add_argument("--no-sb3", action="store_true", help="skip SB3 (needs stable-baselines3)")
+    p.add_argument("--no-a2cper", action="store_true", help="skip a2cper_dist's runs: the peer alone")
     p.add_argument("--workers", type=int, default=2, help="a2cper_dist env workers (default 2)")
     p.add_argument("--config", default=None, metavar="PATH",
                    help="the a2cper_dist runs' config file instead of the env's own (e.g. "
@@ -296,7 +298,9 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--config {config_file}: {exc}")
         if own != env_id:
             p.error(f"--config {config_file} trains {own}, not --env {env_id}")
-    seeds = args.seeds or parse_seeds(SEEDS[env_id][0])
+    if args.no_sb3 and args.no_a2cper:
+        p.error("--no-sb3 and --no-a2cper leave nothing to run")
+    seeds = [] if args.no_a2cper else args.seeds or parse_seeds(SEEDS[env_id][0])
     sb3_seeds = [] if args.no_sb3 else args.sb3_seeds or parse_seeds(SEEDS[env_id][1])
     stamp = time.strftime("%Y%m%d-%H%M%S")
     name = "race" if env_id == "CartPole-v1" else f"race-{env_id.split('-')[0].lower()}"

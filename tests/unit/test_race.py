@@ -50,6 +50,16 @@ def test_the_curves_kept_from_a_run_directory_skip_rows_without_a_value(tmp_path
     assert eval_curve(tmp_path / "missing") == []
 
 
+def test_the_peer_alone_is_summarized_over_its_own_seeds() -> None:
+    sb3 = [run(1, True, 5000, 4.0), run(2, True, 9000, 8.0)]
+    assert common_seeds([], sb3) == [1, 2] and common_seeds([run(1, True, 1, 1.0)], []) == [1]
+    summary = summarize([], sb3, common_seeds([], sb3))
+    assert summary["sb3_median_env_steps"] == 7000 and summary["sb3_median_train_seconds"] == 6.0
+    assert summary["a2cper_all_solved_within_budget"] is None and summary["a2cper_median_seconds"] is None
+    with pytest.raises(SystemExit):
+        race_main(["--no-sb3", "--no-a2cper"])
+
+
 def run(seed: int, solved: bool, steps: int | None, seconds: float | None) -> dict:
     return {"seed": seed, "solved": solved, "solved_at_env_steps": steps, "seconds_to_solve": seconds}
 
