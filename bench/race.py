@@ -24,6 +24,8 @@ both medians and their ratios; JSON goes to ``bench/results/``.
 MiniGrid-DoorKey-5x5-v0 races ``configs/minigrid-doorkey.yaml`` (its env id registers the env with the solve
 threshold of ``bench/peers/doorkey.py``, MiniGrid giving none) against ``bench/peers/sb3_ppo_zoo.py`` (the zoo's
 PPO settings), which gets that threshold and the config's evaluation interval on its command line.
+``a2cper_dist.research.distractor_env:DistractorCartPole-v1`` (CartPole's 4 features among 60 of noise) races
+``configs/distractorcartpole.yaml`` against SB3's DQN with the zoo's CartPole settings (the zoo has none of its own).
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ BENCH_DIR = Path(__file__).resolve().parent
 PEER = BENCH_DIR / "peers" / "sb3_dqn_zoo.py"
 PPO_PEER = BENCH_DIR / "peers" / "sb3_ppo_zoo.py"
 DOORKEY = "MiniGrid-DoorKey-5x5-v0"
+DISTRACTOR = "a2cper_dist.research.distractor_env:DistractorCartPole-v1"  # issue 19's 64 features, 4 of them CartPole's
 # The peer each env races against (SB3's DQN unless named here), and the a2cper_dist config file and env id of an
 # env whose config is not configs/<env>.yaml.
 PEERS = {DOORKEY: PPO_PEER}
@@ -52,10 +55,12 @@ CONFIGS = {DOORKEY: BENCH_DIR.parent / "configs" / "minigrid-doorkey.yaml"}
 # Env steps a side gets: CartPole's is the zoo's own; LunarLander's is issue 19's goal (solved within 200k),
 # twice the zoo's 100k for SB3 (whose exploration schedule stays the zoo's, in env steps).
 # DoorKey's is the zoo's PPO budget (n_timesteps 1e5).
-BUDGETS = {"CartPole-v1": 50_000, "LunarLander-v3": 200_000, DOORKEY: 100_000}
+# The distractor env's is CartPole's.
+BUDGETS = {"CartPole-v1": 50_000, "LunarLander-v3": 200_000, DOORKEY: 100_000, DISTRACTOR: 50_000}
 # Default seeds (a2cper_dist, SB3) and the longest a run may take before it is stopped (seconds).
-SEEDS = {"CartPole-v1": ("0,1,2,3,4,5", "0,1,2"), "LunarLander-v3": ("0,1,2", "0,1,2"), DOORKEY: ("0,1,2", "0,1,2")}
-RUN_TIMEOUT_S = {"CartPole-v1": 900, "LunarLander-v3": 3600, DOORKEY: 3600}
+SEEDS = {"CartPole-v1": ("0,1,2,3,4,5", "0,1,2"), "LunarLander-v3": ("0,1,2", "0,1,2"), DOORKEY: ("0,1,2", "0,1,2"),
+         DISTRACTOR: ("0,1,2", "0,1,2")}
+RUN_TIMEOUT_S = {"CartPole-v1": 900, "LunarLander-v3": 3600, DOORKEY: 3600, DISTRACTOR: 1800}
 STOP_GRACE_S = 60
 
 
@@ -303,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = [] if args.no_a2cper else args.seeds or parse_seeds(SEEDS[env_id][0])
     sb3_seeds = [] if args.no_sb3 else args.sb3_seeds or parse_seeds(SEEDS[env_id][1])
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    name = "race" if env_id == "CartPole-v1" else f"race-{env_id.split('-')[0].lower()}"
+    name = "race" if env_id == "CartPole-v1" else f"race-{env_id.split(':')[-1].split('-')[0].lower()}"
     out = Path(args.out) if args.out else BENCH_DIR / "results" / f"{name}-{stamp}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     ours: list[dict[str, Any]] = []

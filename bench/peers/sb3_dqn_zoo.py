@@ -34,6 +34,12 @@ ZOO = {
     "CartPole-v1": dict(n=50_000, learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1000,
                         gamma=0.99, target_update_interval=10, train_freq=256, gradient_steps=128,
                         exploration_fraction=0.16, exploration_final_eps=0.04),
+    # No zoo entry: the wide benchmark env (CartPole's 4 features among 60 of noise) takes CartPole's, whose
+    # dynamics it has. gym.make imports the module named before the colon.
+    "a2cper_dist.research.distractor_env:DistractorCartPole-v1": dict(
+        n=50_000, learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1000, gamma=0.99,
+        target_update_interval=10, train_freq=256, gradient_steps=128, exploration_fraction=0.16,
+        exploration_final_eps=0.04),
     "MountainCar-v0": dict(n=120_000, learning_rate=4e-3, batch_size=128, buffer_size=10_000, learning_starts=1000,
                            gamma=0.98, target_update_interval=600, train_freq=16, gradient_steps=8,
                            exploration_fraction=0.2, exploration_final_eps=0.07),
@@ -52,7 +58,7 @@ zoo_budget = hp.pop("n")
 budget = int(sys.argv[3]) if len(sys.argv) > 3 else zoo_budget
 hp["exploration_fraction"] *= zoo_budget / budget
 torch.set_num_threads(1)
-threshold = gym.spec(env_id).reward_threshold
+threshold = gym.make(env_id).spec.reward_threshold  # (gym.spec does not take a module:EnvId)
 
 
 eval_seeds = np.random.SeedSequence(seed, spawn_key=(EVAL_STREAM, EVAL_SEED_OFFSET)).generate_state(EVAL_EPISODES)
