@@ -51,9 +51,11 @@ class DistractorCartPole(CartPoleEnv):
         super().__init__(**kwargs)
         self.features = features
         self.noise_scale = float(noise_scale)
+        state = self.observation_space
+        assert isinstance(state, gym.spaces.Box)  # CartPole's own Box of 4
         low = np.full(features, -np.inf, dtype=np.float32)
         high = np.full(features, np.inf, dtype=np.float32)
-        low[self.positions], high[self.positions] = self.observation_space.low, self.observation_space.high
+        low[self.positions], high[self.positions] = state.low, state.high
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
 
     def _widen(self, state: np.ndarray) -> np.ndarray:
