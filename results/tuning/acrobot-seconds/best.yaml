@@ -1,4 +1,4 @@
-# Tuning Acrobot-v1: median seconds to solve, seeds 0,1,2, 30,000 env steps per run: trial 1 of 3 finished, median seconds to solve 19.21 over seeds 0,1,2 (3/3 solved); every trial: trials.jsonl
+# Tuning Acrobot-v1: median seconds to solve, seeds 0,1,2, 30,000 env steps per run: trial 1 of 10 finished, median seconds to solve 19.21 over seeds 0,1,2 (3/3 solved); every trial: trials.jsonl
 run:
   env_id: Acrobot-v1
   total_env_steps: 30000
