@@ -241,11 +241,12 @@ def bench_learner(report: Report, timing: Timing, rates: dict[tuple, float]) -> 
 
 # ----------------------------------------------------------------------------- 2b. wide observations
 
-def wide_learner(features: int, encoder: str) -> tuple[Any, SampledBatch]:
-    """A default learner at ``features`` observation features, and a random batch for it."""
+def wide_learner(features: int, encoder: str, *overrides: str) -> tuple[Any, SampledBatch]:
+    """A default learner (with ``overrides``, ``section.field=value``) at ``features`` observation features, and a
+    random batch for it."""
     from a2cper_dist.runtime.learner import Learner
 
-    cfg = cfg_with(f"network.encoder={encoder}", "learner.device=cpu")
+    cfg = cfg_with(f"network.encoder={encoder}", "learner.device=cpu", *overrides)
     flat = random_transitions(np.random.default_rng(1), cfg.learner.batches_per_call * cfg.learner.batch_size)
     k, b = cfg.learner.batches_per_call, cfg.learner.batch_size
     rng = np.random.default_rng(2)

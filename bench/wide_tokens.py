@@ -20,7 +20,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from bench import run as br
@@ -31,21 +30,8 @@ CASES = ((4, "attention", 8), (64, "attention", 4), (64, "attention", 8), (64, "
 
 
 def learner_at(features: int, encoder: str, max_tokens: int, mode: str) -> tuple:
-    """A default learner (``learner.compile=mode``) at ``features`` features, and a random batch for it."""
-    from a2cper_dist.runtime.learner import Learner
-    from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
-
-    cfg = br.cfg_with(f"network.encoder={encoder}", "learner.device=cpu", f"network.max_tokens={max_tokens}",
-                      f"learner.compile={mode}")
-    k, b = cfg.learner.batches_per_call, cfg.learner.batch_size
-    flat = br.random_transitions(np.random.default_rng(1), k * b)
-    rng = np.random.default_rng(2)
-    wide = {name: rng.standard_normal((k * b, features), dtype=np.float32) for name in ("obs", "next_obs")}
-    data = TransitionBatch(*(a.reshape(k, b, *a.shape[1:])
-                             for a in (wide.get(name, a) for name, a in zip(TransitionBatch._fields, flat))))
-    idx = np.arange(k * b, dtype=np.int64).reshape(k, b)
-    return (Learner(cfg, obs_dim=features, num_actions=br.NUM_ACTIONS),
-            SampledBatch(data, idx, idx.copy(), np.ones((k, b), np.float32)))
+    """``bench.run.wide_learner`` with ``network.max_tokens`` and ``learner.compile=mode``."""
+    return br.wide_learner(features, encoder, f"network.max_tokens={max_tokens}", f"learner.compile={mode}")
 
 
 def main(argv: list[str] | None = None) -> int:
