@@ -403,7 +403,8 @@ def run_search(search: Search, args: argparse.Namespace, records: list[tr.TrialR
     if top is None:
         print(f"no trial ran every seed; see {out / 'results.md'}")
         return 1
-    print(f"best: trial {top.trial}, {ts.OBJECTIVES[search.objective][1]} {top.objective:.4g}; "
+    value = tr.objective_text(top.objective, search.objective)
+    print(f"best: trial {top.trial}, {ts.OBJECTIVES[search.objective][1]} {value}; "
           f"train with: python -m a2cper_dist.launch --config {out / 'best.yaml'}")
     return 0
 

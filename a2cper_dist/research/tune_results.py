@@ -101,6 +101,14 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
+def objective_text(value: float | None, objective: str) -> str:
+    """The objective as a person reads it: a seconds objective past ``UNSOLVED_SECONDS`` (the median seed
+    unsolved) shows as ``unsolved (265 s with the penalty)``, not as the 1,000,265 it ranks by."""
+    if value is not None and objective == "seconds" and math.isfinite(value) and value >= ts.UNSOLVED_SECONDS:
+        return f"unsolved ({value - ts.UNSOLVED_SECONDS:,.0f} s with the penalty)"
+    return _fmt(value)
+
+
 def settings_text(settings: Mapping[str, Any], defaults: Mapping[str, Any]) -> str:
     diff = ts.differing(settings, defaults)
     return ", ".join(f"{k}={_fmt(v)}" for k, v in diff.items()) or "the env's config"
@@ -115,8 +123,9 @@ def progress_line(record: TrialRecord, total: int, objective: str, best_so_far: 
         result = f"failed: {record.error}"
     else:
         stopped = ", stopped early" if record.status == "stopped" else ""
-        result = f"{name} {_fmt(record.objective)} ({solved}/{len(record.seeds)} solved{stopped})"
-    best_text = f"best {_fmt(best_so_far.objective)} (trial {best_so_far.trial})" if best_so_far else "best: none yet"
+        result = f"{name} {objective_text(record.objective, objective)} ({solved}/{len(record.seeds)} solved{stopped})"
+    best_text = (f"best {objective_text(best_so_far.objective, objective)} (trial {best_so_far.trial})" if best_so_far
+                 else "best: none yet")
     return f"trial {record.trial}/{total}: {settings_text(record.settings, defaults)} | {result} | {best_text}"
 
 
@@ -136,7 +145,8 @@ def table(records: Sequence[TrialRecord], objective: str, defaults: Mapping[str,
     for rank, r in enumerate(ranked(records, objective), 1):
         seeds = "; ".join(f"{s.seed}: {s.env_steps:,} / {s.seconds:.1f} s{_mark(s)}" for s in r.seeds)
         status = r.status if r.status != "error" else f"error: {r.error}"
-        lines.append(f"| {rank} | {r.trial} | {status.replace('|', '/')} | {_fmt(r.objective)} | {seeds} | "
+        value = objective_text(r.objective, objective)
+        lines.append(f"| {rank} | {r.trial} | {status.replace('|', '/')} | {value} | {seeds} | "
                      f"{settings_text(r.settings, defaults)} |")
     return "\n".join(lines) + "\n"
 
@@ -210,6 +220,6 @@ def write_all(out: Path, records: Sequence[TrialRecord], params: Sequence[Param]
     if top is not None:
         seeds = ",".join(str(s.seed) for s in top.seeds)
         comment = (f"{header}: trial {top.trial} of {len(records)} finished, "
-                   f"{ts.OBJECTIVES[objective][1]} {_fmt(top.objective)} over seeds {seeds} "
+                   f"{ts.OBJECTIVES[objective][1]} {objective_text(top.objective, objective)} over seeds {seeds} "
                    f"({sum(s.solved for s in top.seeds)}/{len(top.seeds)} solved); every trial: {RECORDS}")
         atomic_write(out / "best.yaml", best_yaml(base_sections, top, comment))

@@ -184,6 +184,10 @@ def test_progress_line_shows_what_differs_from_the_defaults():
     line = tr.progress_line(record(1, 25_100.0, "stopped"), 20, "env_steps", None, defaults)
     assert line.startswith("trial 1/20: the env's config | median env steps to solve 25,100 (0/2 solved, stopped "
                            "early)")
+    unsolved = record(4, 265.0 + ts.UNSOLVED_SECONDS)  # the median seed unsolved: ranked past every solved one
+    line = tr.progress_line(unsolved, 20, "seconds", unsolved, defaults)
+    assert "median seconds to solve unsolved (265 s with the penalty) (1/2 solved) | best unsolved (265 s" in line
+    assert tr.objective_text(25_100.0, "env_steps") == "25,100" and tr.objective_text(None, "seconds") == "None"
     failed = tr.TrialRecord(3, dict(defaults), [], None, "error", "ConfigError: bad")
     assert "failed: ConfigError: bad" in tr.progress_line(failed, 20, "seconds", None, defaults)
 
