@@ -103,3 +103,19 @@ def test_ablation_lines_compare_with_full_a2cper() -> None:
     lines = report.ablation_lines([row("a2cper", 15000.0, 450.0), row("a2cper-uniform", 10000.0, math.inf)], suite)
     assert len(lines) == 1
     assert "`replay.prioritized=false`" in lines[0] and "15.0k -> 10.0k" in lines[0] and "AUC 450.0 -> -" in lines[0]
+
+
+def test_the_tuned_suite_runs_the_settings_of_the_tuned_config() -> None:
+    """configs/experiments/tuned.yaml's a2cper-tuned is configs/cartpole-tuned.yaml (as --set overrides), run
+    beside the env's own config on the same seeds and budget."""
+    from a2cper_dist import config as config_mod
+
+    suite = experiment.load_suite(args(suite="configs/experiments/tuned.yaml"))
+    jobs = experiment.plan(suite, use_ray=False)
+    by_variant = {v: sorted(j.seed for j in jobs if j.variant.name == v) for v in ("a2cper", "a2cper-tuned")}
+    assert by_variant["a2cper"] == by_variant["a2cper-tuned"] == list(range(5))
+    tuned = next(v for v in suite.variants if v.name == "a2cper-tuned")
+    from_suite = config_mod.load("configs/cartpole.yaml", list(tuned.overrides))
+    from_file = config_mod.load("configs/cartpole-tuned.yaml", [])
+    assert from_suite == from_file
+    assert from_suite != config_mod.load("configs/cartpole.yaml", [])
