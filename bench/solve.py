@@ -140,11 +140,12 @@ def main(argv: list[str] | None = None) -> int:
                                           if r.get("updates_per_second") is not None]),
         })
     relative_to_first(rows)
-    print(f"{'env':16s} {'who':9s} {'workers':>7s} {'solved':>7s} {'median steps':>13s} {'median s':>9s} "
+    width = max([16, *(len(r["env_id"].split(":")[-1]) for r in rows)])  # the id without its module, whole
+    print(f"{'env':{width}s} {'who':9s} {'workers':>7s} {'solved':>7s} {'median steps':>13s} {'median s':>9s} "
           f"{'s ratio':>8s} {'steps ratio':>11s} {'per seed (steps / s)':s}")
     for r in rows:
         per_seed = ", ".join(f"{st} / {se}" for st, se in zip(r["steps"], r["seconds"]))
-        print(f"{r['env_id'][-16:]:16s} {r['who']:9s} {r['workers']:>7d} {r['solved']}/{r['seeds']:<5d} "
+        print(f"{r['env_id'].split(':')[-1]:{width}s} {r['who']:9s} {r['workers']:>7d} {r['solved']}/{r['seeds']:<5d} "
               f"{str(r['median_steps']):>13s} {str(r['median_seconds']):>9s} "
               f"{str(r.get('seconds_ratio')):>8s} {str(r.get('steps_ratio')):>11s} {per_seed}")
     out.parent.mkdir(parents=True, exist_ok=True)
