@@ -39,7 +39,9 @@ from a2cper_dist.research import tune_results as tr
 from a2cper_dist.research import tune_space as ts
 from a2cper_dist.research.tune_space import Param, SeedResult
 
-DEFAULT_SPACE = Path(__file__).resolve().parents[2] / "configs" / "tune" / "a2cper.yaml"
+SPACE_FILE = Path("tune") / "a2cper.yaml"
+"""The default search space, under ``configs/``: the working directory's first (as ``launch`` finds an env's config;
+the image's /app/configs), then the repository's."""
 DRIVER_CPUS = 0.5
 """Logical CPUs of a trial's first bundle: the trial's driver, which evaluates the greedy policy."""
 INSTALL_HINT = "the tune extra is not installed: pip install -e '.[tune]' (Ray Tune and Optuna)"
@@ -104,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--total-env-steps", type=int, default=None,
                    help="env-step budget of each seed's run (default: the env's config)")
     p.add_argument("--out", required=True, help="the search's directory; the same --out continues a killed search")
-    p.add_argument("--space", default=str(DEFAULT_SPACE), help="YAML search space (default: configs/tune/a2cper.yaml)")
+    p.add_argument("--space", default=None, help="YAML search space (default: configs/tune/a2cper.yaml)")
     p.add_argument("--objective", default="seconds", choices=list(ts.OBJECTIVES),
                    help="seconds: median seconds to solve (default); env_steps: median env steps to solve; "
                         "auc: mean area under the greedy-eval curve")
@@ -137,6 +139,13 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     return seeds
 
 
+def default_space() -> Path:
+    """``configs/tune/a2cper.yaml`` in the working directory, else the repository's (which a pip install without
+    the repository lacks: the error then names it)."""
+    here = Path.cwd() / "configs" / SPACE_FILE
+    return here if here.is_file() else launch.REPO_CONFIGS / SPACE_FILE
+
+
 def resolve(args: argparse.Namespace) -> Search:
     """The search the flags ask for, checked: bad input raises ``ConfigError`` with a one-line message."""
     if args.trials < 1:
@@ -146,6 +155,7 @@ def resolve(args: argparse.Namespace) -> Search:
     if args.max_concurrent is not None and args.max_concurrent < 1:
         raise ConfigError(f"--max-concurrent must be >= 1, got {args.max_concurrent}")
     seeds = parse_seeds(args.seeds)
+    args.space = args.space or str(default_space())
     params = tuple(ts.load_space(args.space))
     env_id = args.env or Config().run.env_id
     path = Path(args.config) if args.config else launch.default_config_file(env_id)

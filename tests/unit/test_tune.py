@@ -301,3 +301,18 @@ def test_the_early_stopping_rules_know_the_metric_and_the_seeds(tmp_path):
     median = scheduler()  # the default
     assert isinstance(median, MedianStoppingRule) and (median._metric, median._mode) == ("objective", "min")
     assert scheduler("--seeds", "0") is None and scheduler("--early-stop", "none") is None
+
+
+def test_the_default_space_is_found_where_launch_finds_an_envs_config(tmp_path, monkeypatch):
+    """configs/tune/a2cper.yaml under the working directory first (the image's /app, where a non-editable install
+    has no repository beside the package), else the repository's."""
+    from a2cper_dist.research import tune as tune_mod
+
+    monkeypatch.chdir(tmp_path)
+    assert tune_mod.default_space() == REPO / "configs" / "tune" / "a2cper.yaml"
+    own = tmp_path / "configs" / "tune" / "a2cper.yaml"
+    own.parent.mkdir(parents=True)
+    own.write_text("space:\n  learner.batch_size: {choice: [32, 64]}\n")
+    args = tune_mod.build_parser().parse_args(["--env", "CartPole-v1", "--out", str(tmp_path / "o")])
+    search = tune_mod.resolve(args)
+    assert tune_mod.default_space() == own and [p.key for p in search.space] == ["learner.batch_size"]
