@@ -82,8 +82,9 @@ class NetworkConfig:
     bounded in F. At 8 a 64-feature update costs about twice a 4-feature one; at 16 about four times (measured:
     docs/algorithms.md)."""
     image_tokens: int = 36
-    """Most tokens of an image observation (>= 2): the cells of the convolutional stem's feature map, whose patch
-    is the smallest that keeps at most this many (10x10: 2x2 patches, 25 tokens; 24x24: 4x4, 36)."""
+    """Most tokens of an image observation, or of a Dict's image part (>= 2): the cells of the convolutional stem's
+    feature map, whose patch is the smallest that keeps at most this many (10x10: 2x2 patches, 25 tokens; 24x24:
+    4x4, 36)."""
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ network:
   num_heads: 4  # Attention heads; must divide d_model.
   hidden: 64  # Width of the MLP head after pooling (and of the mlp encoder).
   max_tokens: 8  # Most tokens of the attention encoder (>= 2): an observation of more features gets one token per group of ceil(F / max_tokens) neighbouring features (a linear projection of each group), so the update's cost stays bounded in F. At 8 a 64-feature update costs about twice a 4-feature one; at 16 about four times (measured: docs/algorithms.md).
-  image_tokens: 36  # Most tokens of an image observation (>= 2): the cells of the convolutional stem's feature map, whose patch is the smallest that keeps at most this many (10x10: 2x2 patches, 25 tokens; 24x24: 4x4, 36).
+  image_tokens: 36  # Most tokens of an image observation, or of a Dict's image part (>= 2): the cells of the convolutional stem's feature map, whose patch is the smallest that keeps at most this many (10x10: 2x2 patches, 25 tokens; 24x24: 4x4, 36).
 
 learner:
   gamma: 0.99  # Discount factor, in [0, 1].

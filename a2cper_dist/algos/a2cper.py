@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import copy
 
+import numpy as np
 import torch
 
 from a2cper_dist.algos.base import Algorithm, Step
 from a2cper_dist.config import Config
 from a2cper_dist.nn import losses, stacked
 from a2cper_dist.nn.compiled import Compiled
-from a2cper_dist.nn.features import image_of
+from a2cper_dist.nn.features import obs_dtype, stem_images
 from a2cper_dist.nn.policy import build_actor, build_critic
 from a2cper_dist.runtime.types import TensorBatch
 
@@ -37,7 +38,8 @@ class A2CPER(Algorithm):
         self.optimizer: stacked.StackedAdam = stacked.StackedAdam(self.online.flat,
                                                                   [cfg.learner.actor_lr, cfg.learner.critic_lr])
         self.obs_dim = obs_dim
-        self.image = image_of(obs_dim)
+        self.image = stem_images(obs_dim)  # what the forms' stems read; the replay's rows are uint8 for an image
+        self.obs_dtype = obs_dtype(obs_dim)
         self._loss = Compiled(self.loss_fn, "eager", device, "loss")
         self._targets = Compiled(self.targets_fn, "eager", device, "targets")
 
@@ -84,7 +86,7 @@ class A2CPER(Algorithm):
 
         def rand_obs(rows: int) -> torch.Tensor:  # the dtype the replay stores: an image's uint8
             x = rand(rows, self.obs_dim)
-            return (x * 255).to(torch.uint8) if self.image is not None else x
+            return (x * 255).to(torch.uint8) if self.obs_dtype == np.uint8 else x
 
         flat = self.online.flat.detach().clone().requires_grad_(True)  # the real gradients stay untouched
         action = torch.zeros(b, dtype=torch.long, device=self.device)

@@ -95,6 +95,17 @@ def image_of(num_features: int) -> Image | None:
     return getattr(num_features, "image", None)
 
 
+def stem_images(num_features: int) -> Image | tuple[Image | None, ...] | None:
+    """What the networks' convolutional stems read: the ``Image`` of an image observation, a tuple with each
+    part's ``Image`` (None for a part that is none) when a Dict or Tuple observation has an image part, else
+    None. The ``image`` argument of ``forms`` and of the acting networks."""
+    image = image_of(num_features)
+    if image is not None:
+        return image
+    images = tuple(image_of(p.features) for p in parts(num_features))
+    return images if any(i is not None for i in images) else None
+
+
 def obs_dtype(num_features: int) -> type:
     """The dtype of an observation's rows on the data path: ``uint8`` for an image, else ``float32``."""
     return np.uint8 if image_of(num_features) is not None else np.float32

@@ -269,13 +269,16 @@ def _in_projection(p: Params) -> tuple[Any, Any]:
 
 # ----------------------------------------------------------------------------- textbook form
 
-def tokens(xp: Any, x: Any, p: Params) -> Any:
+def tokens(xp: Any, x: Any, p: Params, images: tuple[Image | None, ...] = ()) -> Any:
     """``networks.FeatureTokenizer``, ``GroupTokenizer``, ``EmbeddingTokenizer`` or ``PartsTokenizer`` for N networks.
 
-    [B, F] -> [N, B, T, D]."""
+    [B, F] -> [N, B, T, D]. ``images``: a Dict or Tuple observation's part images (``features.stem_images``);
+    an image part's tokens are its stem's cells (``conv_tokens``)."""
     layout = part_params(p, "tokens.")
     if layout:
-        return xp.concat([tokens(xp, x[:, o:o + w], sub) for o, w, sub in layout], 2)
+        images = images or (None,) * len(layout)
+        return xp.concat([tokens(xp, x[:, o:o + w], sub) if im is None else conv_tokens(xp, x[:, o:o + w], sub, im)
+                          for (o, w, sub), im in zip(layout, images)], 2)
     if "tokens.embed" in p:
         return p["tokens.embed"][:, xp.index(x)] + p["tokens.pos"][:, None]
     if "tokens.proj" in p:
@@ -390,16 +393,22 @@ def bilinear_attention(xp: Any, x: Any, c: Params) -> tuple[Any, Any]:
 # ----------------------------------------------------------------------------- the encoders and the head
 
 def attention_encoder(xp: Any, x: Any, p: Params, num_heads: int, form: str | None = None,
-                      want_probs: bool = False, image: Image | None = None) -> tuple[Any, Any]:
+                      want_probs: bool = False, image: Image | tuple[Image | None, ...] | None = None
+                      ) -> tuple[Any, Any]:
     """``networks.AttentionEncoder`` for N networks: [B, F] -> ([N, B, hidden], probs [N, B, H, T, T] or None).
 
     ``form``: ``bilinear`` or ``textbook`` (default ``choose_form``). The bilinear form takes its
     constants from ``p`` when ``prepare`` put them there, else computes them (torch only). ``image``:
-    the observation's ``Features.image`` (its tokens are the stem's cells; the textbook form).
+    ``features.stem_images``: the observation's ``Features.image`` (its tokens are the stem's cells; the textbook
+    form), or a Dict's or Tuple's part images (``tokens``).
     """
     form = form or ("bilinear" if "coef" in p else choose_form(p, x.shape[1]))
-    if image is not None:
+    if isinstance(image, Image):  # (an Image is a tuple too: this test first)
         t = conv_tokens(xp, x, p, image)
+        nt = t.shape[2]
+        res, probs = textbook_attention(xp, t, p, num_heads)
+    elif image is not None:
+        t = tokens(xp, x, p, image)
         nt = t.shape[2]
         res, probs = textbook_attention(xp, t, p, num_heads)
     elif form == "bilinear":
@@ -428,9 +437,10 @@ def first_layer(xp: Any, x: Any, p: Params) -> Any:
     return xp.linear(x, p["net.0.weight"], p["net.0.bias"])
 
 
-def mlp_encoder(xp: Any, x: Any, p: Params, image: Image | None = None) -> Any:
-    """``networks.MLPEncoder`` for N networks: [B, F] -> [N, B, hidden] (an image's values scaled first)."""
-    if image is not None:
+def mlp_encoder(xp: Any, x: Any, p: Params, image: Image | tuple[Image | None, ...] | None = None) -> Any:
+    """``networks.MLPEncoder`` for N networks: [B, F] -> [N, B, hidden] (an image's values scaled first; a Dict's
+    image part is real features to it, unscaled)."""
+    if isinstance(image, Image):
         x = xp.to_float(x) * image.scale
     hidden = xp.relu(first_layer(xp, x, p))
     return xp.relu(xp.linear(hidden, p["net.2.weight"], p["net.2.bias"]))
@@ -442,7 +452,7 @@ def encoder_params(p: Params) -> dict[str, Any]:
 
 
 def forward(xp: Any, x: Any, p: Params, encoder: str, num_heads: int, form: str | None = None,
-            image: Image | None = None) -> Any:
+            image: Image | tuple[Image | None, ...] | None = None) -> Any:
     """``networks.DiscreteHead`` (an actor's logits or a critic's Q) for N networks: [B, F] -> [N, B, A]."""
     enc = encoder_params(p)
     if encoder == "attention":

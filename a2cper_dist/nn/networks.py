@@ -11,7 +11,7 @@ from typing import cast
 import torch
 from torch import nn
 
-from a2cper_dist.nn.features import Features, Image, Part, cardinalities, categorical, image_of, parts
+from a2cper_dist.nn.features import Features, Image, Part, cardinalities, categorical, image_of, parts, stem_images
 
 __all__ = ["Features", "Image", "Part", "cardinalities", "categorical", "image_of", "parts"]  # re-exported
 
@@ -107,12 +107,13 @@ def patch_size(height: int, width: int, max_cells: int) -> int:
 
 
 def image_nchw(x: torch.Tensor, image: Image) -> torch.Tensor:
-    """[B, H*W*C] rows of an image (uint8, in its layout) -> [B, C, H, W] float32 ``value * scale``."""
+    """[B, H*W*C] rows of an image (uint8, in its layout; or a Dict's float32 columns of it) -> [B, C, H, W]
+    float32 ``value * scale``."""
     b = x.shape[0]
     x = x.to(torch.float32) * image.scale
     if image.layout == "hwc":
-        return x.view(b, image.height, image.width, image.channels).permute(0, 3, 1, 2)
-    return x.view(b, image.channels, image.height, image.width)
+        return x.reshape(b, image.height, image.width, image.channels).permute(0, 3, 1, 2)
+    return x.reshape(b, image.channels, image.height, image.width)
 
 
 class ConvTokenizer(nn.Module):
@@ -241,13 +242,14 @@ class AttentionEncoder(nn.Module):
     attention is trivially 1: its embedding, values and head carry what the state means. An
     image (``Features.image``) gets one token per cell of a convolutional stem's feature map
     (``ConvTokenizer``, at most ``image_tokens`` cells). A Dict or Tuple observation's parts each
-    get their own tokens (``PartsTokenizer``). ``make_tokenizer`` makes the choice.
+    get their own tokens (``PartsTokenizer``; an image part its stem's cells). ``make_tokenizer`` makes the choice.
+    ``image``: what ``forms`` needs to know of the stems (``features.stem_images``).
     """
 
     def __init__(self, num_features: int, d_model: int, num_heads: int, hidden: int, max_tokens: int = 8,
                  image_tokens: int = 36) -> None:
         super().__init__()
-        self.image = image_of(num_features)
+        self.image = stem_images(num_features)
         if num_features < 2 and not categorical(num_features):
             raise ValueError("attention needs at least two tokens; use encoder 'mlp' for 1-d observations")
         if max_tokens < 2:

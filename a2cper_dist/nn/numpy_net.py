@@ -26,16 +26,17 @@ class NumpyNetwork:
         encoder: ``attention`` or ``mlp``.
         num_heads: the attention's heads.
         form: the attention's form (default: ``forms.choose_form``'s).
-        image: the observation's ``Features.image`` (its rows are then uint8), or None.
+        image: ``features.stem_images``: the observation's ``Features.image`` (its rows are then uint8), a Dict's
+            part images (float32 rows), or None.
     """
 
     def __init__(self, prepared: Mapping[str, np.ndarray], encoder: str, num_heads: int = 1,
-                 form: str | None = None, image: Image | None = None) -> None:
+                 form: str | None = None, image: Image | tuple[Image | None, ...] | None = None) -> None:
         self.p = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in prepared.items()}
         self.encoder, self.num_heads, self.form, self.image = encoder, num_heads, form, image
 
     def _rows(self, x: np.ndarray) -> np.ndarray:
-        return np.asarray(x) if self.image is not None else np.asarray(x, np.float32)
+        return np.asarray(x) if isinstance(self.image, Image) else np.asarray(x, np.float32)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """[E, F] float32 (an image: uint8) -> outputs [E, A] float32."""
@@ -106,11 +107,11 @@ class NumpyPolicy(Sampler):
         encoder, num_heads: as ``NumpyNetwork``'s.
         num_actions: A.
         seed, probs_fn: as ``Sampler``'s.
-        image: the observation's ``Features.image``, or None.
+        image: as ``NumpyNetwork``'s.
     """
 
     def __init__(self, encoder: str, num_heads: int, num_actions: int, seed: int,
-                 probs_fn: ProbsFn | None = None, image: Image | None = None) -> None:
+                 probs_fn: ProbsFn | None = None, image: Image | tuple[Image | None, ...] | None = None) -> None:
         super().__init__(seed, probs_fn)
         self.encoder, self.num_heads, self.num_actions, self.image = encoder, num_heads, num_actions, image
         self.net: NumpyNetwork | None = None

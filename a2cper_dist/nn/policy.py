@@ -70,11 +70,13 @@ def encoder_floats(net: NetworkConfig, obs_dim: int) -> tuple[int, int]:
         t = -(-image.height // p) * -(-image.width // p)
         stem = 2 * obs_dim + 3 * image.height * image.width * STEM_CHANNELS
         return stem + 10 * t * d + 3 * h * t * t + 2 * net.hidden, 0
-    t = num_tokens(obs_dim, net.max_tokens)
+    t = num_tokens(obs_dim, net.max_tokens, net.image_tokens)
     if t == obs_dim and obs_dim <= forms.BILINEAR_MAX_TOKENS and not parts(obs_dim):  # the bilinear form
         return (obs_dim + 1) ** 2 + 4 * obs_dim * obs_dim * h + 4 * obs_dim * d + 2 * net.hidden, \
             3 * (obs_dim + 1) ** 2 * obs_dim * obs_dim * h
-    return 10 * t * d + 3 * h * t * t + obs_dim + 2 * net.hidden, 3 * obs_dim * d
+    stems = sum(2 * p.width + 3 * im.height * im.width * STEM_CHANNELS  # a Dict's image parts, as an image's stem
+                for p in parts(obs_dim) if (im := image_of(p.features)) is not None)
+    return stems + 10 * t * d + 3 * h * t * t + obs_dim + 2 * net.hidden, 3 * obs_dim * d
 
 
 def replay_bytes_per_transition(obs_dim: int, num_actions: int) -> int:
@@ -169,9 +171,10 @@ def encoder_kind(module: DiscreteHead) -> tuple[str, int]:
     return "mlp", 1
 
 
-def encoder_image(module: DiscreteHead) -> Image | None:
-    """The image a ``has_fast_form`` module's observations are (``Features.image``), or None."""
-    return cast("Image | None", module.encoder.image)
+def encoder_image(module: DiscreteHead) -> Image | tuple[Image | None, ...] | None:
+    """What a ``has_fast_form`` module's stems read (``features.stem_images``): its observations' image, a Dict's
+    part images, or None."""
+    return cast("Image | tuple[Image | None, ...] | None", module.encoder.image)
 
 
 def prepared_params(module: DiscreteHead, num_features: int, form: str | None = None) -> dict[str, torch.Tensor]:

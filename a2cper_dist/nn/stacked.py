@@ -40,9 +40,10 @@ def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.T
 
 
 def forward(x: torch.Tensor, p: Params, encoder: str, num_heads: int, form: str | None = None,
-            image: Image | None = None) -> torch.Tensor:
+            image: Image | tuple[Image | None, ...] | None = None) -> torch.Tensor:
     """``networks.DiscreteHead`` (an actor's logits or a critic's Q) for N networks: [B, F] -> [N, B, A]
-    (``image``: the observation's ``Features.image``; x its uint8 rows)."""
+    (``image``: ``features.stem_images``: the observation's ``Features.image``, x its uint8 rows; or a Dict's part
+    images)."""
     return forms.forward(forms.TORCH, x, p, encoder, num_heads, form, image)
 
 

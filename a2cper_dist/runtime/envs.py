@@ -11,7 +11,8 @@ import gymnasium as gym
 import numpy as np
 
 from a2cper_dist.config import ENV_WRAPPERS, ConfigError, EnvConfig
-from a2cper_dist.nn.features import Features, Image, Part, cardinalities
+from a2cper_dist.nn.features import Features, Image, Part, cardinalities, image_of
+from a2cper_dist.nn.features import parts as parts_of
 
 MAX_FEATURES = 4096
 MAX_IMAGE_VALUES = 1 << 18
@@ -110,18 +111,17 @@ class ObsEncoder:
 
     A ``Dict`` or ``Tuple`` observation (nested too) is its leaves side by side in one float32 row,
     in the space's key order, each encoded as it would be alone (an image part too: its values as
-    floats); ``dim`` is a ``Features`` whose ``parts`` say where each leaf sits, so the attention
-    encoder gives each leaf its own tokens. ``key`` names the part this encoder is (for its errors);
-    ``part``: it is one of several parts (an image there is, for now, real features: no conv stem). A
-    Dict of one part (``FilterObservation`` keeping one key) is that part alone.
+    floats, and its own convolutional stem in the networks); ``dim`` is a ``Features`` whose ``parts`` say
+    where each leaf sits, so the attention encoder gives each leaf its own tokens. ``key`` names the part
+    this encoder is (for its errors). A Dict of one part
+    (``FilterObservation`` keeping one key) is that part alone.
 
     Raises:
         EnvError: a space it cannot take (Text, Graph, Sequence, a Box of rank 4 or more that is no
             image, ...), naming the space and its key.
     """
 
-    def __init__(self, space: gym.Space, layout: str = "auto", key: str = "", part: bool = False,
-                 image_high: float = 0.0) -> None:
+    def __init__(self, space: gym.Space, layout: str = "auto", key: str = "", image_high: float = 0.0) -> None:
         self.space, self.key = space, key
         self.path: tuple = ()
         """Where the observation sits in what the env returns: a one-part Dict's key, else ()."""
@@ -141,7 +141,8 @@ class ObsEncoder:
                 self.__init__(sub, layout, name, image_high=image_high)  # type: ignore[misc]  # as that space alone
                 self.path = path
                 return
-            self.leaves = [(path, ObsEncoder(sub, layout, name, part=True)) for name, path, sub in leaves]
+            self.leaves = [(path, ObsEncoder(sub, layout, name, image_high=image_high))
+                           for name, path, sub in leaves]
             if not self.leaves:
                 raise _refusal(space, key, "has no parts")
             parts: list[Part] = []
@@ -161,7 +162,7 @@ class ObsEncoder:
             self.kind = "embed"
             cards = tuple(int(n) for n in np.asarray(space.nvec).reshape(-1))
             self.start = np.asarray(getattr(space, "start", 0), np.int64).reshape(-1)
-        elif is_image(space) and not part:  # an image beside other parts: its values as real features, for now
+        elif is_image(space):
             box = cast(gym.spaces.Box, space)
             self.kind = "image"
             shape = tuple(int(n) for n in box.shape)
@@ -181,8 +182,8 @@ class ObsEncoder:
         elif isinstance(space, (gym.spaces.Box, gym.spaces.MultiBinary)):
             rank = len(space.shape)
             if rank > MAX_BOX_RANK:
-                also = "" if part else ", or an image of integers in [0, 255]"  # beside parts, an image is features
-                raise _refusal(space, key, f"of rank {rank} is not supported (at most {MAX_BOX_RANK}{also})")
+                raise _refusal(space, key, f"of rank {rank} is not supported (at most {MAX_BOX_RANK}, or an image of "
+                               "integers in [0, 255])")
             self.kind, self.dim = "box", int(np.prod(space.shape))
         else:
             raise _refusal(space, key, "is not supported")
@@ -192,7 +193,8 @@ class ObsEncoder:
             if sum(cards) > MAX_EMBEDDING_ROWS:
                 raise EnvError(f"observation space {space} has {sum(cards)} categorical values in all; supported: "
                                f"up to {MAX_EMBEDDING_ROWS}")
-        if self.kind != "image" and not 1 <= self.dim <= MAX_FEATURES:
+        images = sum(p.width for p in parts_of(self.dim) if image_of(p.features) is not None)  # capped alone
+        if self.kind != "image" and not (1 <= self.dim and self.dim - images <= MAX_FEATURES):
             where = f"observation key {key!r}: {space}" if key else f"observation space {space}"
             raise EnvError(f"{where} encodes to {self.dim} features; supported: 1..{MAX_FEATURES}")
 

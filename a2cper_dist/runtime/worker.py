@@ -13,7 +13,7 @@ import numpy as np
 
 from a2cper_dist.algos import acting
 from a2cper_dist.config import Config
-from a2cper_dist.nn.features import image_of
+from a2cper_dist.nn.features import stem_images
 from a2cper_dist.nn.numpy_net import NumpyPolicy
 from a2cper_dist.runtime import seeding
 from a2cper_dist.runtime.envs import check_env, make_vector_env
@@ -48,7 +48,7 @@ class EnvWorker:
 
         def make_policy(seed: int) -> NumpyPolicy:
             return NumpyPolicy(cfg.network.encoder, cfg.network.num_heads, info.num_actions, seed, probs_fn,
-                               image_of(info.encoder.dim))
+                               stem_images(info.encoder.dim))
 
         self._make_policy = make_policy
         self.policy = make_policy(self.seed)

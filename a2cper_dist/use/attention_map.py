@@ -30,28 +30,35 @@ FEATURE_NAMES: dict[str, list[str]] = {
 """Observation feature names of the classic-control envs (gymnasium's documentation of each observation)."""
 
 
-def feature_names(env_id: str, num_features: int, max_tokens: int = 8) -> list[str]:
+def feature_names(env_id: str, num_features: int, max_tokens: int = 8, image_tokens: int = 36) -> list[str]:
     """The env's feature names when known and of the right length, else ``x0, x1, ...``; for a Dict or Tuple
     observation the names of its tokens (``part_token_names``)."""
     from a2cper_dist.nn.features import parts
 
     if parts(num_features):
-        return part_token_names(num_features, max_tokens)
+        return part_token_names(num_features, max_tokens, image_tokens)
     names = FEATURE_NAMES.get(env_id.split(":")[-1])
     if names is not None and len(names) == num_features:
         return list(names)
     return [f"x{i}" for i in range(num_features)]
 
 
-def part_token_names(features: int, max_tokens: int) -> list[str]:
+def part_token_names(features: int, max_tokens: int, image_tokens: int = 36) -> list[str]:
     """A Dict or Tuple observation's token names, part by part as ``networks.PartsTokenizer`` makes them: the key
-    for a one-token part, ``key[i]`` for each feature or categorical component, ``key[a..b]`` for a group."""
-    from a2cper_dist.nn.features import parts
-    from a2cper_dist.nn.networks import num_tokens
+    for a one-token part, ``key[i]`` for each feature or categorical component, ``key[a..b]`` for a group, and
+    ``key cell (row, col)`` for each cell of an image part's stem."""
+    from a2cper_dist.nn.features import image_of, parts
+    from a2cper_dist.nn.networks import num_tokens, patch_size
 
     names: list[str] = []
     for part in parts(features):
-        t = num_tokens(part.features, max_tokens)
+        image = image_of(part.features)
+        if image is not None:
+            p = patch_size(image.height, image.width, image_tokens)
+            grid = (-(-image.height // p), -(-image.width // p), p)
+            names += [f"{part.key} {cell}" for cell in cell_names(grid)]
+            continue
+        t = num_tokens(part.features, max_tokens, image_tokens)
         own = token_names([f"{part.key}[{i}]" for i in range(part.width)], t) if t > 1 else [part.key]
         names += [n.replace("]..", "..").replace(f"..{part.key}[", "..") for n in own]
     return names

@@ -244,7 +244,7 @@ def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
     }
     grid = attention_map.image_grid(policy.network)
     names = attention_map.cell_names(grid) if grid is not None else attention_map.feature_names(
-        info.env_id, info.encoder.dim, loaded.cfg.network.max_tokens)
+        info.env_id, info.encoder.dim, loaded.cfg.network.max_tokens, loaded.cfg.network.image_tokens)
     if recorder is not None:
         frames = [video.enlarge(f) for f in recorder.all_frames()]
         drawn = None

@@ -15,6 +15,7 @@ import torch
 
 from a2cper_dist.config import NetworkConfig
 from a2cper_dist.nn import forms, stacked
+from a2cper_dist.nn.features import stem_images
 from a2cper_dist.nn.networks import Features, FeatureTokenizer, GroupTokenizer, Image
 from a2cper_dist.nn.policy import ActingForm, ActingPolicy, acting_params, build_actor, build_critic, prepared_params
 
@@ -209,6 +210,7 @@ def _dict_x(b: int) -> torch.Tensor:
 @pytest.mark.parametrize("encoder", ["attention", "mlp"])
 @pytest.mark.parametrize("way", WAYS)
 def test_dict_observations_in_each_way_give_the_modules_outputs(encoder: str, way: str) -> None:
+    """The image part has a stem of its own (for the attention encoder; the mlp reads its values as features)."""
     features, _ = _dict_features()
     assert [p.key for p in features.parts] == ["direction", "image", "pos[0]", "pos[1]"]
     torch.manual_seed(5)
@@ -224,7 +226,7 @@ def test_dict_observations_in_each_way_give_the_modules_outputs(encoder: str, wa
         want = torch.stack([actor(x), critic(x)]).numpy()
         if way == "learner":
             got = stacked.forward(x, stacked.FlatStack([actor, critic], CPU, requires_grad=False).params(), encoder,
-                                  heads).numpy()
+                                  heads, image=stem_images(features)).numpy()
         elif way == "export":
             got = np.stack([ActingForm(m, int(features))(x).numpy() for m in (actor, critic)])
         else:
@@ -234,29 +236,30 @@ def test_dict_observations_in_each_way_give_the_modules_outputs(encoder: str, wa
 
 
 def test_dict_observations_get_each_parts_tokens_and_the_modules_attention_and_gradients() -> None:
-    from a2cper_dist.nn.networks import EmbeddingTokenizer, PartsTokenizer
+    from a2cper_dist.nn.networks import ConvTokenizer, EmbeddingTokenizer, PartsTokenizer
 
     features, _ = _dict_features()
     actor, critic = _nets(features, 4)
     tokens = actor.encoder.tokens
     assert isinstance(tokens, PartsTokenizer)
     kinds = [type(t) for t in tokens.parts.values()]
-    assert kinds == [EmbeddingTokenizer, GroupTokenizer, FeatureTokenizer, EmbeddingTokenizer]
+    assert kinds == [EmbeddingTokenizer, ConvTokenizer, FeatureTokenizer, EmbeddingTokenizer]
+    assert stem_images(features) == (None, Image(3, 3, 2, "hwc", 0.1), None, None)
     x = _dict_x(9)
     with torch.no_grad():
         want = actor.encoder.attention_weights(x).numpy()
-    assert want.shape == (9, 2, 1 + 4 + 2 + 2, 1 + 4 + 2 + 2)  # direction, 4 groups of the image, 2 + 2
+    assert want.shape == (9, 2, 1 + 9 + 2 + 2, 1 + 9 + 2 + 2)  # direction, the image's 3x3 stem cells, 2 + 2
     for xp, arrays in ((forms.TORCH, lambda t: t), (forms.NUMPY, lambda t: t.numpy())):
         p = {k: arrays(v) for k, v in forms.encoder_params(prepared_params(actor, int(features))).items()}
         with torch.no_grad():
-            _, probs = forms.attention_encoder(xp, arrays(x), p, 2, want_probs=True)
+            _, probs = forms.attention_encoder(xp, arrays(x), p, 2, want_probs=True, image=stem_images(features))
         np.testing.assert_allclose(np.asarray(probs[0]), want, rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(ActingPolicy(actor, seed=0).attention(x.numpy()), want, rtol=1e-4, atol=1e-6)
     (actor(x).pow(2).sum() + critic(x).sum()).backward()
     grads = torch.stack([torch.cat([p.grad.reshape(-1) for p in m.parameters()]) for m in (actor, critic)])
     names = [n for n, _ in actor.named_parameters()]
     stack = stacked.FlatStack([actor, critic], CPU, requires_grad=True)
-    out = stacked.forward(x, stack.params(), "attention", 2)
+    out = stacked.forward(x, stack.params(), "attention", 2, image=stem_images(features))
     (out[0].pow(2).sum() + out[1].sum()).backward()
     order = {n: i for i, n in enumerate(stack.names)}
     offsets = np.cumsum([0, *stack.sizes])

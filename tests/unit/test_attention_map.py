@@ -43,10 +43,12 @@ def test_a_dict_observations_tokens_are_named_by_their_parts():
     space = gym.spaces.Dict({"image": gym.spaces.Box(0, 10, (3, 3, 2), np.uint8), "direction": gym.spaces.Discrete(4),
                              "pos": gym.spaces.Tuple((gym.spaces.Box(-1, 1, (2,)), gym.spaces.MultiDiscrete([3, 2])))})
     features = ObsEncoder(space).dim
-    names = attention_map.feature_names("MiniGrid-Like-v0", features, max_tokens=4)
-    assert names == ["direction", "image[0..4]", "image[5..9]", "image[10..14]", "image[15..17]", "pos[0][0]",
-                     "pos[0][1]", "pos[1][0]", "pos[1][1]"]
-    assert len(names) == num_tokens(features, 4)
+    names = attention_map.feature_names("MiniGrid-Like-v0", features, max_tokens=4, image_tokens=4)
+    # the 3x3 image's stem: 2x2 cells of 2x2 pixels (image_tokens 4), one token each
+    assert names == ["direction", "image cell (0, 0)", "image cell (0, 1)", "image cell (1, 0)", "image cell (1, 1)",
+                     "pos[0][0]", "pos[0][1]", "pos[1][0]", "pos[1][1]"]
+    assert len(names) == num_tokens(features, 4, image_tokens=4)
+    assert len(attention_map.feature_names("MiniGrid-Like-v0", features, 4)) == num_tokens(features, 4) == 1 + 9 + 4
     assert attention_map.token_names(names, len(names)) == names  # the plot keeps them
 
 

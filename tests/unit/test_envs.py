@@ -92,8 +92,9 @@ def test_dict_and_tuple_are_their_leaves_side_by_side_in_key_order() -> None:
      "observation key 'a.g': Graph("),
     (gym.spaces.Tuple((gym.spaces.Discrete(2), gym.spaces.Sequence(gym.spaces.Discrete(2)))),
      "observation key '[1]': Sequence(Discrete(2), stack=False) is not supported; drop it with an observation wrapper"),
-    (gym.spaces.Dict({"video": gym.spaces.Box(0, 255, (2, 3, 3, 3), np.uint8), "step": gym.spaces.Discrete(4)}),
-     "observation key 'video': Box(0, 255, (2, 3, 3, 3), uint8) of rank 4 is not supported (at most 3)"),
+    (gym.spaces.Dict({"video": gym.spaces.Box(0, 1, (2, 3, 3, 3)), "step": gym.spaces.Discrete(4)}),
+     "observation key 'video': Box(0.0, 1.0, (2, 3, 3, 3), float32) of rank 4 is not supported (at most 3, or an "
+     "image of integers in [0, 255])"),
     (gym.spaces.Box(0, 1, (2, 2, 2, 2)), "observation space Box(0.0, 1.0, (2, 2, 2, 2), float32) of rank 4"),
     (gym.spaces.Text(5), "observation space Text(1, 5, charset=*) is not supported; supported: Box (up to rank 3; "
                          "an image of integers in [0, 255] up to rank 4), Discrete, MultiDiscrete, MultiBinary, and "
@@ -285,3 +286,28 @@ def test_a_dict_of_one_part_is_that_part_alone_an_image_too() -> None:
     two = ObsEncoder(gym.spaces.Dict({"image": frame, "direction": gym.spaces.Discrete(4)}))
     assert [p.key for p in parts(two.dim)] == ["direction", "image"] and two(
         {"image": batch["image"], "direction": np.array([1, 3])}).dtype == np.float32
+
+
+def test_an_image_beside_other_parts_gets_a_stem_of_its_own() -> None:
+    """A Dict's image part (MiniGrid's ``image`` beside its ``direction``) is an image to the networks: its columns
+    of the float32 row hold its values exactly, ``stem_images`` names it, and the attention encoder gives it the
+    cells of a convolutional stem, so a frame wider than ``MAX_FEATURES`` values fits beside a few features."""
+    from a2cper_dist.config import NetworkConfig
+    from a2cper_dist.nn.features import Image, image_of, parts, stem_images
+    from a2cper_dist.nn.networks import ConvTokenizer, num_tokens
+    from a2cper_dist.nn.policy import build_actor
+    from a2cper_dist.runtime.envs import MAX_FEATURES
+
+    frame = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+    enc = ObsEncoder(gym.spaces.Dict({"frame": frame, "direction": gym.spaces.Discrete(4)}))
+    assert int(enc.dim) == 1 + 64 * 64 * 3 > MAX_FEATURES
+    assert image_of(enc.dim) is None and stem_images(enc.dim) == (None, Image(64, 64, 3, "hwc", 1 / 255))
+    pixels = np.random.default_rng(0).integers(0, 256, (2, 64, 64, 3), dtype=np.uint8)
+    rows = enc({"frame": pixels, "direction": np.array([2, 0])})
+    assert rows.dtype == np.float32 and rows[:, 0].tolist() == [2.0, 0.0]
+    np.testing.assert_array_equal(rows[:, 1:], pixels.reshape(2, -1))
+    actor = build_actor(NetworkConfig(d_model=16, num_heads=2, hidden=24, image_tokens=16), enc.dim, 3)
+    assert isinstance(actor.encoder.tokens.parts["p1_1_12288"], ConvTokenizer)
+    assert num_tokens(enc.dim, 8, image_tokens=16) == 1 + 16
+    assert actor(torch.from_numpy(rows)).shape == (2, 3)
+    assert [p.key for p in parts(enc.dim)] == ["direction", "frame"]
