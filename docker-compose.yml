@@ -47,6 +47,12 @@ services:
     shm_size: 2gb  # Ray's object store lives in /dev/shm; Docker's default 64 MB is too small
     init: true
     restart: unless-stopped
+    # The run directories, shared with the trainer and the ray-workers: a trial of `python -m
+    # a2cper_dist.tune --address` runs on whichever node has room, and writes its runs and Ray Tune's
+    # files there. On one host the named volume is that shared storage; across hosts, mount one
+    # shared filesystem (NFS, for example) on /app/runs of every node, as Ray Tune needs.
+    volumes:
+      - runs:/app/runs
     healthcheck:
       test: ["CMD", "ray", "status"]
       interval: 10s
@@ -70,6 +76,8 @@ services:
     shm_size: 2gb
     init: true
     restart: unless-stopped
+    volumes:
+      - runs:/app/runs  # shared with the head and the trainer (see ray-head)
     depends_on:
       ray-head:
         condition: service_healthy

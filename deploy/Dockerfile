@@ -32,10 +32,13 @@ RUN if [ -n "$WHEELHOUSE" ]; then \
     && /opt/venv/bin/python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])" > /tmp/purelib \
     && echo /opt/torch > "$(cat /tmp/purelib)/torch.pth"
 
-# The package's requirements (Ray and the rest) into the venv; only a change to pyproject.toml
-# re-installs them.
+# The package's requirements (Ray and the rest) into the venv, with the optional groups named in
+# EXTRAS (default tune: Ray Tune and Optuna, for `python -m a2cper_dist.tune --address` on the
+# cluster; --build-arg EXTRAS= leaves them out, about 300 MB); only a change to pyproject.toml or
+# EXTRAS re-installs them. An offline build's wheels must be fetched with the same EXTRAS.
+ARG EXTRAS=tune
 COPY pyproject.toml deploy/deps.py /src/
-RUN /opt/venv/bin/python /src/deps.py /src/pyproject.toml > /tmp/requirements.txt \
+RUN /opt/venv/bin/python /src/deps.py /src/pyproject.toml --extras "$EXTRAS" > /tmp/requirements.txt \
     && if [ -n "$WHEELHOUSE" ]; then \
       /opt/venv/bin/pip install --no-index --find-links /wheels -r /tmp/requirements.txt; \
     else \

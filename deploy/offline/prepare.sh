@@ -8,7 +8,11 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 BASE="${A2CPER_BASE_IMAGE:-a2cper-base:bookworm}"
 if docker image inspect "$BASE" >/dev/null 2>&1; then echo "base image $BASE is there"; else deploy/offline/base-image.sh "$BASE"; fi
-[ -n "$(ls deploy/wheels/torch-*.whl 2>/dev/null)" ] || deploy/offline/wheelhouse.sh
+# (again when the requirements changed: a wheel the image now needs would be missing)
+if [ -z "$(ls deploy/wheels/torch-*.whl 2>/dev/null)" ] \
+   || [ "$(python3 deploy/deps.py --extras "${EXTRAS-tune}")" != "$(cat deploy/wheels/requirements.txt 2>/dev/null)" ]; then
+  deploy/offline/wheelhouse.sh
+fi
 if [ ! -s deploy/prometheus/prometheus.deb ]; then
   tmp=$(mktemp -d)
   (cd "$tmp" && apt-get download -q prometheus 2>/dev/null)

@@ -6,7 +6,9 @@ Prometheus; (2) train CartPole-v1 to solved with env workers on both worker cont
 Prometheus' API for the run's and Ray's metrics; (4) published ports on 127.0.0.1 only, a Ray
 client without the token refused; (5) docker kill a worker mid-run; (6) partition a worker from
 the network for longer than the health timeout; (7) docker compose stop trainer -> 143 and a
-checkpoint, then --resume; (8) everything removed, also on failure (the fixture's teardown).
+checkpoint, then --resume; (8) a tiny search with ``python -m a2cper_dist.tune --address`` (issue 22):
+its trials' runs on the cluster's nodes, their files in the ``runs`` volume that every node mounts;
+(9) everything removed, also on failure (the fixture's teardown).
 
 Docker's layer cache is kept between runs: the base image, the build stage and the last image stay tagged
 ``a2cper-ci-cache:base``, ``:build`` and ``:image`` (about 3 GB), so a later run rebuilds only the layers
@@ -415,4 +417,35 @@ def test_compose_stack(stack: Stack, tmp_path: Path):
     final = json.loads(done)
     assert final["resumes"] == 1 and final["status"] in ("budget spent", "solved"), final
     assert final["env_steps"] >= budget if final["status"] == "budget spent" else True, final
-    # ---- 8. the fixture's teardown removes everything and checks that nothing is left
+
+    # ---- 8. a tiny search on the cluster: 2 trials, 1 seed; each trial runs on whichever node has room
+    t_tune = time.monotonic()
+    tune_out = f"{RUNS}/tune"
+    cmd = ["run", "--rm", "--no-deps", "-T", "trainer", "python", "-m", "a2cper_dist.tune", "--address",
+           "ray-head:6379", "--env", "CartPole-v1", "--trials", "2", "--seeds", "0", "--total-env-steps", "1500",
+           "--out", tune_out, "--set", "replay.min_size=500", "--set", "eval.every_env_steps=1500",
+           "--set", "eval.episodes=3", "--set", "worker.num_workers=1", "--set", "learner.compile=eager"]
+    tuned = s.compose(*cmd, timeout=600, check=False, A2CPER_EXTRA_ARGS="")
+    s.timings["tune_s"] = round(time.monotonic() - t_tune, 1)
+    assert tuned.returncode == 0, tuned.stdout[-3000:] + tuned.stderr[-3000:]
+    assert "best: trial" in tuned.stdout, tuned.stdout[-3000:]
+    head = s.containers("ray-head")[0]
+
+    def on_head(path: str) -> str:  # the runs volume as the head container sees it
+        return s.docker("exec", head, "cat", path, timeout=60).stdout
+
+    records = [json.loads(line) for line in on_head(f"{tune_out}/trials.jsonl").splitlines()]
+    assert [r["trial"] for r in records] == [1, 2] and all(r["status"] == "complete" for r in records), records
+    assert "learner:" in on_head(f"{tune_out}/best.yaml")
+    state = s.ray_state()
+    cluster = {n for n, ip in state["nodes"].items() if ip in worker_ips | {head_ip}}
+    windows = []
+    for r in records:
+        run = f"{tune_out}/runs/{r['run_dirs'][0].split('/')[-1]}/seed-0"
+        summary = json.loads(on_head(f"{run}/summary.json"))
+        placement = summary["placement"]
+        assert {placement["learner"], *placement["workers"]} <= cluster, (placement, state["nodes"])
+        mtimes = s.docker("exec", head, "stat", "-c", "%Y", f"{run}/config.yaml", f"{run}/summary.json").stdout
+        windows.append(tuple(int(x) for x in mtimes.split()))  # written as the run starts, as it ends
+    s.timings["tune_trials_overlapped"] = windows[0][0] < windows[1][1] and windows[1][0] < windows[0][1]
+    # ---- 9. the fixture's teardown removes everything and checks that nothing is left

@@ -11,6 +11,7 @@ import re
 import shlex
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -279,6 +280,9 @@ def test_healthchecks_and_volumes():
         return {str(v).split(":")[1]: str(v).split(":")[0] for v in svcs[name].get("volumes") or []}
 
     assert mounts("trainer").get("/app/runs") in volumes, "the trainer's /app/runs must be a named volume"
+    # a tune trial runs on any node and writes its runs there: every Ray node shares the trainer's volume
+    for name in ("ray-head", "ray-worker"):
+        assert mounts(name).get("/app/runs") == mounts("trainer")["/app/runs"], f"{name} must mount the runs volume"
     assert mounts("prometheus").get("/prometheus") in volumes, "Prometheus' data must be a named volume"
     assert mounts("prometheus").get("/etc/prometheus/prometheus.yml") == "./deploy/prometheus.yml"
 
@@ -346,6 +350,27 @@ def test_dockerfile_base_and_cpu_torch():
     # re-installs neither torch nor Ray, and the package's torch requirement is already met.
     assert runs.index("download.pytorch.org/whl/cpu") < runs.index("-r /tmp/requirements.txt") \
         < runs.index("--no-deps --target /opt/a2cper /src"), "install torch, the requirements, then the package"
+
+
+def test_the_image_takes_the_tune_extra_and_the_wheelhouse_the_same():
+    """deploy/deps.py lists the requirements and the extras named; the Dockerfile and the offline wheelhouse
+    both ask for the tune extra by default, so an offline build finds every wheel the image installs."""
+    def deps(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, str(ROOT / "deploy" / "deps.py"), str(ROOT / "pyproject.toml"), *args],
+                              capture_output=True, text=True, timeout=60)
+
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+, as the image's and deps.py's
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    plain = deps().stdout.splitlines()
+    assert plain == [d for d in project["dependencies"] if not d.startswith("torch")]
+    assert deps("--extras", "tune").stdout.splitlines() == plain + project["optional-dependencies"]["tune"]
+    bad = deps("--extras", "tune,nope")
+    assert bad.returncode != 0 and "nope" in bad.stderr
+    assert ("ARG", "EXTRAS=tune") in dockerfile_instructions()
+    runs = " ".join(rest for word, rest in dockerfile_instructions() if word == "RUN")
+    assert '--extras "$EXTRAS"' in runs
+    for script in ("wheelhouse.sh", "prepare.sh"):
+        assert 'deps.py --extras "${EXTRAS-tune}"' in (ROOT / "deploy" / "offline" / script).read_text(), script
 
 
 # ---------------------------------------------------------------- Grafana
