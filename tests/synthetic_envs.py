@@ -186,3 +186,29 @@ class MarkedCell(gym.Env):
 
 
 gym.register("MarkedCell-v0", entry_point=MarkedCell, reward_threshold=19.0)
+
+
+class MarkedCellAndCue(MarkedCell):
+    """A Dict of ``MarkedCell``'s image (``frame``) and a fair coin (``cue``, Discrete(2)): the rewarded action is
+    the domino's orientation (1 standing) when the cue is 0, the other one when it is 1. Neither part alone says it
+    (each alone: 10 of 20), so the encoder must read the frame's shape through its stem and weigh it with the cue."""
+
+    observation_space = gym.spaces.Dict({"cue": gym.spaces.Discrete(2),
+                                         "frame": gym.spaces.Box(0, 255, (GRID, GRID, 2), np.uint8)})
+
+    def __init__(self, length: int = 20, render_mode: str | None = None) -> None:
+        super().__init__(length, render_mode)
+        self.cue = 0
+
+    def _draw(self) -> dict:  # type: ignore[override]
+        frame = super()._draw()
+        self.cue = int(self.np_random.integers(2))
+        return {"cue": self.cue, "frame": frame}
+
+    def step(self, action):
+        reward = float(int(action) == int(self.standing) ^ self.cue)
+        self.t += 1
+        return self._draw(), reward, self.t >= self.length, False, {}
+
+
+gym.register("MarkedCellAndCue-v0", entry_point=MarkedCellAndCue, reward_threshold=19.0)

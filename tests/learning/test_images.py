@@ -29,3 +29,21 @@ def test_the_conv_stem_learns_a_dominos_orientation_wherever_it_lies(tmp_path):
     frames[1, 4:6, 4, 0] = 255  # standing
     assert policy.act(frames).tolist() == [0, 1]
     assert policy.attention(frames).shape == (2, 4, 25, 25)  # 25 cells of 2x2, 4 heads
+
+
+def test_an_image_beside_a_cue_is_read_through_its_stem(tmp_path):
+    """MarkedCellAndCue-v0: a Dict of the same frame and a coin that flips the rewarded action. The frame part gets a
+    stem of its own (its cells are tokens beside the cue's), and the attention weighs the two. Measured 2026-12-21
+    with these settings: 20.0 after 2,000 env steps; ``network.encoder=mlp`` (the frame as flat features, as a Dict's
+    image was to every encoder before) 9.9 after 3,000, as random acting."""
+    env = "tests.synthetic_envs:MarkedCellAndCue-v0"
+    summary = train(env, workers=2, run_dir=tmp_path / "run", in_process=True, seed=0, total_env_steps=2000,
+                    early_stop=False, eval={"episodes": 10, "every_env_steps": 1000}, replay={"min_size": 500},
+                    learner={"gamma": 0.5}, echo=lambda line: None)
+    assert summary["eval_return_mean"] >= 17.0  # either part alone: 10 of 20
+    policy = load_policy(summary["run_dir"], env_id=env)
+    frames = np.zeros((4, 10, 10, 2), np.uint8)
+    frames[[0, 2], 4, 4:6, 0] = 255  # lying
+    frames[[1, 3], 4:6, 4, 0] = 255  # standing
+    assert policy.act({"cue": np.array([0, 0, 1, 1]), "frame": frames}).tolist() == [0, 1, 1, 0]
+    assert policy.attention({"cue": np.zeros(4, np.int64), "frame": frames}).shape == (4, 4, 26, 26)  # cue + 25 cells
