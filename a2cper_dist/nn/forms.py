@@ -407,16 +407,12 @@ def attention_encoder(xp: Any, x: Any, p: Params, num_heads: int, form: str | No
         t = conv_tokens(xp, x, p, image)
         nt = t.shape[2]
         res, probs = textbook_attention(xp, t, p, num_heads)
-    elif image is not None:
-        t = tokens(xp, x, p, image)
-        nt = t.shape[2]
-        res, probs = textbook_attention(xp, t, p, num_heads)
     elif form == "bilinear":
         c = p if "coef" in p else bilinear_consts(p, num_heads)
         res, probs = bilinear_attention(xp, x, c)
         nt = x.shape[1]
-    elif form == "textbook":
-        t = tokens(xp, x, p)
+    elif form == "textbook":  # (a Dict's part images, if any: always this form, ``choose_form``)
+        t = tokens(xp, x, p, image or ())
         nt = t.shape[2]
         res, probs = textbook_attention(xp, t, p, num_heads)
     else:

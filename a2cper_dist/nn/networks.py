@@ -106,6 +106,12 @@ def patch_size(height: int, width: int, max_cells: int) -> int:
     return p
 
 
+def stem_grid(image: Image, max_cells: int) -> tuple[int, int, int]:
+    """(rows, columns, patch) of an image's stem cells (``ConvTokenizer``): the grid of ``patch_size`` patches."""
+    p = patch_size(image.height, image.width, max_cells)
+    return -(-image.height // p), -(-image.width // p), p
+
+
 def image_nchw(x: torch.Tensor, image: Image) -> torch.Tensor:
     """[B, H*W*C] rows of an image (uint8, in its layout; or a Dict's float32 columns of it) -> [B, C, H, W]
     float32 ``value * scale``."""
@@ -130,8 +136,8 @@ class ConvTokenizer(nn.Module):
     def __init__(self, image: Image, d_model: int, max_cells: int) -> None:
         super().__init__()
         self.image = image
-        self.patch = patch_size(image.height, image.width, max_cells)
-        self.grid = (-(-image.height // self.patch), -(-image.width // self.patch))
+        rows, cols, self.patch = stem_grid(image, max_cells)
+        self.grid = (rows, cols)
         self.conv = nn.Conv2d(image.channels, STEM_CHANNELS, 3, padding=1)
         self.patches = nn.Conv2d(STEM_CHANNELS, d_model, self.patch, stride=self.patch)
         self.pos = nn.Parameter(torch.empty(self.grid[0] * self.grid[1], d_model))
@@ -168,8 +174,8 @@ def num_tokens(features: int, max_tokens: int, image_tokens: int = 36) -> int:
         return sum(num_tokens(p.features, max_tokens, image_tokens) for p in parts(features))
     image = image_of(features)
     if image is not None:
-        patch = patch_size(image.height, image.width, image_tokens)
-        return -(-image.height // patch) * -(-image.width // patch)
+        rows, cols, _ = stem_grid(image, image_tokens)
+        return rows * cols
     if cardinalities(features):
         return int(features)
     return -(-features // group_size(features, max_tokens))

@@ -25,7 +25,6 @@ from a2cper_dist.nn.networks import (
     make_encoder,
     num_tokens,
     parts,
-    patch_size,
 )
 from a2cper_dist.nn.numpy_net import NumpyNetwork, ProbsFn, Sampler
 
@@ -66,8 +65,7 @@ def encoder_floats(net: NetworkConfig, obs_dim: int) -> tuple[int, int]:
         return 4 * net.hidden + obs_dim, 0
     d, h = net.d_model, net.num_heads
     if image is not None:
-        p = patch_size(image.height, image.width, net.image_tokens)
-        t = -(-image.height // p) * -(-image.width // p)
+        t = num_tokens(obs_dim, net.max_tokens, net.image_tokens)
         stem = 2 * obs_dim + 3 * image.height * image.width * STEM_CHANNELS
         return stem + 10 * t * d + 3 * h * t * t + 2 * net.hidden, 0
     t = num_tokens(obs_dim, net.max_tokens, net.image_tokens)

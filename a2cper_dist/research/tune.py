@@ -155,8 +155,8 @@ def resolve(args: argparse.Namespace) -> Search:
     if args.max_concurrent is not None and args.max_concurrent < 1:
         raise ConfigError(f"--max-concurrent must be >= 1, got {args.max_concurrent}")
     seeds = parse_seeds(args.seeds)
-    args.space = args.space or str(default_space())
-    params = tuple(ts.load_space(args.space))
+    space = args.space or str(default_space())
+    params = tuple(ts.load_space(space))
     env_id = args.env or Config().run.env_id
     path = Path(args.config) if args.config else launch.default_config_file(env_id)
     if path is not None and not path.is_file():
@@ -165,7 +165,7 @@ def resolve(args: argparse.Namespace) -> Search:
     for text in args.overrides:
         key = text.partition("=")[0].strip()
         if key in searched:
-            raise ConfigError(f"--set {text!r}: {key} is searched (in {args.space}); drop it from one of the two")
+            raise ConfigError(f"--set {text!r}: {key} is searched (in {space}); drop it from one of the two")
     overrides = [f"run.env_id={env_id}"] if args.env or path is None else []
     if args.total_env_steps is not None:
         overrides.append(f"run.total_env_steps={args.total_env_steps}")

@@ -48,15 +48,13 @@ def part_token_names(features: int, max_tokens: int, image_tokens: int = 36) -> 
     for a one-token part, ``key[i]`` for each feature or categorical component, ``key[a..b]`` for a group, and
     ``key cell (row, col)`` for each cell of an image part's stem."""
     from a2cper_dist.nn.features import image_of, parts
-    from a2cper_dist.nn.networks import num_tokens, patch_size
+    from a2cper_dist.nn.networks import num_tokens, stem_grid
 
     names: list[str] = []
     for part in parts(features):
         image = image_of(part.features)
         if image is not None:
-            p = patch_size(image.height, image.width, image_tokens)
-            grid = (-(-image.height // p), -(-image.width // p), p)
-            names += [f"{part.key} {cell}" for cell in cell_names(grid)]
+            names += [f"{part.key} {cell}" for cell in cell_names(stem_grid(image, image_tokens))]
             continue
         t = num_tokens(part.features, max_tokens, image_tokens)
         own = token_names([f"{part.key}[{i}]" for i in range(part.width)], t) if t > 1 else [part.key]
