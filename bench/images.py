@@ -1,5 +1,6 @@
 """``bench.run``'s image rows: the update and the learner's memory at an image observation beside the mlp encoder
-(the image flattened), the replay's bytes per transition (uint8 against the float32 rows images had before), and
+(the image flattened), the replay's bytes per transition (uint8 against the float32 rows images, and Dicts with
+an image part, had before), and
 one EnvWorker's env steps/s on an image env beside CartPole, all in one run.
 
     python -m bench.images              # these rows alone, JSON in bench/results/ (bench.run includes them)
@@ -24,6 +25,16 @@ IMAGES = {"10x10x4": Image(10, 10, 4, "hwc", 1.0), "24x24x3": Image(24, 24, 3, "
 """MinAtar's grid (bools) and a small RGB frame."""
 IMAGE_ENV = "tests.synthetic_envs:MarkedCell-v0"
 """A 10x10x2 uint8 image env whose step is as cheap as CartPole's (the rows then show the acting's cost)."""
+
+
+def minigrid_dict() -> Features:
+    """MiniGrid's ``image`` and ``direction`` as the encoder lays them out."""
+    import gymnasium as gym
+
+    from a2cper_dist.runtime.envs import ObsEncoder
+
+    return ObsEncoder(gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (7, 7, 3), np.uint8),
+                                       "direction": gym.spaces.Discrete(4)})).dim
 
 
 def features(name: str) -> Features:
@@ -107,6 +118,11 @@ def bench_images(report: Report, timing: Timing) -> dict[str, Any]:
         per_transition[name] = {"uint8": now, "float32": before}
         report.add("images", f"replay bytes per transition, {name}", now, "bytes", before,
                    "the same image as float32 rows (before)", note="obs + next_obs + mu + 6 scalars")
+    f = minigrid_dict()  # a Dict's rows are uint8 too when every part fits (features.obs_dtype)
+    now, before = replay_bytes_per_transition(f, NUM_ACTIONS), replay_bytes_per_transition(int(f), NUM_ACTIONS)
+    per_transition["minigrid-dict"] = {"uint8": now, "float32": before}
+    report.add("images", "replay bytes per transition, Dict of a 7x7x3 image and a Discrete(4) (MiniGrid's)", now,
+               "bytes", before, "the same Dict as float32 rows (before)", note="obs + next_obs + mu + 6 scalars")
     width = 4
     image_rate, cartpole_rate = worker_rate(IMAGE_ENV, width, timing), worker_rate("CartPole-v1", width, timing)
     report.add("images", f"EnvWorker, MarkedCell-v0 (10x10x2 uint8) x{width}, attention (conv stem)", image_rate,

@@ -106,6 +106,19 @@ def stem_images(num_features: int) -> Image | tuple[Image | None, ...] | None:
     return images if any(i is not None for i in images) else None
 
 
+UINT8_CATEGORIES = 256
+"""A categorical part's values (``offsets[k] + value``) fit a ``uint8`` row below this many embedding rows."""
+
+
 def obs_dtype(num_features: int) -> type:
-    """The dtype of an observation's rows on the data path: ``uint8`` for an image, else ``float32``."""
-    return np.uint8 if image_of(num_features) is not None else np.float32
+    """The dtype of an observation's rows on the data path: ``uint8`` for an image, and for a Dict or Tuple with an
+    image part whose other parts are images or categorical of fewer than ``UINT8_CATEGORIES`` values (MiniGrid's
+    ``image`` and ``direction``); else ``float32`` (a part of real values needs the floats)."""
+    if image_of(num_features) is not None:
+        return np.uint8
+    layout = parts(num_features)
+    if any(image_of(p.features) is not None for p in layout) and all(
+            image_of(p.features) is not None or 0 < sum(cardinalities(p.features)) <= UINT8_CATEGORIES
+            for p in layout):
+        return np.uint8
+    return np.float32

@@ -435,9 +435,10 @@ def first_layer(xp: Any, x: Any, p: Params) -> Any:
 
 def mlp_encoder(xp: Any, x: Any, p: Params, image: Image | tuple[Image | None, ...] | None = None) -> Any:
     """``networks.MLPEncoder`` for N networks: [B, F] -> [N, B, hidden] (an image's values scaled first; a Dict's
-    image part is real features to it, unscaled)."""
+    image part is real features to it, unscaled, whether its row is uint8 or float32)."""
+    x = xp.to_float(x)
     if isinstance(image, Image):
-        x = xp.to_float(x) * image.scale
+        x = x * image.scale
     hidden = xp.relu(first_layer(xp, x, p))
     return xp.relu(xp.linear(hidden, p["net.2.weight"], p["net.2.bias"]))
 

@@ -113,7 +113,7 @@ def stem_grid(image: Image, max_cells: int) -> tuple[int, int, int]:
 
 
 def image_nchw(x: torch.Tensor, image: Image) -> torch.Tensor:
-    """[B, H*W*C] rows of an image (uint8, in its layout; or a Dict's float32 columns of it) -> [B, C, H, W]
+    """[B, H*W*C] rows of an image (uint8, in its layout; or a Dict's columns of it, uint8 or float32) -> [B, C, H, W]
     float32 ``value * scale``."""
     b = x.shape[0]
     x = x.to(torch.float32) * image.scale
@@ -312,9 +312,8 @@ class MLPEncoder(nn.Module):
         self.out_dim = hidden
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.image is not None:
-            x = x.to(torch.float32) * self.image.scale
-        return self.net(x)
+        x = x.to(torch.float32)  # a no-op on float rows; a Dict's uint8 row (features.obs_dtype) as its values
+        return self.net(x if self.image is None else x * self.image.scale)
 
 
 def make_encoder(kind: str, num_features: int, d_model: int, num_heads: int, hidden: int,

@@ -27,7 +27,7 @@ class NumpyNetwork:
         num_heads: the attention's heads.
         form: the attention's form (default: ``forms.choose_form``'s).
         image: ``features.stem_images``: the observation's ``Features.image`` (its rows are then uint8), a Dict's
-            part images (float32 rows), or None.
+            part images (rows uint8 or float32: ``features.obs_dtype``), or None.
     """
 
     def __init__(self, prepared: Mapping[str, np.ndarray], encoder: str, num_heads: int = 1,

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from a2cper_dist.config import ReplayConfig
-from a2cper_dist.nn.features import obs_dtype
+from a2cper_dist.nn.features import obs_dtype, parts
 from a2cper_dist.persist.serialization import SerializationError, pack, read_file, unpack, write_atomic
 from a2cper_dist.replay.prioritized import PrioritizedReplay
 from a2cper_dist.runtime.types import TransitionBatch
@@ -126,9 +126,12 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
     if stored_dtype not in OBS_DTYPES:
         raise SerializationError(f"{source}: replay snapshot obs_dtype {stored_dtype!r} is not one of "
                                  f"{', '.join(OBS_DTYPES)}")
-    if obs_dim is not None and np.dtype(obs_dtype(obs_dim)) != np.dtype(stored_dtype):
-        raise SerializationError(f"{source}: replay snapshot stores {stored_dtype} observations, expected "
-                                 f"{np.dtype(obs_dtype(obs_dim))}")
+    want = np.dtype(obs_dtype(obs_dim)) if obs_dim is not None else np.dtype(stored_dtype)
+    # A Dict with an image part was stored as float32 before its rows became uint8 (features.obs_dtype): its
+    # values are the same integers, converted below (and checked to be).
+    widened = want == np.uint8 and stored_dtype == "float32" and obs_dim is not None and bool(parts(obs_dim))
+    if want != np.dtype(stored_dtype) and not widened:
+        raise SerializationError(f"{source}: replay snapshot stores {stored_dtype} observations, expected {want}")
     stored_actions = _count(state, "num_actions", source)
     if num_actions is not None and stored_actions != num_actions:
         raise SerializationError(f"{source}: replay snapshot has {stored_actions} actions, expected {num_actions}")
@@ -172,9 +175,16 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
                                  f"expected ({size}, {stored_obs_dim})")
 
     replay = PrioritizedReplay(cfg, stored_obs_dim, stored_actions, stored_batch_size, stored_ratio,
-                               stored_total_env_steps, obs_type=np.dtype(stored_dtype).type)
+                               stored_total_env_steps, obs_type=want.type)
 
     for name, dst in zip(TransitionBatch._fields, replay.storage):
+        if widened and name in ("obs", "next_obs"):
+            stored = _array(storage[name], f"storage.{name}", np.zeros((0, stored_obs_dim), np.float32), size, source)
+            if not np.array_equal(stored, np.clip(np.round(stored), 0, 255)):
+                raise SerializationError(f"{source}: replay snapshot 'storage.{name}' holds values that are not "
+                                         "integers in [0, 255], which this observation's uint8 rows need")
+            dst[:size] = stored
+            continue
         dst[:size] = _array(storage[name], f"storage.{name}", dst, size, source)
 
     generation = _array(state.get("generation"), "generation", replay.generation, size, source)

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from a2cper_dist.config import ENV_WRAPPERS, ConfigError, EnvConfig
-from a2cper_dist.nn.features import Features, Image, Part, cardinalities, image_of
+from a2cper_dist.nn.features import Features, Image, Part, cardinalities, image_of, obs_dtype
 from a2cper_dist.nn.features import parts as parts_of
 
 MAX_FEATURES = 4096
@@ -109,9 +109,10 @@ class ObsEncoder:
     1 / the Box's high), and they scale it. A grey frame is one channel; a stack of S frames of C channels is one
     image of S * C channels.
 
-    A ``Dict`` or ``Tuple`` observation (nested too) is its leaves side by side in one float32 row,
-    in the space's key order, each encoded as it would be alone (an image part too: its values as
-    floats, and its own convolutional stem in the networks); ``dim`` is a ``Features`` whose ``parts`` say
+    A ``Dict`` or ``Tuple`` observation (nested too) is its leaves side by side in one row, in the
+    space's key order, each encoded as it would be alone (an image part gets its own convolutional stem in
+    the networks). The row is ``uint8`` when every value fits (an image part beside other images or small
+    categorical parts: ``features.obs_dtype``), else float32; ``dim`` is a ``Features`` whose ``parts`` say
     where each leaf sits, so the attention encoder gives each leaf its own tokens. ``key`` names the part
     this encoder is (for its errors). A Dict of one part
     (``FilterObservation`` keeping one key) is that part alone.
@@ -197,12 +198,14 @@ class ObsEncoder:
         if self.kind != "image" and not (1 <= self.dim and self.dim - images <= MAX_FEATURES):
             where = f"observation key {key!r}: {space}" if key else f"observation space {space}"
             raise EnvError(f"{where} encodes to {self.dim} features; supported: 1..{MAX_FEATURES}")
+        self.dtype: type = obs_dtype(self.dim)
+        """The rows' dtype (``features.obs_dtype``)."""
 
     def __call__(self, obs: Any) -> np.ndarray:
-        """[E, ...] raw observations (for a Dict or Tuple: its structure of [E, ...] arrays) -> [E, dim] float32
-        (an image: uint8, no copy when it already is)."""
+        """[E, ...] raw observations (for a Dict or Tuple: its structure of [E, ...] arrays) -> [E, dim] rows of
+        ``dtype``: float32, or uint8 for an image (no copy when it already is) and a Dict whose values all fit."""
         if self.leaves:
-            return np.concatenate([leaf(_pick(obs, path)).astype(np.float32, copy=False)
+            return np.concatenate([leaf(_pick(obs, path)).astype(self.dtype, copy=False)
                                    for path, leaf in self.leaves], axis=1)
         return self._rows(np.asarray(_pick(obs, self.path)))
 
@@ -220,7 +223,7 @@ class ObsEncoder:
     def encode_list(self, observations: Sequence[Any]) -> np.ndarray:
         """A list of single observations (as an env returns them one at a time) -> [E, dim] rows."""
         if self.leaves:
-            return np.concatenate([leaf(np.stack([_pick(o, path) for o in observations])).astype(np.float32,
+            return np.concatenate([leaf(np.stack([_pick(o, path) for o in observations])).astype(self.dtype,
                                                                                                  copy=False)
                                    for path, leaf in self.leaves], axis=1)
         return self._rows(np.stack([np.asarray(_pick(o, self.path)) for o in observations]))

@@ -6,7 +6,8 @@ network is traced as its module. The file runs without this package (``onnxrunti
 enough). Its input ``obs`` is [B, F] float32, the encoded observation (a Box observation
 flattened; a Discrete or MultiDiscrete one its rows of the embedding table; an image its uint8
 values, which the graph scales; a Dict or Tuple one its parts side by side, which the metadata's
-``observation_parts`` lists: see ``runtime/envs.ObsEncoder``); its output [B, A] is the actor's
+``observation_parts`` lists, as uint8 when they are images and small categorical parts: see
+``runtime/envs.ObsEncoder`` and ``nn.features.obs_dtype``); its output [B, A] is the actor's
 logits (``logits``) or, for DQN, the Q-values (``q_values``). The greedy action is
 ``argmax + action_start``. The file's metadata (``onnx.load(path).metadata_props``) records
 env_id, algo, action_start, the feature count and the checkpoint it came from. Needs the
@@ -26,7 +27,7 @@ import numpy as np
 import torch
 
 from a2cper_dist.config import ConfigError
-from a2cper_dist.nn.features import cardinalities, image_of, obs_dtype, parts
+from a2cper_dist.nn.features import cardinalities, obs_dtype, parts
 from a2cper_dist.nn.policy import ActingForm, has_fast_form
 from a2cper_dist.persist.errors import CheckpointError
 from a2cper_dist.runtime.envs import EnvError
@@ -63,8 +64,8 @@ def export_onnx(loaded: trained.Loaded, path: str | Path) -> Path:
     info, network = loaded.info, loaded.network.eval()
     if has_fast_form(network):
         network = ActingForm(network, info.encoder.dim).eval()
-    image = image_of(info.encoder.dim) is not None  # an image's rows are uint8: the graph scales them
-    example = torch.zeros(EXAMPLE_BATCH, info.encoder.dim, dtype=torch.uint8 if image else torch.float32)
+    uint8 = obs_dtype(info.encoder.dim) == np.uint8  # an image's rows (and a Dict's that fit) are uint8
+    example = torch.zeros(EXAMPLE_BATCH, info.encoder.dim, dtype=torch.uint8 if uint8 else torch.float32)
     logging.getLogger("torch.onnx").setLevel(logging.ERROR)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

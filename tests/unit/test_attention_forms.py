@@ -235,6 +235,40 @@ def test_dict_observations_in_each_way_give_the_modules_outputs(encoder: str, wa
     assert len({tuple(r) for r in want[0].round(4)}) > 1
 
 
+@pytest.mark.parametrize("encoder", ["attention", "mlp"])
+@pytest.mark.parametrize("way", WAYS)
+def test_a_uint8_dict_row_in_each_way_gives_the_modules_outputs_on_its_float_copy(encoder: str, way: str) -> None:
+    """MiniGrid's ``image`` and ``direction``: rows of uint8 (``features.obs_dtype``), which every form reads as it
+    read the float32 rows of the same values (the image through its stem, the direction's embedding row)."""
+    import gymnasium as gym
+
+    from a2cper_dist.runtime.envs import ObsEncoder
+
+    space = gym.spaces.Dict({"direction": gym.spaces.Discrete(4), "image": gym.spaces.Box(0, 10, (5, 5, 3), np.uint8)})
+    space.seed(3)
+    enc = ObsEncoder(space)
+    x = torch.from_numpy(enc.encode_list([space.sample() for _ in range(11)]))
+    assert x.dtype == torch.uint8
+    torch.manual_seed(7)
+    net = NetworkConfig(encoder=encoder, d_model=16, num_heads=2, hidden=24)
+    actor, critic = build_actor(net, enc.dim, 3), build_critic(net, enc.dim, 3)
+    with torch.no_grad():
+        for m in (actor, critic):
+            for p in m.parameters():
+                p.add_(torch.randn_like(p) * 0.3)
+        want = torch.stack([actor(x.float()), critic(x.float())]).numpy()
+        np.testing.assert_allclose(torch.stack([actor(x), critic(x)]).numpy(), want, rtol=1e-5, atol=1e-6)
+        if way == "learner":
+            got = stacked.forward(x, stacked.FlatStack([actor, critic], CPU, requires_grad=False).params(), encoder,
+                                  2 if encoder == "attention" else 1, image=stem_images(enc.dim)).numpy()
+        elif way == "export":
+            got = np.stack([ActingForm(m, int(enc.dim))(x).numpy() for m in (actor, critic)])
+        else:
+            got = np.stack([ActingPolicy(m, seed=0).outputs(x.numpy()) for m in (actor, critic)])
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+    assert len({tuple(r) for r in want[0].round(4)}) > 1
+
+
 def test_dict_observations_get_each_parts_tokens_and_the_modules_attention_and_gradients() -> None:
     from a2cper_dist.nn.networks import ConvTokenizer, EmbeddingTokenizer, PartsTokenizer
 

@@ -285,13 +285,14 @@ def test_a_dict_of_one_part_is_that_part_alone_an_image_too() -> None:
     assert one(batch).shape == (2, 147)
     two = ObsEncoder(gym.spaces.Dict({"image": frame, "direction": gym.spaces.Discrete(4)}))
     assert [p.key for p in parts(two.dim)] == ["direction", "image"] and two(
-        {"image": batch["image"], "direction": np.array([1, 3])}).dtype == np.float32
+        {"image": batch["image"], "direction": np.array([1, 3])}).dtype == np.uint8  # every value fits a uint8
 
 
 def test_an_image_beside_other_parts_gets_a_stem_of_its_own() -> None:
     """A Dict's image part (MiniGrid's ``image`` beside its ``direction``) is an image to the networks: its columns
-    of the float32 row hold its values exactly, ``stem_images`` names it, and the attention encoder gives it the
-    cells of a convolutional stem, so a frame wider than ``MAX_FEATURES`` values fits beside a few features."""
+    of the row hold its values exactly (uint8, as the direction's fit too), ``stem_images`` names it, and the
+    attention encoder gives it the cells of a convolutional stem, so a frame wider than ``MAX_FEATURES`` values
+    fits beside a few features."""
     from a2cper_dist.config import NetworkConfig
     from a2cper_dist.nn.features import Image, image_of, parts, stem_images
     from a2cper_dist.nn.networks import ConvTokenizer, num_tokens
@@ -304,10 +305,39 @@ def test_an_image_beside_other_parts_gets_a_stem_of_its_own() -> None:
     assert image_of(enc.dim) is None and stem_images(enc.dim) == (None, Image(64, 64, 3, "hwc", 1 / 255))
     pixels = np.random.default_rng(0).integers(0, 256, (2, 64, 64, 3), dtype=np.uint8)
     rows = enc({"frame": pixels, "direction": np.array([2, 0])})
-    assert rows.dtype == np.float32 and rows[:, 0].tolist() == [2.0, 0.0]
+    assert rows.dtype == np.uint8 and rows[:, 0].tolist() == [2, 0]
     np.testing.assert_array_equal(rows[:, 1:], pixels.reshape(2, -1))
     actor = build_actor(NetworkConfig(d_model=16, num_heads=2, hidden=24, image_tokens=16), enc.dim, 3)
     assert isinstance(actor.encoder.tokens.parts["p1_1_12288"], ConvTokenizer)
     assert num_tokens(enc.dim, 8, image_tokens=16) == 1 + 16
     assert actor(torch.from_numpy(rows)).shape == (2, 3)
     assert [p.key for p in parts(enc.dim)] == ["direction", "frame"]
+
+
+def test_a_dicts_rows_are_uint8_only_when_every_value_fits() -> None:
+    """An image part beside images and small categorical parts: uint8 rows, a quarter of the bytes on the data path
+    (worker, n-step builder, replay); beside real values, or a categorical part of 256 values or more: float32."""
+    from a2cper_dist.nn.features import obs_dtype
+
+    frame = gym.spaces.Box(0, 255, (4, 4, 3), np.uint8)
+    cases = [
+        ({"image": frame, "direction": gym.spaces.Discrete(4)}, np.uint8),
+        ({"image": frame, "other": gym.spaces.Box(0, 255, (3, 3, 1), np.uint8)}, np.uint8),
+        ({"image": frame, "cells": gym.spaces.MultiDiscrete([100, 156])}, np.uint8),  # 256 rows: 0..255
+        ({"image": frame, "cells": gym.spaces.MultiDiscrete([100, 157])}, np.float32),
+        ({"image": frame, "speed": gym.spaces.Box(-1, 1, (2,))}, np.float32),
+        ({"direction": gym.spaces.Discrete(4), "speed": gym.spaces.Box(-1, 1, (2,))}, np.float32),
+    ]
+    for parts_, dtype in cases:
+        space = gym.spaces.Dict(parts_)
+        enc = ObsEncoder(space)
+        assert obs_dtype(enc.dim) is dtype and enc.dtype is dtype, parts_
+        sample = space.sample()
+        rows, single = enc.encode(sample)
+        batch = enc({k: np.stack([v, v]) for k, v in sample.items()})
+        assert single and rows.dtype == dtype and batch.dtype == dtype
+        np.testing.assert_array_equal(batch[0], rows[0])
+        if dtype is np.uint8:  # the same values as the float32 row of before
+            floats = np.concatenate([leaf(np.asarray(sample[key])[None]).astype(np.float32)
+                                     for (key,), leaf in enc.leaves], axis=1)
+            np.testing.assert_array_equal(rows.astype(np.float32), floats)

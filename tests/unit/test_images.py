@@ -212,3 +212,65 @@ def test_kwargs_or_an_env_a_wrapper_refuses_are_one_line_config_errors_at_check_
     with pytest.raises(ConfigError) as err:
         check_env(cfg.run.env_id, cfg.env)
     assert "\n" not in str(err.value) and all(w in str(err.value) for w in words), str(err.value)
+
+
+MINIGRID = gym.spaces.Dict({"direction": gym.spaces.Discrete(4), "image": gym.spaces.Box(0, 255, (7, 7, 3), np.uint8)})
+
+
+def test_a_dict_with_an_image_part_is_stored_as_uint8_and_an_older_float32_snapshot_restores() -> None:
+    """MiniGrid's image and direction: the replay keeps uint8 rows (a quarter of float32's bytes per transition); a
+    snapshot an earlier version wrote with float32 rows restores into them when its values are uint8's integers."""
+    f = ObsEncoder(MINIGRID).dim
+    cfg = ReplayConfig(capacity=16, min_size=1)
+    replay = PrioritizedReplay(cfg, f, 2, 4, 1.0, 100)
+    assert replay.storage.obs.dtype == np.uint8 and replay.storage.next_obs.dtype == np.uint8
+    batch = _image_batch(10, int(f))
+    replay.add(batch)
+    np.testing.assert_array_equal(replay.storage.obs[:10], batch.obs)
+    planned = config.load(None, [])
+    assert policy.planned_bytes(planned, f, 4)["replay"] == planned.replay.capacity * (2 * 148 + 4 * 10)
+
+    older = PrioritizedReplay(cfg, f, 2, 4, 1.0, 100, obs_type=np.float32)  # as the replay stored it before
+    floats = [a.astype(np.float32) if name in ("obs", "next_obs") else a for name, a in zip(batch._fields, batch)]
+    older.add(TransitionBatch(*floats))
+    data = replay_snapshot.to_bytes(older)
+    back = replay_snapshot.from_bytes(data, cfg, 1 << 20, obs_dim=f)
+    assert back.storage.obs.dtype == np.uint8
+    np.testing.assert_array_equal(back.storage.obs, replay.storage.obs)
+    np.testing.assert_array_equal(back.storage.next_obs, replay.storage.next_obs)
+    assert replay_snapshot.from_bytes(data, cfg, 1 << 20).storage.obs.dtype == np.float32  # untyped: as stored
+    with pytest.raises(SerializationError, match="stores float32 observations, expected uint8"):
+        replay_snapshot.from_bytes(data, cfg, 1 << 20, obs_dim=FRAME.__class__(int(f), image=Image(1, 1, 148)))
+    older.storage.obs[3, 5] = 0.5  # not a uint8 value: refused, not rounded
+    with pytest.raises(SerializationError, match="not integers in \\[0, 255\\]"):
+        replay_snapshot.from_bytes(replay_snapshot.to_bytes(older), cfg, 1 << 20, obs_dim=f)
+
+
+def test_a_learner_updates_on_a_dicts_uint8_rows_as_on_their_float_copy() -> None:
+    """The same batch as uint8 rows and as float32 rows of the same values gives the same losses and parameters,
+    for the attention and the mlp encoder."""
+    from a2cper_dist.algos.a2cper import A2CPER
+    from a2cper_dist.runtime.types import TensorBatch
+
+    f = ObsEncoder(MINIGRID).dim
+    rng = np.random.default_rng(0)
+    obs = np.concatenate([rng.integers(0, 4, (2, 8, 1)), rng.integers(0, 11, (2, 8, 147))], 2).astype(np.uint8)
+    for encoder in ("attention", "mlp"):
+        results = []
+        for rows in (obs, obs.astype(np.float32)):
+            cfg = config.load(None, [f"network.encoder={encoder}", "learner.batch_size=8",
+                                     "learner.batches_per_call=2"])
+            torch.manual_seed(0)
+            learner = A2CPER(cfg, f, 3, torch.device("cpu"))
+            data = TensorBatch(obs=torch.from_numpy(rows), action=torch.zeros(2, 8, dtype=torch.long),
+                               reward=torch.ones(2, 8), next_obs=torch.from_numpy(rows[:, ::-1].copy()),
+                               discount=torch.full((2, 8), 0.9), terminated=torch.zeros(2, 8),
+                               behaviour_probs=torch.full((2, 8, 3), 1 / 3))
+            result = learner.update(data, torch.ones(2, 8))
+            results.append((result, learner.online.flat.detach().clone()))
+        (r8, flat8), (rf, flatf) = results
+        assert r8.applied == rf.applied == 2
+        torch.testing.assert_close(r8.delta, rf.delta)
+        assert r8.stats == pytest.approx(rf.stats)
+        torch.testing.assert_close(flat8, flatf)
+        assert not torch.equal(flat8, A2CPER(cfg, f, 3, torch.device("cpu")).online.flat)  # it moved
