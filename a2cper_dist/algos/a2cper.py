@@ -18,7 +18,7 @@ from a2cper_dist.algos.base import Algorithm, Step
 from a2cper_dist.config import Config
 from a2cper_dist.nn import losses, stacked
 from a2cper_dist.nn.compiled import Compiled
-from a2cper_dist.nn.features import obs_dtype, stem_images
+from a2cper_dist.nn.features import cardinalities, obs_dtype, parts, stem_images
 from a2cper_dist.nn.policy import build_actor, build_critic
 from a2cper_dist.runtime.types import TensorBatch
 
@@ -74,26 +74,38 @@ class A2CPER(Algorithm):
         return critic_loss + actor_loss, delta, stats
 
     def compile(self, mode: str) -> None:
-        lc = self.cfg.learner
         stacked.warm_up(self.obs_dim, self.cfg.network)  # built here, so a compile finds it made (a constant)
         self._loss = Compiled(self.loss_fn, mode, self.device, "loss")
         self._targets = Compiled(self.targets_fn, mode, self.device, "targets", pad_rows=True)
+        loss_args, targets_args = self.warm_up_inputs()
+        self._loss.warm_up(loss_args, backward=True)
+        self._targets.warm_up(targets_args, backward=False)
+
+    def warm_up_inputs(self) -> tuple[tuple, tuple]:
+        """Inputs like a run's for ``loss_fn`` and ``targets_fn``, to compile them on: random, of the replay's dtype
+        (an image's uint8) and with every value in range (a categorical column's an embedding row)."""
+        lc = self.cfg.learner
         b, m = lc.batch_size, lc.batch_size * lc.batches_per_call
         gen = torch.Generator().manual_seed(0)  # the run's torch RNG stays untouched
 
         def rand(*shape: int) -> torch.Tensor:
             return torch.rand(*shape, generator=gen).to(self.device)
 
-        def rand_obs(rows: int) -> torch.Tensor:  # the dtype the replay stores: an image's uint8
+        def rand_obs(rows: int) -> torch.Tensor:
             x = rand(rows, self.obs_dim)
-            return (x * 255).to(torch.uint8) if self.obs_dtype == np.uint8 else x
+            if self.obs_dtype != np.uint8:
+                return x  # a categorical column's [0, 1) reads as its first embedding row
+            x = (x * 255).to(torch.uint8)
+            for part in parts(self.obs_dim):  # a Dict's uint8 row: its categorical columns index embedding rows
+                if cardinalities(part.features):
+                    x[:, part.offset:part.offset + part.width] = 0
+            return x
 
         flat = self.online.flat.detach().clone().requires_grad_(True)  # the real gradients stay untouched
         action = torch.zeros(b, dtype=torch.long, device=self.device)
         probs = torch.full((b, self.num_actions), 1.0 / self.num_actions, device=self.device)
-        self._loss.warm_up((flat, rand_obs(b), action, probs, rand(b), rand(b)), backward=True)
-        self._targets.warm_up((self.target.flat.detach().clone(), rand_obs(m), rand(m), rand(m), rand(m)),
-                              backward=False)
+        return ((flat, rand_obs(b), action, probs, rand(b), rand(b)),
+                (self.target.flat.detach().clone(), rand_obs(m), rand(m), rand(m), rand(m)))
 
     def compile_status(self) -> str:
         return self._loss.status()

@@ -274,3 +274,21 @@ def test_a_learner_updates_on_a_dicts_uint8_rows_as_on_their_float_copy() -> Non
         assert r8.stats == pytest.approx(rf.stats)
         torch.testing.assert_close(flat8, flatf)
         assert not torch.equal(flat8, A2CPER(cfg, f, 3, torch.device("cpu")).online.flat)  # it moved
+
+
+@pytest.mark.parametrize("space", [
+    MINIGRID, gym.spaces.Box(0, 255, (6, 6, 3), np.uint8), gym.spaces.Discrete(5),
+    gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (4, 4, 1), np.uint8), "speed": gym.spaces.Box(-1, 1, (2,))}),
+], ids=["minigrid-dict", "image", "discrete", "float-dict"])
+def test_the_compile_warm_up_inputs_are_in_range_of_the_replays_rows(space) -> None:
+    """The learner compiles on random inputs of the replay's dtype: a uint8 Dict's categorical columns must still
+    index its embedding rows (random bytes did not: the compile failed, and the run stayed eager)."""
+    from a2cper_dist.algos.a2cper import A2CPER
+
+    f = ObsEncoder(space).dim
+    learner = A2CPER(config.load(None, ["learner.batch_size=8"]), f, 3, torch.device("cpu"))
+    loss_args, targets_args = learner.warm_up_inputs()
+    assert loss_args[1].dtype == targets_args[1].dtype == (torch.uint8 if obs_dtype(f) is np.uint8 else torch.float32)
+    loss, delta, _ = learner.loss_fn(*loss_args)
+    assert torch.isfinite(loss) and delta.shape == (8,)
+    assert torch.isfinite(learner.targets_fn(*targets_args)).all()
