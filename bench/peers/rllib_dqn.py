@@ -10,7 +10,8 @@ lr 5e-4, train batch 32, prioritized episode replay of 50k (alpha 0.6, beta 0.4)
 double and dueling Q, [256] tanh layers, epsilon 1 -> 0.02 over 10k steps), each env runner stepping
 4 env copies as our workers do. ``throughput`` lowers ``training_intensity`` so that the learner does
 one update per 200 sampled env steps (as ``bench.scaling``'s ``learner.replay_ratio=0.005``), so the
-rate is the sampling path's. ``solve`` keeps the tuned intensity and evaluates greedily (``explore``
+rate is the sampling path's. ``solve`` keeps the tuned example's updates per env step (``TUNED_INTENSITY``)
+whatever the runners and env copies, and evaluates greedily (``explore``
 off) for 20 episodes every ``--eval-every`` env steps, the criterion ours uses (mean >= the env's
 reward threshold). The env is ``LatencyCartPole-v1`` (CartPole with a 4 ms sleep per step,
 ``a2cper_dist/research/latency_env.py``) unless ``--env`` says otherwise. One JSON line on stdout.
@@ -30,6 +31,11 @@ from typing import Any
 import gymnasium as gym
 
 NODE_IP = "127.0.0.2"
+TUNED_INTENSITY = 32 / 5
+"""``solve``'s ``training_intensity`` (env steps replayed per env step sampled): the tuned example's own, one update
+of 32 per rollout fragment of 5 steps (``n_step``'s upper end) of one runner of one env. Left to RLlib's default
+(one update per sampling round of every runner's every env), 4 runners of 4 envs made 16x fewer updates per env
+step: the run collapsed to one action and never solved in 200k env steps (docs/scaling.md, 21 Dec, late)."""
 ENV = "LatencyCartPole-v1"
 
 
@@ -129,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
             startup = time.time() - t_launch
             out = throughput(algo, args.seconds, args.warmup)
         else:
-            algo = build(args.env, args.runners, args.envs, args.seed, None, 20)
+            algo = build(args.env, args.runners, args.envs, args.seed, TUNED_INTENSITY, 20)
             startup = time.time() - t_launch
             out = solve(algo, float(threshold), args.max_env_steps, args.eval_every, t_launch)
         algo.stop()
