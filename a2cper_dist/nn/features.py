@@ -107,12 +107,12 @@ def stem_images(num_features: int) -> Image | tuple[Image | None, ...] | None:
 
 
 UINT8_CATEGORIES = 256
-"""A categorical part's values (``offsets[k] + value``) fit a ``uint8`` row below this many embedding rows."""
+"""A categorical part's values (``offsets[k] + value``) fit a ``uint8`` row up to this many embedding rows."""
 
 
 def obs_dtype(num_features: int) -> type:
     """The dtype of an observation's rows on the data path: ``uint8`` for an image, and for a Dict or Tuple with an
-    image part whose other parts are images or categorical of fewer than ``UINT8_CATEGORIES`` values (MiniGrid's
+    image part whose other parts are images or categorical of at most ``UINT8_CATEGORIES`` values (MiniGrid's
     ``image`` and ``direction``); else ``float32`` (a part of real values needs the floats)."""
     if image_of(num_features) is not None:
         return np.uint8

@@ -36,7 +36,12 @@ class NumpyNetwork:
         self.encoder, self.num_heads, self.form, self.image = encoder, num_heads, form, image
 
     def _rows(self, x: np.ndarray) -> np.ndarray:
-        return np.asarray(x) if isinstance(self.image, Image) else np.asarray(x, np.float32)
+        """The rows as the forms read them: an image's, and a Dict's uint8 ones (``features.obs_dtype``), as they
+        come (the forms scale or index them: no float copy per step); any other as float32."""
+        x = np.asarray(x)
+        if isinstance(self.image, Image) or (self.image is not None and x.dtype == np.uint8):
+            return x
+        return np.asarray(x, np.float32)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """[E, F] float32 (an image: uint8) -> outputs [E, A] float32."""
