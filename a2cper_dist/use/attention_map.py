@@ -6,8 +6,10 @@ group of neighbouring features beyond ``network.max_tokens`` (``token_names`` na
 Row i of a head's map is where token i looks: its weights over the keys sum to 1.
 ``key_share`` sums the columns, the share of all attention that lands on each token. For an image
 the tokens are the cells of the convolutional stem's feature map, and ``plot_image`` draws the
-share of the attention each cell receives as a heat map on the frame. ``state_shares`` and
-``relative_heat`` give that share at every state of an episode, for ``evaluate --video --attention``.
+share of the attention each cell receives as a heat map on the frame; for a Dict or Tuple with an
+image part, on that part's frame, with the share of the other parts' tokens beside it (``image_cells``
+says which tokens and columns are the image's). ``state_shares`` and ``relative_heat`` give that share
+at every state of an episode, for ``evaluate --video --attention``.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -168,14 +170,61 @@ def plot(mean: np.ndarray, names: Sequence[str], path: str | Path, title: str) -
 # -- over an image: the attention on each cell of the frame ------------------------------------------------------
 
 
-def image_grid(network: Any) -> tuple[int, int, int] | None:
-    """(rows, columns, patch) of an image encoder's cells (``networks.ConvTokenizer``: token ``i * columns + j`` is
-    cell (i, j), the frame's ``patch x patch`` pixels from (i * patch, j * patch)), or None for other encoders."""
-    tokens = getattr(getattr(network, "encoder", None), "tokens", None)
-    grid, patch = getattr(tokens, "grid", None), getattr(tokens, "patch", None)
-    if grid is None or patch is None:
-        return None
-    return int(grid[0]), int(grid[1]), int(patch)
+class Cells(NamedTuple):
+    """Where an image's stem cells are among the attention's tokens, and its frame in the encoded row: the whole
+    row for an image observation, one part's columns for a Dict or Tuple with an image part."""
+
+    grid: tuple[int, int, int]
+    """(rows, columns, patch) of the stem's cells (``networks.stem_grid``)."""
+    image: Any
+    """The image's ``features.Image``."""
+    tokens: slice
+    """Its cells' tokens: cell (i, j) is token ``tokens.start + i * columns + j``."""
+    columns: slice
+    """Its columns of the encoded row."""
+    key: str | None
+    """The part's key in the observation, or None for an image observation."""
+
+    def frame(self, row: np.ndarray) -> np.ndarray:
+        """One encoded observation -> [H, W, 3] floats in [0, 1]: its image to draw (``frame_rgb``)."""
+        return frame_rgb(np.asarray(row)[self.columns], self.image)
+
+    def heat(self, share: np.ndarray) -> np.ndarray:
+        """[T] a value per token (all the attention's tokens) -> [H, W] over the frame (``cell_heat``)."""
+        return cell_heat(np.asarray(share)[self.tokens], self.grid, self.image.height, self.image.width)
+
+
+def image_cells(features: int, max_tokens: int, image_tokens: int) -> Cells | None:
+    """The image cells of observations encoded to ``features`` (``networks.make_tokenizer``'s tokens at these
+    ``network`` settings): the image observation's, or the first image part's of a Dict or Tuple; else None."""
+    from a2cper_dist.nn.features import image_of, parts
+    from a2cper_dist.nn.networks import num_tokens, stem_grid
+
+    image = image_of(features)
+    if image is not None:
+        grid = stem_grid(image, image_tokens)
+        return Cells(grid, image, slice(0, grid[0] * grid[1]), slice(0, image.height * image.width * image.channels),
+                     None)
+    start = 0
+    for part in parts(features):
+        image = image_of(part.features)
+        if image is not None:
+            grid = stem_grid(image, image_tokens)
+            return Cells(grid, image, slice(start, start + grid[0] * grid[1]),
+                         slice(part.offset, part.offset + part.width), part.key)
+        start += num_tokens(part.features, max_tokens, image_tokens)
+    return None
+
+
+def outside(share: np.ndarray, cells: Cells, names: Sequence[str], most: int = 3) -> str:
+    """The share of the attention on the tokens outside the image, in words: each one named when there are at most
+    ``most`` (``direction 23%``), else their total; "" for an image observation, whose tokens are all cells."""
+    rest = [i for i in range(len(share)) if not cells.tokens.start <= i < cells.tokens.stop]
+    if not rest:
+        return ""
+    if len(rest) <= most:
+        return ", ".join(f"{names[i]} {share[i]:.0%}" for i in rest)
+    return f"{len(rest)} tokens outside {cells.key} {float(np.sum(np.asarray(share)[rest])):.0%}"
 
 
 def cell_names(grid: tuple[int, int, int]) -> list[str]:
@@ -201,10 +250,11 @@ def cell_heat(share: np.ndarray, grid: tuple[int, int, int], height: int, width:
     return np.kron(np.asarray(share, np.float64).reshape(rows, cols), np.ones((patch, patch)))[:height, :width]
 
 
-def plot_image(mean: np.ndarray, grid: tuple[int, int, int], image: Any, frame: np.ndarray, path: str | Path,
-               title: str) -> Path:
+def plot_image(mean: np.ndarray, cells: Cells, row: np.ndarray, path: str | Path, title: str,
+               names: Sequence[str] = ()) -> Path:
     """A heat map on the frame per head, and one of every head: the share of the attention each cell receives
-    (``mean`` [H, T, T] averaged over its queries), over ``frame`` (one encoded observation).
+    (``mean`` [H, T, T] averaged over its queries), over ``row``'s image (one encoded observation). For a Dict's
+    image part, each panel's title also gives the share on the other tokens (``outside``, named by ``names``).
 
     Returns the PNG written.
     """
@@ -214,24 +264,26 @@ def plot_image(mean: np.ndarray, grid: tuple[int, int, int], image: Any, frame: 
     import matplotlib.pyplot as plt
 
     heads = mean.shape[0]
-    shares = [*mean.mean(axis=1), key_share(mean)]  # per head (each sums to 1 over the cells), then all heads
+    shares = [*mean.mean(axis=1), key_share(mean)]  # per head (each sums to 1 over the tokens), then all heads
     labels = [f"head {h}" for h in range(heads)] + ["all heads"]
-    rgb = frame_rgb(frame, image)
+    names = list(names) or [f"token {i}" for i in range(mean.shape[-1])]
+    rgb = cells.frame(row)
     cols = min(len(shares), 4)
     rows = math.ceil(len(shares) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.2 * rows + 0.6), dpi=100, squeeze=False,
                              layout="constrained")
     shown = None
-    top = max(float(np.max(s)) for s in shares)
+    top = max(float(np.max(s[cells.tokens])) for s in shares)
     for k in range(rows * cols):
         ax = axes[k // cols][k % cols]
         ax.axis("off")
         if k >= len(shares):
             continue
         ax.imshow(rgb, interpolation="nearest")
-        shown = ax.imshow(cell_heat(shares[k], grid, image.height, image.width), cmap="inferno", alpha=0.6,
-                          vmin=0.0, vmax=top, interpolation="nearest")
-        ax.set_title(labels[k])
+        shown = ax.imshow(cells.heat(shares[k]), cmap="inferno", alpha=0.6, vmin=0.0, vmax=top,
+                          interpolation="nearest")
+        rest = outside(shares[k], cells, names)
+        ax.set_title(f"{labels[k]}\n{rest}" if rest else labels[k], fontsize=9 if rest else None)
     fig.suptitle(title)
     if shown is not None:
         fig.colorbar(shown, ax=axes.ravel().tolist(), shrink=0.8, label="share of the attention on the cell")

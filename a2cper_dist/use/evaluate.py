@@ -6,7 +6,8 @@ mean ± std of the returns and writes ``RUN_DIR/eval-<checkpoint>-<time>.json``.
 records episodes from the env's ``rgb_array`` rendering; ``--attention`` draws the actor's
 attention weights, averaged over every state the episodes visit (or for ``--attention-state``).
 ``--video`` with ``--attention`` also draws each state's attention on its frame: a heat map over an
-image's cells, or a bar per token under the frame for other observations.
+image's cells (a Dict's image part's, with a bar per other token under the frame), or a bar per token
+under the frame for other observations.
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ from typing import Any
 import numpy as np
 
 from a2cper_dist.config import ConfigError
-from a2cper_dist.nn.features import image_of
 from a2cper_dist.persist.errors import CheckpointError
 from a2cper_dist.persist.rundir import versions
 from a2cper_dist.persist.serialization import write_atomic
@@ -34,6 +34,8 @@ MAX_ATTENTION_STATES = 20_000
 VIDEO_SOURCES = ("auto", "render", "observation")
 ATTENTION_CHUNK = 1024
 """States per call of the attention over a video's frames (bounded memory for a long episode)."""
+DRAWN = {"overlay": "a heat map", "bars": "bars", "overlay and bars": "a heat map and bars"}
+"""How the video's attention is drawn (``attention_frames``), in words."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,14 +63,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, default=None,
                    help="video frames per second (default: the env's render_fps, or 30)")
     p.add_argument("--video-from", choices=VIDEO_SOURCES, default="auto",
-                   help="what the video shows: the env's rgb_array rendering, or an image observation itself (what "
-                        "the agent sees: MiniGrid's view, where the rendering shows the whole grid); auto: the "
-                        "rendering, else the observation of an image policy (default: auto)")
+                   help="what the video shows: the env's rgb_array rendering, or an image observation (or a Dict's "
+                        "image part) itself: what the agent sees, MiniGrid's view, where the rendering shows the whole "
+                        "grid; auto: the rendering, else the observation of an image policy (default: auto)")
     p.add_argument("--attention", metavar="PNG",
-                   help="draw the actor's attention (one feature x feature heatmap per head; for an image, the "
-                        "attention on each cell as a heat map on the first visited frame) averaged over the visited "
-                        "states to PNG; with --video, also each state's attention on every frame: for an image, the "
-                        "cells above an equal share of it as a heat map; else one bar per feature under the frame")
+                   help="draw the actor's attention (one feature x feature heatmap per head; for an image or a "
+                        "Dict's image part, the attention on each cell as a heat map on the first visited frame) "
+                        "averaged over the visited states to PNG; with --video, also each state's attention on every "
+                        "frame: for an image, the cells above an equal share of it as a heat map (a Dict's other "
+                        "tokens as bars under it); else one bar per feature under the frame")
     p.add_argument("--attention-state", metavar="X1,X2,...",
                    help="with --attention: draw it for this one observation instead (comma-separated values)")
     return p
@@ -117,12 +120,13 @@ def parse_state(text: str, policy: trained.TrainedPolicy) -> np.ndarray:
     return values.reshape(shape).astype(np.float32)
 
 
-def video_source(args: argparse.Namespace, info: Any) -> str:
+def video_source(args: argparse.Namespace, info: Any, cells: attention_map.Cells | None) -> str:
     """``render`` or ``observation``: what ``--video`` records (``--video-from``), refused in one line when the env
-    has no ``rgb_array`` rendering or the observation is no image."""
-    image = image_of(info.encoder.dim)
+    has no ``rgb_array`` rendering or the observation has no image (``cells``)."""
+    image = cells.image if cells is not None else None
     if args.video_from == "observation" and image is None:
-        raise video.VideoError(f"--video-from observation needs an image observation; {info.env_id}'s is not one")
+        raise video.VideoError(f"--video-from observation needs an image observation or a Dict with an image part; "
+                               f"{info.env_id}'s is neither")
     if args.video_from == "observation":
         return "observation"
     probe = make_env_fn(info.env_id, info.env_cfg)()
@@ -137,11 +141,12 @@ def video_source(args: argparse.Namespace, info: Any) -> str:
 
 class Recorder:
     """Keeps the frames of the first ``episodes`` episodes (envs wrapped in ``video.LastObservation``): the env's
-    rendering, or an image observation itself (``image``); with ``keep_rows``, also the encoded observation each
-    frame shows, for its attention."""
+    rendering, or an image observation itself (``cells``: where its image is in the row); with ``keep_rows``, also
+    the encoded observation each frame shows, for its attention."""
 
-    def __init__(self, envs: list, episodes: int, info: Any, image: Any = None, keep_rows: bool = False) -> None:
-        self.envs, self.info, self.image = envs, info, image
+    def __init__(self, envs: list, episodes: int, info: Any, cells: attention_map.Cells | None = None,
+                 keep_rows: bool = False) -> None:
+        self.envs, self.info, self.cells = envs, info, cells
         self.keep_rows = keep_rows
         self.frames: list[list[np.ndarray]] = [[] for _ in range(episodes)]
         self.rows: list[list[np.ndarray]] = [[] for _ in range(episodes)]
@@ -149,12 +154,12 @@ class Recorder:
     def __call__(self, i: int) -> None:
         if i >= len(self.frames):
             return
-        if self.image is None and not self.keep_rows:  # a plain rendered video needs no encoded observation
+        if self.cells is None and not self.keep_rows:  # a plain rendered video needs no encoded observation
             self.frames[i].append(video.check_frame(self.envs[i].render(), self.info.env_id))
             return
         row: np.ndarray = self.info.encoder.encode_list([self.envs[i].obs])[0]
-        if self.image is not None:
-            rgb = attention_map.frame_rgb(row, self.image)
+        if self.cells is not None:
+            rgb = self.cells.frame(row)
             self.frames[i].append(np.rint(rgb * 255.0).astype(np.uint8))
         else:
             self.frames[i].append(video.check_frame(self.envs[i].render(), self.info.env_id))
@@ -169,23 +174,27 @@ class Recorder:
         return np.stack([r for episode in self.rows for r in episode])
 
 
-def attention_frames(network: Any, frames: list[np.ndarray], rows: np.ndarray, image: Any,
+def attention_frames(network: Any, frames: list[np.ndarray], rows: np.ndarray, cells: attention_map.Cells | None,
                      names: list[str]) -> tuple[list[np.ndarray], str]:
     """Each frame with its own state's attention (all heads): on an image policy's frames the heat of
     ``attention_map.relative_heat`` over its cells (``video.overlay``), else a bar per token of its share (the
     episode's highest share fills the strip; a grey line marks an equal share), coloured by the same heat
-    (``video.bar_strip``). Returns the frames and which it drew (``overlay`` or ``bars``)."""
+    (``video.bar_strip``). A Dict's image part gets the heat map and its other tokens the bars, on one scale.
+    Returns the frames and what it drew (``overlay``, ``bars`` or ``overlay and bars``)."""
     shares = np.concatenate([attention_map.state_shares(trained.attention_weights(network, rows[k:k + ATTENTION_CHUNK]))
                              for k in range(0, len(rows), ATTENTION_CHUNK)])  # [N, T]
-    grid = attention_map.image_grid(network)
     heat = attention_map.relative_heat(shares)
-    if grid is not None and image is not None:
-        return [video.overlay(f, attention_map.cell_heat(h, grid, image.height, image.width))
-                for f, h in zip(frames, heat)], "overlay"
-    labels = video.label_row(names, frames[0].shape[1])
-    top = float(shares.max())
-    return [video.bar_strip(f, s / top, h, labels, level=1.0 / shares.shape[1] / top)
-            for f, s, h in zip(frames, shares, heat)], "bars"
+    top, level = float(shares.max()), 1.0 / shares.shape[1] / float(shares.max())
+    if cells is None:
+        labels = video.label_row(names, frames[0].shape[1])
+        return [video.bar_strip(f, s / top, h, labels, level=level) for f, s, h in zip(frames, shares, heat)], "bars"
+    drawn = [video.overlay(f, cells.heat(h)) for f, h in zip(frames, heat)]
+    rest = [i for i in range(shares.shape[1]) if not cells.tokens.start <= i < cells.tokens.stop]
+    if not rest:
+        return drawn, "overlay"
+    labels = video.label_row([names[i] for i in rest], frames[0].shape[1])
+    return [video.bar_strip(f, s[rest] / top, h[rest], labels, level=level)
+            for f, s, h in zip(drawn, shares, heat)], "overlay and bars"
 
 
 def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
@@ -198,17 +207,18 @@ def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
     if args.attention:  # an mlp encoder has none: say so before running any episode
         trained.attention_weights(policy.network, np.zeros((1, info.encoder.dim), np.float32))
     recorded = args.video_episodes if args.video else 0
-    image = image_of(info.encoder.dim)
+    net_cfg = loaded.cfg.network
+    cells = attention_map.image_cells(info.encoder.dim, net_cfg.max_tokens, net_cfg.image_tokens)
     source = "render"
     if args.video:
         video.check_target(args.video)
-        source = video_source(args, info)
+        source = video_source(args, info, cells)
     kwargs = {"render_mode": "rgb_array"} if source == "render" else {}
     envs = [video.LastObservation(make_env_fn(info.env_id, info.env_cfg, **kwargs)()) if i < recorded
             else make_env_fn(info.env_id, info.env_cfg)()
             for i in range(args.episodes)]
     try:
-        recorder = Recorder(envs, recorded, info, image if source == "observation" else None,
+        recorder = Recorder(envs, recorded, info, cells if source == "observation" else None,
                             keep_rows=bool(args.attention)) if recorded else None
         visited: list[np.ndarray] = []
         kept = [0]
@@ -242,18 +252,19 @@ def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
         "returns": result.returns, "lengths": result.lengths, "length_mean": float(np.mean(result.lengths)),
         "max_episode_steps": cap, "capped_episodes": result.capped,
     }
-    grid = attention_map.image_grid(policy.network)
-    names = attention_map.cell_names(grid) if grid is not None else attention_map.feature_names(
-        info.env_id, info.encoder.dim, loaded.cfg.network.max_tokens, loaded.cfg.network.image_tokens)
+    if cells is not None and cells.key is None:  # an image observation: its tokens are its cells
+        names = attention_map.cell_names(cells.grid)
+    else:
+        names = attention_map.feature_names(info.env_id, info.encoder.dim, net_cfg.max_tokens, net_cfg.image_tokens)
     if recorder is not None:
         frames = [video.enlarge(f) for f in recorder.all_frames()]
         drawn = None
         if args.attention:
-            frames, drawn = attention_frames(policy.network, frames, recorder.all_rows(), image, names)
+            frames, drawn = attention_frames(policy.network, frames, recorder.all_rows(), cells, names)
         path = video.write(args.video, frames, fps)
         doc["video"] = {"path": str(path), "frames": len(frames), "fps": fps, "episodes": recorded,
                         "source": source, "attention": drawn}
-        what = f", the attention as {'a heat map' if drawn == 'overlay' else 'bars'}" if drawn else ""
+        what = f", the attention as {DRAWN[drawn]}" if drawn else ""
         echo(f"video: {path} ({len(frames)} frames, {recorded} episode(s), from the {source}{what})")
     if args.attention:
         if state is not None:
@@ -264,9 +275,9 @@ def evaluate(args: argparse.Namespace, echo=print) -> dict[str, Any]:
                 [trained.attention_weights(policy.network, x) for x in visited]))
             states = kept[0]
             title = f"{info.env_id}: attention, mean over {states:,} states of {args.episodes} episodes"
-        if grid is not None and image is not None:  # a heat map on the frame: its first visited state
-            frame = state[0] if state is not None else visited[0][0]
-            path = attention_map.plot_image(mean, grid, image, frame, args.attention, f"{title}\n{name}")
+        if cells is not None:  # a heat map on the frame: its first visited state
+            frame = policy.features(state)[0][0] if state is not None else visited[0][0]  # an encoded row
+            path = attention_map.plot_image(mean, cells, frame, args.attention, f"{title}\n{name}", names)
         else:
             path = attention_map.plot(mean, names, args.attention, f"{title}\n{name}")
         share = attention_map.key_share(mean)

@@ -65,8 +65,11 @@ def test_an_images_attention_is_a_heat_map_on_its_cells(tmp_path):
     torch.manual_seed(0)
     actor = build_actor(NetworkConfig(d_model=16, num_heads=2, hidden=16, image_tokens=25),
                         Features(10 * 9 * 2, image=image), 2)
-    grid = attention_map.image_grid(actor)
-    assert grid == (5, 5, 2) and attention_map.cell_names(grid)[7] == "cell (1, 2)"
+    cells = attention_map.image_cells(Features(10 * 9 * 2, image=image), 8, 25)
+    assert cells is not None and cells.key is None and cells.tokens == slice(0, 25)
+    grid = cells.grid
+    assert grid == (5, 5, 2) == (*actor.encoder.tokens.grid, actor.encoder.tokens.patch)  # the network's own cells
+    assert attention_map.cell_names(grid)[7] == "cell (1, 2)"
     one = np.zeros(25)
     one[7] = 1.0
     heat = attention_map.cell_heat(one, grid, 10, 9)
@@ -76,6 +79,51 @@ def test_an_images_attention_is_a_heat_map_on_its_cells(tmp_path):
     assert mean.shape == (2, 25, 25)
     rgb = attention_map.frame_rgb(frames[0], image)
     assert rgb.shape == (10, 9, 3) and rgb.max() <= 1.0 and np.allclose(rgb[..., 0], rgb[..., 2])  # grey: 2 channels
-    path = attention_map.plot_image(mean, grid, image, frames[0], tmp_path / "cells.png", "test")
+    np.testing.assert_array_equal(cells.frame(frames[0]), rgb)
+    path = attention_map.plot_image(mean, cells, frames[0], tmp_path / "cells.png", "test")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert attention_map.image_grid(build_actor(NetworkConfig(), 4, 2)) is None  # feature tokens: no cells
+    assert attention_map.image_cells(4, 8, 36) is None  # feature tokens: no cells
+    assert attention_map.outside(np.full(25, 0.04), cells, attention_map.cell_names(grid)) == ""  # all cells
+
+
+def test_a_dicts_image_part_has_its_cells_among_the_tokens(tmp_path):
+    """``image_cells`` of a Dict: the image part's tokens and columns, where the network's ``PartsTokenizer`` puts
+    them (its output at those tokens is the image part's stem alone on those columns), after the parts before it
+    (the Dict's keys sorted: a categorical token, then 6 features in 3 groups at max_tokens 4)."""
+    import gymnasium as gym
+    import torch
+
+    from a2cper_dist.config import NetworkConfig
+    from a2cper_dist.nn.policy import build_actor
+    from a2cper_dist.runtime.envs import ObsEncoder
+
+    space = gym.spaces.Dict({"a_dir": gym.spaces.Discrete(4), "b_vec": gym.spaces.Box(-1, 1, (6,)),
+                             "c_img": gym.spaces.Box(0, 255, (6, 6, 3), np.uint8)})
+    encoder = ObsEncoder(space)
+    cells = attention_map.image_cells(encoder.dim, 4, 9)
+    assert cells is not None and cells.key == "c_img" and cells.grid == (3, 3, 2)
+    assert cells.tokens == slice(1 + 3, 1 + 3 + 9) and cells.columns == slice(1 + 6, 1 + 6 + 108)
+    torch.manual_seed(0)
+    actor = build_actor(NetworkConfig(d_model=16, num_heads=2, hidden=16, max_tokens=4, image_tokens=9), encoder.dim,
+                        2)
+    tokenizer = actor.encoder.tokens
+    rng = np.random.default_rng(0)
+    obs = {"a_dir": 3, "b_vec": rng.uniform(-1, 1, 6).astype(np.float32),
+           "c_img": rng.integers(0, 256, (6, 6, 3), dtype=np.uint8)}
+    row = encoder.encode_list([obs])[0]
+    with torch.no_grad():
+        x = torch.as_tensor(row[None])
+        every, alone = tokenizer(x), list(tokenizer.parts.values())[2](x[:, cells.columns])
+    assert every.shape[1] == 1 + 3 + 9
+    torch.testing.assert_close(every[:, cells.tokens], alone)
+    np.testing.assert_allclose(cells.frame(row), obs["c_img"] / 255.0, atol=1e-6)
+    names = attention_map.feature_names("Dict-v0", encoder.dim, 4, 9)
+    assert names[:5] == ["a_dir", "b_vec[0..1]", "b_vec[2..3]", "b_vec[4..5]", "c_img cell (0, 0)"]
+    share = np.full(13, 0.5 / 9)
+    share[:4] = [0.3, 0.1, 0.06, 0.04]
+    assert attention_map.outside(share, cells, names, most=4) == ("a_dir 30%, b_vec[0..1] 10%, b_vec[2..3] 6%, "
+                                                                  "b_vec[4..5] 4%")
+    assert attention_map.outside(share, cells, names) == "4 tokens outside c_img 50%"
+    mean = attention_map.mean_attention(attention_map.attention_weights(actor, row[None]))
+    path = attention_map.plot_image(mean, cells, row, tmp_path / "dict.png", "test", names)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

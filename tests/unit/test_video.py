@@ -140,6 +140,42 @@ def test_video_attention_draws_each_steps_heat_on_its_frame(tmp_path, monkeypatc
     assert cells.all(axis=(2, 4))[heat > 0.05].all() and (heat > 0.05).sum() > steps
 
 
+MARKED_AND_CUE = "tests.synthetic_envs:MarkedCellAndCue-v0"
+
+
+def test_video_attention_of_a_dicts_image_part_is_a_heat_map_and_its_other_tokens_bars(tmp_path, monkeypatch):
+    """A Dict of an image (``frame``) and a coin (``cue``): each frame carries the heat of its image part's cells,
+    on the same scale as the cue's bar under it; the PNG is the heat map on the first frame, and the JSON's shares
+    are of every token (the cue's first)."""
+    from a2cper_dist.use import attention_map, trained
+
+    plain, doc = recorded(tmp_path / "plain", monkeypatch, MARKED_AND_CUE)
+    drawn, doc_att = recorded(tmp_path / "att", monkeypatch, MARKED_AND_CUE, "--attention", str(tmp_path / "a.png"))
+    steps = doc["lengths"][0]
+    assert doc_att["video"]["attention"] == "overlay and bars" and doc_att["lengths"] == doc["lengths"]
+    assert plain.shape == (steps + 1, 160, 160, 3) and drawn.shape == (steps + 1, 160 + video.STRIP_HEIGHT, 160, 3)
+    assert doc_att["attention"]["features"][:2] == ["cue", "frame cell (0, 0)"]
+    assert len(doc_att["attention"]["key_share"]) == 1 + 25 and (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
+    policy = trained.TrainedPolicy(trained.load(tmp_path / "att" / "run", trust_env_module=True), seed=0)
+    from tests.synthetic_envs import MarkedCellAndCue
+
+    env = MarkedCellAndCue()
+    obs = [env.reset(seed=0)[0]]
+    while len(obs) < steps + 1:  # the greedy episode again, its observations
+        obs.append(env.step(int(policy.act(obs[-1])))[0])
+    rows = policy.info.encoder.encode_list(obs)
+    heat = attention_map.relative_heat(attention_map.state_shares(attention_map.attention_weights(policy.network,
+                                                                                                 rows)))
+    cells = (drawn[:, :160] != plain).any(axis=-1).reshape(steps + 1, 5, 32, 5, 32)
+    frame_heat = heat[:, 1:].reshape(steps + 1, 5, 5)  # the frame's cells, after the cue's token
+    assert not cells.any(axis=(2, 4))[frame_heat == 0].any() and cells.all(axis=(2, 4))[frame_heat > 0.05].all()
+    assert (frame_heat > 0.05).sum() > steps
+    strip = drawn[:, 160:]
+    assert not (strip == strip[:1]).all()  # the cue's bar follows its share
+    frames_seen, doc_obs = recorded(tmp_path / "obs", monkeypatch, MARKED_AND_CUE, "--video-from", "observation")
+    assert doc_obs["video"]["source"] == "observation" and frames_seen.shape == (steps + 1, 160, 160, 3)
+
+
 def test_video_attention_of_a_vector_policy_is_a_bar_strip(tmp_path, monkeypatch):
     plain, doc = recorded(tmp_path / "plain", monkeypatch, "CartPole-v1")
     drawn, doc_att = recorded(tmp_path / "att", monkeypatch, "CartPole-v1", "--attention", str(tmp_path / "a.png"))
@@ -157,7 +193,7 @@ def test_an_image_policy_can_be_recorded_from_its_observation(tmp_path, monkeypa
     from a2cper_dist.config import ConfigError
     from a2cper_dist.use import evaluate
 
-    with pytest.raises(video.VideoError, match="needs an image observation"):
+    with pytest.raises(video.VideoError, match="needs an image observation or a Dict with an image part"):
         recorded(tmp_path / "cp", monkeypatch, "CartPole-v1", "--video-from", "observation")
     with pytest.raises(ConfigError, match="--video-from needs --video"):
         evaluate._check_args(evaluate.build_parser().parse_args(["r", "--video-from", "render"]))
