@@ -127,3 +127,19 @@ def test_a_dicts_image_part_has_its_cells_among_the_tokens(tmp_path):
     mean = attention_map.mean_attention(attention_map.attention_weights(actor, row[None]))
     path = attention_map.plot_image(mean, cells, row, tmp_path / "dict.png", "test", names)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_attention_state_of_an_image_is_drawn_on_that_image(tmp_path):
+    """``--attention-state`` with an image's values: the map is that state's (one state), drawn on its frame."""
+    from a2cper_dist.use import evaluate
+    from tests.trained_runs import make_run
+
+    run, _ = make_run(tmp_path / "run", "tests.synthetic_envs:MarkedCell-v0")
+    values = np.zeros((10, 10, 2), np.uint8)
+    values[4, 4:6, 0] = 255  # a lying domino
+    args = evaluate.build_parser().parse_args([str(run), "--trust-env-module", "--episodes", "1", "--attention",
+                                               str(tmp_path / "a.png"), "--attention-state",
+                                               ",".join(str(v) for v in values.ravel())])
+    doc = evaluate.evaluate(args, echo=lambda line: None)
+    assert doc["attention"]["states"] == 1 and len(doc["attention"]["key_share"]) == 25
+    assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
