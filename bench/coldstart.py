@@ -35,6 +35,7 @@ VARIANTS: dict[str, tuple[list[str], dict[str, str]]] = {
     "eager": (["learner.compile=eager"], {}),
     "compile-threads-1": ([], {"TORCHINDUCTOR_COMPILE_THREADS": "1"}),
     "compile-threads-2": ([], {"TORCHINDUCTOR_COMPILE_THREADS": "2"}),
+    "compile-not-niced": ([], {"A2CPER_COMPILE_NICE": "0"}),
 }
 """name -> (``--set`` overrides, environment variables) of each way tried."""
 

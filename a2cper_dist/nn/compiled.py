@@ -104,6 +104,22 @@ def repair_inductor_cache(roots: list[Path] | None = None) -> list[str]:
     return removed
 
 
+COMPILE_NICE = 19
+"""The nice value of a background compile's thread, and so of the C++ builds it starts (a process forked from a
+thread takes that thread's nice value on Linux): the learner's own thread, the env workers and the replay get the
+cores first, and the compile what they leave. ``A2CPER_COMPILE_NICE`` sets another (0: as the process)."""
+
+
+def lower_priority() -> None:
+    """Lowers the calling thread's priority to ``COMPILE_NICE`` (Linux; elsewhere nothing); never raises it."""
+    try:
+        nice, me = int(os.environ.get("A2CPER_COMPILE_NICE", COMPILE_NICE)), threading.get_native_id()
+        if nice > os.getpriority(os.PRIO_PROCESS, me):
+            os.setpriority(os.PRIO_PROCESS, me, nice)
+    except (AttributeError, OSError, ValueError):
+        pass
+
+
 def describe_error(exc: BaseException) -> str:
     """One line: the exception's type and its message's first line (with the next where that only says ``raised:``)."""
     lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
@@ -234,6 +250,8 @@ class Compiled:
         return self.twin is not None
 
     def _compile(self, args: tuple, backward: bool) -> None:
+        if self.mode == "background":
+            lower_priority()
         if os.environ.get("A2CPER_COMPILE_SERIAL") == "0":
             return self._compile_now(args, backward)
         with _ONE_AT_A_TIME:

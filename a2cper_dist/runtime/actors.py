@@ -357,6 +357,23 @@ class _WorkerSlot:
             pass
 
 
+NAME_WAIT_S = 30.0
+"""How long a shell waits for the replay's and the learner's names: the driver creates the shells first (so that
+they get Ray's first worker processes and step sooner), and names the other two right after."""
+
+
+def named_actor(name: str, wait_s: float = NAME_WAIT_S) -> Any:
+    """``ray.get_actor(name)``, waiting up to ``wait_s`` for the name to be registered."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            return ray.get_actor(name)
+        except ValueError:  # not registered yet
+            if time.monotonic() >= deadline:
+                raise
+            time.sleep(0.02)
+
+
 class EnvWorkerShell(_Placement):
     """Hosts the env workers ``indices`` (``worker.workers_per_process`` of them, or fewer in the last shell), each
     running ``loops.WorkerLoop`` in its own thread until its share of the env-step budget is spent.
@@ -376,7 +393,7 @@ class EnvWorkerShell(_Placement):
             again = ray.get_runtime_context().was_current_actor_reconstructed
         # Looked up by name rather than passed in: Ray keeps handle arguments in the object store,
         # which a restarted actor could lose.
-        self.replay, self.learner = ray.get_actor(replay_name), ray.get_actor(learner_name)
+        self.replay, self.learner = named_actor(replay_name), named_actor(learner_name)
         self._stop = threading.Event()
         self.feed = LongPollFeed(self.learner, self._stop)
         reseed = int(self.incarnation[:8], 16) if again else 0

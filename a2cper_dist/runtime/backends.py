@@ -231,16 +231,15 @@ class RayBackend:
         self._start_env_steps = start
 
     def _start_actors(self, info: EnvInfo, resume: Resume | None, start: int) -> list[Any]:
-        """Creates the replay, the learner and the env workers (under new names); returns them in that order."""
+        """Creates the env workers, the replay and the learner (under new names); returns the replay, the learner,
+        then the workers. The workers first: Ray leases its worker processes in that order, so they take the ones
+        it started with ``ray.init`` and step while the learner's process imports torch; the shells look the
+        other two up by name (``actors.named_actor``, which waits for the names)."""
         ray, cfg = self.ray, self.cfg
         Replay, Learner_, Worker = self._classes
         dim = info.encoder.dim
         run_id = uuid.uuid4().hex[:12]
         replay_name, learner_name = f"a2cper-replay-{run_id}", f"a2cper-learner-{run_id}"
-        self.replay = Replay.options(name=replay_name).remote(cfg, dim, info.num_actions,
-                                                              resume.replay if resume else None)
-        self.learner = Learner_.options(name=learner_name).remote(cfg, dim, info.num_actions, self.replay,
-                                                                  resume.learner if resume else None)
         # Inside a placement group (a tune trial's) the workers stay in it; SPREAD would take them out.
         spread = "SPREAD" if ray.util.get_current_placement_group() is None else None
         self.groups = shell_groups(cfg.worker.num_workers, cfg.worker.workers_per_process)
@@ -248,6 +247,10 @@ class RayBackend:
         self.shells = [Worker.options(scheduling_strategy=spread, num_cpus=cfg.resources.worker_cpus * len(idx)).remote(
             cfg, idx, replay_name, learner_name, [shares[i] for i in idx], segment(resume), start)
             for idx in self.groups]
+        self.replay = Replay.options(name=replay_name).remote(cfg, dim, info.num_actions,
+                                                              resume.replay if resume else None)
+        self.learner = Learner_.options(name=learner_name).remote(cfg, dim, info.num_actions, self.replay,
+                                                                  resume.learner if resume else None)
         if self._initial is not None:
             for shell in self.shells:  # runs once the shell's __init__ has returned: its loops wait for weights then
                 shell.take_initial_weights.remote(self._initial)

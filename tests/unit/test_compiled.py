@@ -199,3 +199,34 @@ def test_what_the_function_memoizes_on_its_first_call_is_made_before_the_trace(m
     compiled = c.Compiled(fn, "blocking", torch.device("cpu"), "memo")
     compiled.warm_up((torch.ones(4),), backward=False)
     assert seen == [{"layout": 1}] and compiled.status().startswith("compiled")
+
+
+def test_a_background_compile_runs_at_a_lower_priority(monkeypatch) -> None:
+    """The thread that compiles in the background (and so the C++ builds it forks) runs at ``COMPILE_NICE``,
+    ``A2CPER_COMPILE_NICE`` another value; the caller's thread keeps its own."""
+    import threading
+
+    from a2cper_dist.nn import compiled
+
+    if not hasattr(os, "setpriority"):
+        pytest.skip("no per-thread priorities here")
+    seen: dict[str, int] = {}
+
+    def probe(name: str) -> None:
+        compiled.lower_priority()
+        seen[name] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    def in_thread(name: str) -> None:
+        t = threading.Thread(target=probe, args=(name,))
+        t.start()
+        t.join()
+
+    mine = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    monkeypatch.delenv("A2CPER_COMPILE_NICE", raising=False)
+    in_thread("default")
+    monkeypatch.setenv("A2CPER_COMPILE_NICE", "7")
+    in_thread("seven")
+    monkeypatch.setenv("A2CPER_COMPILE_NICE", "0")
+    in_thread("off")
+    assert seen == {"default": max(mine, compiled.COMPILE_NICE), "seven": max(mine, 7), "off": mine}
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == mine

@@ -199,9 +199,11 @@ def test_actors_that_do_not_start_while_the_cluster_has_room_are_started_once_mo
 
     made, fake = started(monkeypatch, {"CPU": 4.0}, never_ready="learner")
     b = RayBackend(config.load(None, ["worker.num_workers=2"]), check_env("CartPole-v1"), "x:1", "127.0.0.2")
-    assert [a.kind for a in made] == ["replay", "learner", "worker", "worker"] * 2
-    assert [a for a, _ in fake.killed] == made[:4]  # the first set, all of it, for good
-    assert b.learner is made[5] and b.replay is made[4] and b.workers == made[6:]
+    # the env workers' shells first (they get Ray's first worker processes), then the replay and the learner
+    assert [a.kind for a in made] == ["worker", "worker", "replay", "learner"] * 2
+    assert {id(a) for a, _ in fake.killed} == {id(a) for a in made[:4]} and len(fake.killed) == 4  # the first set,
+    assert all(for_good for _, for_good in fake.killed)  # all of it, for good
+    assert b.learner is made[7] and b.replay is made[6] and b.workers == made[4:6]
     assert "(learner)" in capsys.readouterr().out
 
 
@@ -260,7 +262,7 @@ def test_actors_the_cluster_has_no_room_for_are_not_started_again(monkeypatch) -
     made, fake = started(monkeypatch, {"CPU": 0.5}, never_ready="learner")
     with pytest.raises(BackendError, match=r"not running after 180 s \(learner\).*available: \{'CPU': 0.5\}"):
         RayBackend(config.load(None, ["worker.num_workers=2"]), check_env("CartPole-v1"), "x:1", "127.0.0.2")
-    assert len(made) == 4 and [a for a, _ in fake.killed] == made
+    assert len(made) == 4 and len(fake.killed) == 4 and {id(a) for a, _ in fake.killed} == {id(a) for a in made}
 
 
 def shared(n: int, per_process: int, clock: Clock | None = None, answer: Any = None) -> tuple[RayBackend, list[Actor]]:

@@ -190,3 +190,26 @@ def test_the_worker_module_imports_no_torch() -> None:
             "print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
     assert out.stdout.strip() == "False", out.stderr
+
+
+def test_a_shell_waits_for_the_names_it_looks_up(monkeypatch) -> None:
+    """The driver creates the worker shells before it names the replay and the learner: a shell's lookup waits for
+    a name that is not registered yet, and gives up with Ray's own error once ``wait_s`` has passed."""
+    pytest.importorskip("ray")
+    from a2cper_dist.runtime import actors
+
+    registered_after = {"a2cper-replay-x": 3}
+    calls: dict[str, int] = {}
+
+    def get_actor(name):
+        calls[name] = calls.get(name, 0) + 1
+        if calls[name] <= registered_after.get(name, 10**9):
+            raise ValueError(f"Failed to look up actor with name '{name}'")
+        return f"handle of {name}"
+
+    monkeypatch.setattr(actors.ray, "get_actor", get_actor)
+    assert actors.named_actor("a2cper-replay-x", wait_s=5.0) == "handle of a2cper-replay-x"
+    assert calls["a2cper-replay-x"] == 4
+    with pytest.raises(ValueError, match="Failed to look up actor with name 'never'"):
+        actors.named_actor("never", wait_s=0.1)
+    assert calls["never"] >= 2  # it tried again before giving up
