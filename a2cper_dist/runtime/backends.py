@@ -189,7 +189,10 @@ class RayBackend:
 
         self.ray = ray
         self.cfg = cfg
-        self.owns_ray = embedded.claim() or not ray.is_initialized()
+        claimed = embedded.claim()
+        self.owns_ray = claimed or not ray.is_initialized()
+        self.own_node = claimed or (not ray.is_initialized() and address is None)
+        """The run's own embedded Ray: one node, sized for every actor (``_start_actors`` starts the workers first)."""
         if ray.is_initialized():
             pass  # started early by launch (ours), or a caller (a test, a notebook) connected this process
         elif address is None:
@@ -231,10 +234,13 @@ class RayBackend:
         self._start_env_steps = start
 
     def _start_actors(self, info: EnvInfo, resume: Resume | None, start: int) -> list[Any]:
-        """Creates the env workers, the replay and the learner (under new names); returns the replay, the learner,
-        then the workers. The workers first: Ray leases its worker processes in that order, so they take the ones
-        it started with ``ray.init`` and step while the learner's process imports torch; the shells look the
-        other two up by name (``actors.named_actor``, which waits for the names)."""
+        """Creates the replay, the learner and the env workers (under new names); returns them in that order.
+
+        On a cluster the replay and the learner are created first, so that they get the resources meant for them
+        (the compose stack's head) before the workers spread. On the run's own embedded Ray, sized for every
+        actor, the workers go first: Ray leases its worker processes in that order, so they take the ones it
+        started with ``ray.init`` and step while the learner's process imports torch. The shells look the other
+        two up by name (``actors.named_actor``, which waits for a name not yet registered)."""
         ray, cfg = self.ray, self.cfg
         Replay, Learner_, Worker = self._classes
         dim = info.encoder.dim
@@ -244,13 +250,21 @@ class RayBackend:
         spread = "SPREAD" if ray.util.get_current_placement_group() is None else None
         self.groups = shell_groups(cfg.worker.num_workers, cfg.worker.workers_per_process)
         shares = [w.share for w in self.supervisor.workers]
-        self.shells = [Worker.options(scheduling_strategy=spread, num_cpus=cfg.resources.worker_cpus * len(idx)).remote(
-            cfg, idx, replay_name, learner_name, [shares[i] for i in idx], segment(resume), start)
-            for idx in self.groups]
-        self.replay = Replay.options(name=replay_name).remote(cfg, dim, info.num_actions,
-                                                              resume.replay if resume else None)
-        self.learner = Learner_.options(name=learner_name).remote(cfg, dim, info.num_actions, self.replay,
-                                                                  resume.learner if resume else None)
+
+        def central() -> None:
+            self.replay = Replay.options(name=replay_name).remote(cfg, dim, info.num_actions,
+                                                                  resume.replay if resume else None)
+            self.learner = Learner_.options(name=learner_name).remote(cfg, dim, info.num_actions, self.replay,
+                                                                      resume.learner if resume else None)
+
+        def shells() -> None:
+            self.shells = [Worker.options(scheduling_strategy=spread, num_cpus=cfg.resources.worker_cpus * len(idx))
+                           .remote(cfg, idx, replay_name, learner_name, [shares[i] for i in idx], segment(resume),
+                                   start)
+                           for idx in self.groups]
+
+        for make in (shells, central) if self.own_node else (central, shells):
+            make()
         if self._initial is not None:
             for shell in self.shells:  # runs once the shell's __init__ has returned: its loops wait for weights then
                 shell.take_initial_weights.remote(self._initial)

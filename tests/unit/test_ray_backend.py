@@ -156,9 +156,11 @@ def test_a_new_incarnation_s_budget_carries_the_run_s_env_steps() -> None:
     assert workers[0].set_budget.calls[-1] == (200, 10_500, 0)  # what it left of its share; the run's steps so far
 
 
-def started(monkeypatch: pytest.MonkeyPatch, free: dict[str, float], never_ready: str) -> tuple[list, FakeRay]:
+def started(monkeypatch: pytest.MonkeyPatch, free: dict[str, float], never_ready: str,
+            embedded: bool = False) -> tuple[list, FakeRay]:
     """RayBackend's start-up against fake actor classes: ``never_ready`` ("learner") does not answer its first
-    ``ready``; the cluster has ``free``. Returns every actor made, in order, and the fake Ray."""
+    ``ready``; the cluster has ``free``; ``embedded``: the Ray is the run's own (``embedded.claim``), else one it
+    joined. Returns every actor made, in order, and the fake Ray."""
     from a2cper_dist.runtime import actors, backends
 
     made: list[Actor] = []
@@ -185,7 +187,7 @@ def started(monkeypatch: pytest.MonkeyPatch, free: dict[str, float], never_ready
         return FakeRay.get(fake, ref)
 
     monkeypatch.setattr(actors, "remote_classes", lambda cfg: (Cls("replay"), Cls("learner"), Cls("worker")))
-    monkeypatch.setattr(backends.embedded, "claim", lambda: False)
+    monkeypatch.setattr(backends.embedded, "claim", lambda: embedded)
     for name, fn in (("is_initialized", lambda: True), ("get", get), ("wait", fake.wait), ("kill", fake.kill),
                      ("put", lambda value: Ref(value)),
                      ("available_resources", lambda: free), ("cluster_resources", lambda: free)):
@@ -199,12 +201,26 @@ def test_actors_that_do_not_start_while_the_cluster_has_room_are_started_once_mo
 
     made, fake = started(monkeypatch, {"CPU": 4.0}, never_ready="learner")
     b = RayBackend(config.load(None, ["worker.num_workers=2"]), check_env("CartPole-v1"), "x:1", "127.0.0.2")
-    # the env workers' shells first (they get Ray's first worker processes), then the replay and the learner
-    assert [a.kind for a in made] == ["worker", "worker", "replay", "learner"] * 2
-    assert {id(a) for a, _ in fake.killed} == {id(a) for a in made[:4]} and len(fake.killed) == 4  # the first set,
-    assert all(for_good for _, for_good in fake.killed)  # all of it, for good
-    assert b.learner is made[7] and b.replay is made[6] and b.workers == made[4:6]
+    assert [a.kind for a in made] == ["replay", "learner", "worker", "worker"] * 2
+    assert [a for a, _ in fake.killed] == made[:4]  # the first set, all of it, for good
+    assert b.learner is made[5] and b.replay is made[4] and b.workers == made[6:]
     assert "(learner)" in capsys.readouterr().out
+
+
+def test_on_its_own_ray_a_run_creates_the_workers_first_and_on_a_cluster_the_replay_and_learner(monkeypatch) -> None:
+    """On the embedded Ray (sized for every actor) the shells go first, to take the worker processes Ray started
+    with it; on a joined cluster the replay and the learner go first, so that the resources meant for them (the
+    compose stack's head) are theirs before the workers spread."""
+    from a2cper_dist.runtime.envs import check_env
+
+    cfg = config.load(None, ["worker.num_workers=2"])
+    made, _ = started(monkeypatch, {"CPU": 4.0}, never_ready="none", embedded=True)
+    b = RayBackend(cfg, check_env("CartPole-v1"), None, "127.0.0.2")
+    assert [a.kind for a in made] == ["worker", "worker", "replay", "learner"]
+    assert b.replay is made[2] and b.learner is made[3] and b.workers == made[:2]
+    made, _ = started(monkeypatch, {"CPU": 4.0}, never_ready="none", embedded=False)
+    RayBackend(cfg, check_env("CartPole-v1"), "x:1", "127.0.0.2")
+    assert [a.kind for a in made] == ["replay", "learner", "worker", "worker"]
 
 
 def test_a_fresh_run_hands_every_shell_the_learners_initial_weights_once(monkeypatch) -> None:
@@ -262,7 +278,7 @@ def test_actors_the_cluster_has_no_room_for_are_not_started_again(monkeypatch) -
     made, fake = started(monkeypatch, {"CPU": 0.5}, never_ready="learner")
     with pytest.raises(BackendError, match=r"not running after 180 s \(learner\).*available: \{'CPU': 0.5\}"):
         RayBackend(config.load(None, ["worker.num_workers=2"]), check_env("CartPole-v1"), "x:1", "127.0.0.2")
-    assert len(made) == 4 and len(fake.killed) == 4 and {id(a) for a, _ in fake.killed} == {id(a) for a in made}
+    assert len(made) == 4 and [a for a, _ in fake.killed] == made
 
 
 def shared(n: int, per_process: int, clock: Clock | None = None, answer: Any = None) -> tuple[RayBackend, list[Actor]]:
