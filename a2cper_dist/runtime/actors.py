@@ -358,8 +358,9 @@ class _WorkerSlot:
 
 
 NAME_WAIT_S = 30.0
-"""How long a shell waits for the replay's and the learner's names: the driver creates the shells first (so that
-they get Ray's first worker processes and step sooner), and names the other two right after."""
+"""How long a shell waits for the replay's and the learner's names: on the run's own embedded Ray the driver creates
+the shells first (so that they get Ray's first worker processes and step sooner) and names the other two right
+after (``backends.RayBackend._start_actors``)."""
 
 
 def named_actor(name: str, wait_s: float = NAME_WAIT_S) -> Any:

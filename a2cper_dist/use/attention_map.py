@@ -189,6 +189,10 @@ class Cells(NamedTuple):
         """One encoded observation -> [H, W, 3] floats in [0, 1]: its image to draw (``frame_rgb``)."""
         return frame_rgb(np.asarray(row)[self.columns], self.image)
 
+    def others(self, num_tokens: int) -> list[int]:
+        """The tokens of the ``num_tokens`` that are not this image's cells (a Dict's other parts'), in order."""
+        return [i for i in range(num_tokens) if not self.tokens.start <= i < self.tokens.stop]
+
     def heat(self, share: np.ndarray) -> np.ndarray:
         """[T] a value per token (all the attention's tokens) -> [H, W] over the frame (``cell_heat``)."""
         return cell_heat(np.asarray(share)[self.tokens], self.grid, self.image.height, self.image.width)
@@ -219,7 +223,7 @@ def image_cells(features: int, max_tokens: int, image_tokens: int) -> Cells | No
 def outside(share: np.ndarray, cells: Cells, names: Sequence[str], most: int = 3) -> str:
     """The share of the attention on the tokens outside the image, in words: each one named when there are at most
     ``most`` (``direction 23%``), else their total; "" for an image observation, whose tokens are all cells."""
-    rest = [i for i in range(len(share)) if not cells.tokens.start <= i < cells.tokens.stop]
+    rest = cells.others(len(share))
     if not rest:
         return ""
     if len(rest) <= most:

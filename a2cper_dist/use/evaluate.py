@@ -123,15 +123,14 @@ def parse_state(text: str, policy: trained.TrainedPolicy) -> np.ndarray:
 def video_source(args: argparse.Namespace, info: Any, cells: attention_map.Cells | None) -> str:
     """``render`` or ``observation``: what ``--video`` records (``--video-from``), refused in one line when the env
     has no ``rgb_array`` rendering or the observation has no image (``cells``)."""
-    image = cells.image if cells is not None else None
-    if args.video_from == "observation" and image is None:
+    if args.video_from == "observation" and cells is None:
         raise video.VideoError(f"--video-from observation needs an image observation or a Dict with an image part; "
                                f"{info.env_id}'s is neither")
     if args.video_from == "observation":
         return "observation"
     probe = make_env_fn(info.env_id, info.env_cfg)()
     try:
-        if args.video_from == "auto" and image is not None and not video.renders(probe):
+        if args.video_from == "auto" and cells is not None and not video.renders(probe):
             return "observation"
         video.check_renders(probe, info.env_id)
     finally:
@@ -184,12 +183,13 @@ def attention_frames(network: Any, frames: list[np.ndarray], rows: np.ndarray, c
     shares = np.concatenate([attention_map.state_shares(trained.attention_weights(network, rows[k:k + ATTENTION_CHUNK]))
                              for k in range(0, len(rows), ATTENTION_CHUNK)])  # [N, T]
     heat = attention_map.relative_heat(shares)
-    top, level = float(shares.max()), 1.0 / shares.shape[1] / float(shares.max())
+    top = float(shares.max())
+    level = 1.0 / shares.shape[1] / top
     if cells is None:
         labels = video.label_row(names, frames[0].shape[1])
         return [video.bar_strip(f, s / top, h, labels, level=level) for f, s, h in zip(frames, shares, heat)], "bars"
     drawn = [video.overlay(f, cells.heat(h)) for f, h in zip(frames, heat)]
-    rest = [i for i in range(shares.shape[1]) if not cells.tokens.start <= i < cells.tokens.stop]
+    rest = cells.others(shares.shape[1])
     if not rest:
         return drawn, "overlay"
     labels = video.label_row([names[i] for i in rest], frames[0].shape[1])
