@@ -150,6 +150,12 @@ class ReplayConfig:
     """Transitions stored before the first sample."""
     rate_tolerance: float = 20.0
     """Updates the learner may run ahead of or behind ``replay_ratio * inserts`` before one side waits."""
+    shards: int = 1
+    """Replay actors (>= 1; off-policy algorithms only). Each holds ``capacity / shards`` transitions and takes the
+    pushes of the workers whose index modulo ``shards`` is its own; the learner asks them in proportion to their
+    priority masses (``a2cper_dist.replay.shards``). For a cluster whose workers push more than one replay actor can
+    take (docs/scaling.md); on one machine one is enough. It must divide ``worker.num_workers``, so that every shard
+    gets the same share of the data."""
 
 
 @dataclass(frozen=True)
@@ -496,6 +502,16 @@ def validate(cfg: Config) -> None:
         _check(rp.min_size <= r.total_env_steps,
                f"replay.min_size ({rp.min_size}) must be <= run.total_env_steps ({r.total_env_steps}): the learner "
                "waits for min_size transitions, at most one per env step, so this run would end with no update")
+    _check(rp.shards >= 1, f"replay.shards must be >= 1, got {rp.shards}")
+    if rp.shards > 1:
+        _check(not _on_policy(r.algo), f"replay.shards ({rp.shards}) must be 1 for the on-policy algorithm {r.algo}, "
+               "which has no replay")
+        _check(w.num_workers % rp.shards == 0,
+               f"replay.shards ({rp.shards}) must divide worker.num_workers ({w.num_workers}), so that every shard "
+               "gets the same share of the data")
+        _check(rp.capacity // rp.shards >= rp.min_size / rp.shards and rp.capacity // rp.shards >= lr.batch_size,
+               f"replay.capacity ({rp.capacity}) split over replay.shards ({rp.shards}) leaves each shard fewer "
+               f"slots than learner.batch_size ({lr.batch_size}) or its share of replay.min_size ({rp.min_size})")
     _check(rp.rate_tolerance >= lr.batches_per_call,
            f"replay.rate_tolerance ({rp.rate_tolerance}) must be >= learner.batches_per_call "
            f"({lr.batches_per_call}), or both sides could wait")

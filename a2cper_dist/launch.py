@@ -202,8 +202,8 @@ def check_checkpoint(checkpoint, cfg: Config, info) -> None:
     from a2cper_dist.persist.learner_codec import learner_on_cpu
     from a2cper_dist.replay import store
 
-    store.from_bytes(checkpoint.replay, cfg, info.encoder.dim, info.num_actions,
-                     source=str(checkpoint.path / "replay.msgpack"))
+    store.stores_from_bytes(checkpoint.replay, cfg, info.encoder.dim, info.num_actions,
+                            source=str(checkpoint.path / "replay.msgpack"))
     learner_on_cpu(cfg, info.encoder.dim, info.num_actions, checkpoint.learner, str(checkpoint.path / "learner.pt"))
 
 

@@ -173,7 +173,7 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
         if not measure:
             return point
         pids = {"driver": [os.getpid()], "learner": [ray.get(backend.learner.pid.remote())],
-                "replay": [ray.get(backend.replay.pid.remote())],
+                "replay": ray.get([r.pid.remote() for r in backend.replays]),
                 "worker": ray.get([w.pid.remote() for w in backend.shells]), **ray_processes()}
         pids["env_subprocesses"] = descendants(pids["worker"])
         point["worker_nice"] = nice(pids["worker"][0])
@@ -195,6 +195,7 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
         snap = backend.poll()
         take(snap)
         cpu0 = {k: sum(cpu_seconds(p) for p in v) for k, v in pids.items()}
+        shard0 = [cpu_seconds(p) for p in pids["replay"]]
         busy0, total0 = machine_busy()
         steps0, t_start = sum(s.env_steps for s in snap.workers), time.time()
         learn0 = snap.learner
@@ -207,6 +208,7 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
             take(snap)
         t_end = time.time()
         cpu1 = {k: sum(cpu_seconds(p) for p in v) for k, v in pids.items()}
+        shard1 = [cpu_seconds(p) for p in pids["replay"]]
         busy1, total1 = machine_busy()
         dt, steps = t_end - t_start, sum(s.env_steps for s in snap.workers) - steps0
         per_worker = [(s.env_steps - a) / dt for s, a in zip(snap.workers, per0)]
@@ -218,6 +220,10 @@ def run_point(workers: int, envs: int, vector_env: str, seconds: float, extra: l
                                             "mean": round(float(np.mean(per_worker)), 1)},
             "cpu_us_per_env_step": {k: round(1e6 * (cpu1[k] - cpu0[k]) / max(steps, 1), 1) for k in pids},
             "cpu_cores": {k: round((cpu1[k] - cpu0[k]) / dt, 3) for k in pids},
+            "replay_shards": len(pids["replay"]),
+            "replay_cpu_cores_per_shard": [round((b - a) / dt, 3) for a, b in zip(shard0, shard1)],
+            "replay_inserted_per_shard": snap.replay.get("inserted_per_shard", [snap.replay.get("inserted")]),
+            "replay_sample_waits": snap.replay.get("sample_waits"),
             "machine_cpu_busy_cores": round((busy1 - busy0) / dt, 2),
             "machine_cores": round((total1 - total0) / dt, 2),
             "learner_updates_per_second": round((learn1["updates"] - learn0["updates"]) / dt, 1),
@@ -322,6 +328,7 @@ def table(points: list[dict[str, Any]]) -> str:
             continue
         c, lag = p["cpu_us_per_env_step"], p["adoption_lag"]
         shared = f", {p['workers_per_process']}/process" if p.get("workers_per_process", 1) > 1 else ""
+        shared += f", {p['replay_shards']} replay shards" if p.get("replay_shards", 1) > 1 else ""
         lines.append(
             f"| {p['workers']} x {p['envs_per_worker']}{shared}{' (again)' if p.get('repeat') else ''} | "
             f"{p['vector_env']} | "
@@ -399,6 +406,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rllib-python", default=sys.executable,
                     help="the interpreter of a venv with ray[rllib] and this package (default: this one)")
     ap.add_argument("--set", action="append", default=[], help="extra config overrides for every point")
+    ap.add_argument("--shards", default="", help="replay.shards values, e.g. 1,2: each narrow point once per value "
+                    "(where it divides the workers), the replay's CPU per shard beside one replay's")
     ap.add_argument("--worker-niceness", type=int, default=None,
                     help="nice value of Ray's worker processes (Ray's default: 15, so on a machine others load, the "
                          "actors get CPU only after every nice-0 process; 0 competes evenly)")
@@ -414,7 +423,8 @@ def main(argv: list[str] | None = None) -> int:
         startup = [] if args.no_startup else [int(x) for x in args.startup.split(",") if x]
         rllib = [int(x) for x in args.rllib.split(",") if x]
         per_process = [int(x) for x in args.per_process.split(",") if x]
-        if any(n < 1 for n in narrow + startup + rllib + per_process) or args.seconds <= 0:
+        shard_counts = [int(x) for x in args.shards.split(",") if x]
+        if any(n < 1 for n in narrow + startup + rllib + per_process + shard_counts) or args.seconds <= 0:
             raise ValueError("worker counts and --per-process values must be >= 1 and --seconds > 0")
         config_mod.load(None, args.set)
     except (ValueError, config_mod.ConfigError) as exc:
@@ -432,6 +442,9 @@ def main(argv: list[str] | None = None) -> int:
              {"workers_per_process": k}) for k in per_process for n in narrow if k == 1 or n > 1]
     if not per_process:
         plan = [(n, 4, "sync", args.seconds, args.set, True, {}) for n in narrow]
+    if shard_counts:
+        plan = [(n, e, mode, secs, [*extra, f"replay.shards={k}"], m, {**tags, "replay_shards": k})
+                for k in shard_counts for n, e, mode, secs, extra, m, tags in plan if n % k == 0]
     plan += [(w, e, "async", args.seconds, args.set, True, {}) for w, e in wide]
     if 1 in narrow or any(p["workers"] == 1 and p["vector_env"] == "sync" for p in points):
         plan.append((1, 4, "sync", args.seconds, args.set, True, {"repeat": True}))

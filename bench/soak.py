@@ -119,7 +119,9 @@ class Sampler:
 
     def actor_roles(self, backend: Any) -> None:
         ray = backend.ray
-        actors = {"replay": backend.replay, "learner": backend.learner,
+        from a2cper_dist.runtime.backends import replay_names
+
+        actors = {**dict(zip(replay_names(len(backend.replays)), backend.replays)), "learner": backend.learner,
                   **{f"worker {i}": w for i, w in enumerate(backend.workers)}}
         for name, actor in actors.items():
             try:

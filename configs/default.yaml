@@ -52,6 +52,7 @@ replay:
   eps: 0.001  # Added to |delta| so no transition has zero priority (> 0).
   min_size: 1000  # Transitions stored before the first sample.
   rate_tolerance: 20.0  # Updates the learner may run ahead of or behind replay_ratio * inserts before one side waits.
+  shards: 1  # Replay actors (>= 1; off-policy algorithms only). Each holds capacity / shards transitions and takes the pushes of the workers whose index modulo shards is its own; the learner asks them in proportion to their priority masses (a2cper_dist.replay.shards). For a cluster whose workers push more than one replay actor can take (docs/scaling.md); on one machine one is enough. It must divide worker.num_workers, so that every shard gets the same share of the data.
 
 worker:
   num_workers: 2  # Env-worker actors (>= 1).

@@ -230,6 +230,19 @@ def _read_envelope(data: bytes, max_bytes: int, source: str) -> tuple[dict, slic
     return fields, span
 
 
+def kind_of(data: bytes, max_bytes: int) -> str | None:
+    """The ``kind`` an envelope says it holds (nothing checked past the envelope: ``unpack`` does that); None if
+    ``data`` is no envelope this module could read."""
+    if not isinstance(data, (bytes, bytearray, memoryview)) or not 0 < memoryview(data).nbytes <= max_bytes:
+        return None
+    try:
+        fields, _ = _read_envelope(bytes(data), max_bytes, "<bytes>")
+    except (SerializationError, msgpack.OutOfData, ValueError, TypeError, msgpack.UnpackException, RecursionError):
+        return None
+    kind = fields.get("kind")
+    return kind if isinstance(kind, str) and fields.get("magic") == MAGIC else None
+
+
 def unpack(data: bytes, kind: str, *, max_bytes: int, source: str = "<bytes>") -> dict:
     """The payload of a ``pack(kind, ...)`` result; refuses anything else with ``SerializationError``."""
     if not isinstance(max_bytes, int) or isinstance(max_bytes, bool) or max_bytes < 1:

@@ -147,7 +147,7 @@ class PrioritizedReplay:
         self.limiter.updates += k
         self.sampled += k * b
         data = TransitionBatch(*(a[idx] for a in self.storage))
-        return SampledBatch(data, idx, self.generation[idx], weights)
+        return SampledBatch(data, idx, self.generation[idx], weights, float(self.tree.total))
 
     def update_priorities(self, indices: np.ndarray, generations: np.ndarray, priorities: np.ndarray) -> int:
         """Sets new priorities (already ``(|delta| + eps) ** alpha``); returns how many were applied.

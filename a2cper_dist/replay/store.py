@@ -6,7 +6,7 @@ from typing import cast
 
 from a2cper_dist.algos.defaults import ON_POLICY
 from a2cper_dist.config import Config
-from a2cper_dist.replay import onpolicy
+from a2cper_dist.replay import onpolicy, shards
 from a2cper_dist.replay import snapshot as replay_snapshot
 from a2cper_dist.replay.onpolicy import OnPolicyQueue
 from a2cper_dist.replay.prioritized import PrioritizedReplay
@@ -19,6 +19,11 @@ def make_store(cfg: Config, obs_dim: int, num_actions: int) -> Store:
         return OnPolicyQueue(cfg.learner.batch_size, cfg.replay.rate_tolerance, obs_dim, num_actions)
     return PrioritizedReplay(cfg.replay, obs_dim, num_actions, cfg.learner.batch_size, cfg.learner.replay_ratio,
                              cfg.run.total_env_steps, seed=cfg.run.seed)
+
+
+def make_stores(cfg: Config, obs_dim: int, num_actions: int) -> list[Store]:
+    """One store per replay shard (``replay.shards``; the on-policy queue is one)."""
+    return [make_store(shards.shard_config(cfg, s), obs_dim, num_actions) for s in range(cfg.replay.shards)]
 
 
 def to_bytes(store: Store) -> bytes:
@@ -41,3 +46,20 @@ def from_bytes(data: bytes, cfg: Config, obs_dim: int, num_actions: int, source:
                                       num_actions=num_actions, batch_size=cfg.learner.batch_size,
                                       replay_ratio=cfg.learner.replay_ratio,
                                       total_env_steps=cfg.run.total_env_steps, source=source)
+
+
+def stores_to_bytes(parts: list[bytes]) -> bytes:
+    """The checkpoint's replay bytes from each shard's ``to_bytes`` (one shard: its bytes as they are)."""
+    return shards.join_snapshots(parts)
+
+
+def stores_from_bytes(data: bytes, cfg: Config, obs_dim: int, num_actions: int, source: str) -> list[Store]:
+    """Each shard's store from a checkpoint's replay bytes (``from_bytes`` for each, with its shard's config)."""
+    parts = shards.split_snapshots(data, cfg.replay.shards, cfg.checkpoint.max_bytes, source)
+    return [from_bytes(part, shards.shard_config(cfg, s), obs_dim, num_actions,
+                       source if len(parts) == 1 else f"{source} (shard {s})") for s, part in enumerate(parts)]
+
+
+def shard_bytes(data: bytes, cfg: Config, source: str) -> list[bytes]:
+    """Each shard's part of a checkpoint's replay bytes, not decoded (each replay actor decodes its own)."""
+    return shards.split_snapshots(data, cfg.replay.shards, cfg.checkpoint.max_bytes, source)

@@ -24,6 +24,7 @@ import ray
 
 from a2cper_dist.config import Config
 from a2cper_dist.replay import store
+from a2cper_dist.replay.shards import shard_of
 from a2cper_dist.replay.store import make_store
 from a2cper_dist.runtime.loops import LearnerLoop, WeightsBoard, WorkerLoop, adopts_at_episode_end
 from a2cper_dist.runtime.types import EpisodeStats, SampledBatch, TransitionBatch, Weights
@@ -168,7 +169,9 @@ class LearnerShell(_Placement):
     soon as they are published without a stream of polling calls.
     """
 
-    def __init__(self, cfg: Config, obs_dim: int, num_actions: int, replay: Any, state: bytes | None = None) -> None:
+    def __init__(self, cfg: Config, obs_dim: int, num_actions: int, replays: list[Any],
+                 state: bytes | None = None) -> None:
+        """``replays``: the replay actors' handles, one per shard (``replay.shards``)."""
         from a2cper_dist.persist.learner_codec import load_learner
         from a2cper_dist.runtime.learner import Learner
 
@@ -181,7 +184,7 @@ class LearnerShell(_Placement):
         processes = -(-cfg.worker.num_workers // cfg.worker.workers_per_process)  # one long-poll each: LongPollFeed
         self.board = WeightsBoard(put=lambda w: weights_reply(w, processes))
         self._publish(self.learner.publish())
-        self.loop = LearnerLoop(self.learner, replay, RayTransport(), cfg.learner.batches_per_call,
+        self.loop = LearnerLoop(self.learner, replays, RayTransport(), cfg.learner.batches_per_call,
                                 cfg.learner.prefetch, self._publish, self._lock)
         self._stop = threading.Event()
         self._error: str | None = None
@@ -384,8 +387,9 @@ class EnvWorkerShell(_Placement):
     in its thread (``restart``), so the shell's other workers go on and keep their restarts.
     """
 
-    def __init__(self, cfg: Config, indices: list[int], replay_name: str, learner_name: str,
+    def __init__(self, cfg: Config, indices: list[int], replay_names: list[str], learner_name: str,
                  max_env_steps: list[int], segment: int = 0, start_env_steps: int = 0) -> None:
+        """``replay_names``: the replay actors' names, one per shard; worker ``i`` pushes to ``shards.shard_of``'s."""
         self.cfg = cfg
         self.incarnation = uuid.uuid4().hex
         # A re-created actor seeds its envs from its own incarnation number: it must not replay the first's episodes.
@@ -394,13 +398,15 @@ class EnvWorkerShell(_Placement):
             again = ray.get_runtime_context().was_current_actor_reconstructed
         # Looked up by name rather than passed in: Ray keeps handle arguments in the object store,
         # which a restarted actor could lose.
-        self.replay, self.learner = named_actor(replay_name), named_actor(learner_name)
+        self.replays = {s: named_actor(replay_names[s])
+                        for s in sorted({shard_of(i, len(replay_names)) for i in indices})}
+        self.learner = named_actor(learner_name)
         self._stop = threading.Event()
         self.feed = LongPollFeed(self.learner, self._stop)
         reseed = int(self.incarnation[:8], 16) if again else 0
         self.segment = segment
-        self.slots = [_WorkerSlot(cfg, index, self.replay, self.feed, budget, segment, start_env_steps, reseed,
-                                  carried=not again, incarnation_id=self.incarnation)
+        self.slots = [_WorkerSlot(cfg, index, self._replay_of(index), self.feed, budget, segment, start_env_steps,
+                                  reseed, carried=not again, incarnation_id=self.incarnation)
                       for index, budget in zip(indices, max_env_steps, strict=True)]
 
     def restart(self, slot: int) -> bool:
@@ -415,10 +421,15 @@ class EnvWorkerShell(_Placement):
         old.join()
         old.close()
         restarts = old.restarts + 1
-        self.slots[slot] = _WorkerSlot(self.cfg, old.worker.index, self.replay, self.feed, 0, self.segment,
+        index = old.worker.index
+        self.slots[slot] = _WorkerSlot(self.cfg, index, self._replay_of(index), self.feed, 0, self.segment,
                                        old.worker.start_env_steps, int(uuid.uuid4().hex[:8], 16), carried=False,
                                        incarnation_id=f"{self.incarnation}-{restarts}", restarts=restarts)
         return True
+
+    def _replay_of(self, worker: int) -> Any:
+        """The replay shard worker ``worker`` pushes to."""
+        return self.replays[shard_of(worker, self.cfg.replay.shards)]
 
     def take_initial_weights(self, weights: Weights) -> None:
         """A fresh run's first weights from the driver (``learner.initial_weights``): the workers step with them

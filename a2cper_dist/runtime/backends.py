@@ -12,8 +12,7 @@ from typing import Any, NamedTuple
 
 from a2cper_dist.config import Config
 from a2cper_dist.persist.learner_codec import load_learner, save_learner
-from a2cper_dist.replay import store
-from a2cper_dist.replay.store import make_store
+from a2cper_dist.replay import shards, store
 from a2cper_dist.runtime import embedded
 from a2cper_dist.runtime.embedded import startup_concurrency  # noqa: F401  (its callers import it from here)
 from a2cper_dist.runtime.envs import EnvInfo
@@ -84,6 +83,11 @@ def shell_groups(num_workers: int, per_process: int) -> list[list[int]]:
     return [list(range(first, min(first + per_process, num_workers))) for first in range(0, num_workers, per_process)]
 
 
+def replay_names(shards: int) -> list[str]:
+    """The replay actors' names in messages: ``replay``, or ``replay 0`` ... with several shards."""
+    return ["replay"] if shards == 1 else [f"replay {s}" for s in range(shards)]
+
+
 def shell_name(indices: list[int]) -> str:
     return f"worker {indices[0]}" if len(indices) == 1 else f"workers {indices[0]}-{indices[-1]}"
 
@@ -115,21 +119,25 @@ class InProcessBackend:
         self.workers = [EnvWorker(cfg, i, segment(resume), start) for i in range(cfg.worker.num_workers)]
         self.learner = Learner(cfg, dim, info.num_actions)
         if resume is None:
-            self.replay = make_store(cfg, dim, info.num_actions)
+            self.replays = store.make_stores(cfg, dim, info.num_actions)
         else:
-            self.replay = store.from_bytes(resume.replay, cfg, dim, info.num_actions,
-                                           source="checkpoint replay.msgpack")
+            self.replays = store.stores_from_bytes(resume.replay, cfg, dim, info.num_actions,
+                                                   source="checkpoint replay.msgpack")
             load_learner(self.learner, resume.learner, source="checkpoint learner.pt")
+        self.replay = self.replays[0]
+        """The first shard: the replay itself unless ``replay.shards`` > 1."""
         self.budgets = split(cfg.run.total_env_steps - (resume.env_steps if resume else 0), cfg.worker.num_workers)
         self.started = time.perf_counter()
         transport, lr = LocalTransport(), cfg.learner
-        replay = local_replay(self.replay)
+        replays = [local_replay(r) for r in self.replays]
         self.board = WeightsBoard()
         self.board.publish(self.learner.publish())
-        self.worker_loops = [WorkerLoop(w, replay, self.board, transport, cfg.worker.max_pushes_in_flight, budget,
+        n = len(replays)
+        self.worker_loops = [WorkerLoop(w, replays[shards.shard_of(w.index, n)], self.board, transport,
+                                        cfg.worker.max_pushes_in_flight, budget,
                                         at_episode_end=adopts_at_episode_end(cfg))
                              for w, budget in zip(self.workers, self.budgets)]
-        self.learner_loop = LearnerLoop(self.learner, replay, transport, lr.batches_per_call, lr.prefetch,
+        self.learner_loop = LearnerLoop(self.learner, replays, transport, lr.batches_per_call, lr.prefetch,
                                         self.board.publish)
         for loop in self.worker_loops:
             loop.start()
@@ -156,7 +164,8 @@ class InProcessBackend:
     def poll(self) -> RunStatus:
         learner = {**self.learner.stats(), "wall_seconds": time.perf_counter() - self.started}
         n = len(self.workers)
-        return RunStatus([w.stats() for w in self.workers], learner, self.replay.stats(), [], n, [0] * n, [], [])
+        replay = shards.merge_stats([r.stats() for r in self.replays])
+        return RunStatus([w.stats() for w in self.workers], learner, replay, [], n, [0] * n, [], [])
 
     def latest_weights(self) -> Weights:
         return self.board.ref
@@ -164,7 +173,7 @@ class InProcessBackend:
     def checkpoint(self) -> tuple[bytes, bytes]:
         """(learner bytes, replay bytes), taken between two updates, the replay with every priority sent."""
         self.learner_loop.flush()
-        return save_learner(self.learner), store.to_bytes(self.replay)
+        return save_learner(self.learner), store.stores_to_bytes([store.to_bytes(r) for r in self.replays])
 
     def describe(self) -> str:
         return "in-process (no Ray)"
@@ -219,8 +228,9 @@ class RayBackend:
             self._kill_all(actors)  # the ones that did start hold resources that a retry will need
             need = self.cfg.resources
             message = (f"actors not running after {STARTUP_TIMEOUT_S:.0f} s ({', '.join(late)}); the cluster may lack "
-                       f"resources (learner {need.learner_cpus} CPU {dict(need.learner_resources) or ''}, replay "
-                       f"{need.replay_cpus} CPU {dict(need.replay_resources) or ''}, {n} workers x "
+                       f"resources (learner {need.learner_cpus} CPU {dict(need.learner_resources) or ''}, "
+                       f"{self.cfg.replay.shards} replay x {need.replay_cpus} CPU {dict(need.replay_resources) or ''}, "
+                       f"{n} workers x "
                        f"{need.worker_cpus} CPU); available: {free}")
             if attempt == 2 or not fits(self._demands(late), free):
                 raise BackendError(message)
@@ -245,21 +255,25 @@ class RayBackend:
         Replay, Learner_, Worker = self._classes
         dim = info.encoder.dim
         run_id = uuid.uuid4().hex[:12]
-        replay_name, learner_name = f"a2cper-replay-{run_id}", f"a2cper-learner-{run_id}"
+        learner_name = f"a2cper-learner-{run_id}"
+        replay_names = [f"a2cper-replay-{run_id}-{s}" for s in range(cfg.replay.shards)]
+        states = store.shard_bytes(resume.replay, cfg, "checkpoint replay.msgpack") if resume else \
+            [None] * cfg.replay.shards
         # Inside a placement group (a tune trial's) the workers stay in it; SPREAD would take them out.
         spread = "SPREAD" if ray.util.get_current_placement_group() is None else None
         self.groups = shell_groups(cfg.worker.num_workers, cfg.worker.workers_per_process)
         shares = [w.share for w in self.supervisor.workers]
 
         def central() -> None:
-            self.replay = Replay.options(name=replay_name).remote(cfg, dim, info.num_actions,
-                                                                  resume.replay if resume else None)
-            self.learner = Learner_.options(name=learner_name).remote(cfg, dim, info.num_actions, self.replay,
+            self.replays = [Replay.options(name=name).remote(shards.shard_config(cfg, s), dim, info.num_actions,
+                                                             state)
+                            for s, (name, state) in enumerate(zip(replay_names, states))]
+            self.learner = Learner_.options(name=learner_name).remote(cfg, dim, info.num_actions, self.replays,
                                                                       resume.learner if resume else None)
 
         def shells() -> None:
             self.shells = [Worker.options(scheduling_strategy=spread, num_cpus=cfg.resources.worker_cpus * len(idx))
-                           .remote(cfg, idx, replay_name, learner_name, [shares[i] for i in idx], segment(resume),
+                           .remote(cfg, idx, replay_names, learner_name, [shares[i] for i in idx], segment(resume),
                                    start)
                            for idx in self.groups]
 
@@ -274,7 +288,7 @@ class RayBackend:
         """Worker index -> its place in its shell."""
         self.workers = [self.shells[g] for g in self.shell_of]
         """Worker index -> its shell's handle (several indices share one with ``worker.workers_per_process`` > 1)."""
-        return [self.replay, self.learner, *self.shells]
+        return [*self.replays, self.learner, *self.shells]
 
     def _demands(self, late: list[str]) -> dict[str, float]:
         """What the late actors ask of the cluster, summed by resource."""
@@ -282,9 +296,12 @@ class RayBackend:
         total: dict[str, float] = {}
         hosted = {shell_name(idx): len(idx) for idx in self.groups}
         for name in late:
-            ask = {"replay": {"CPU": res.replay_cpus, **res.replay_resources},
-                   "learner": {"CPU": res.learner_cpus, **res.learner_resources}}.get(
-                name, {"CPU": res.worker_cpus * hosted.get(name, 1)})
+            if name.startswith("replay"):
+                ask = {"CPU": res.replay_cpus, **res.replay_resources}
+            elif name == "learner":
+                ask = {"CPU": res.learner_cpus, **res.learner_resources}
+            else:
+                ask = {"CPU": res.worker_cpus * hosted.get(name, 1)}
             for key, value in ask.items():
                 total[key] = total.get(key, 0.0) + value
         return total
@@ -298,7 +315,7 @@ class RayBackend:
             return [], {}
         except ray.exceptions.GetTimeoutError:
             _, waiting = ray.wait(refs, num_returns=len(refs), timeout=1, fetch_local=False)
-            names = ["replay", "learner", *(shell_name(idx) for idx in self.groups)]
+            names = [*replay_names(len(self.replays)), "learner", *(shell_name(idx) for idx in self.groups)]
             # read before the kills give the started actors' resources back
             return [name for name, ref in zip(names, refs) if ref in waiting], ray.available_resources()
         except ray.exceptions.RayActorError as exc:
@@ -318,10 +335,10 @@ class RayBackend:
 
     def poll(self) -> RunStatus:
         ray = self.ray
-        learner_ref, replay_ref = self.learner.stats.remote(), self.replay.stats.remote()
+        learner_ref, replay_refs = self.learner.stats.remote(), [r.stats.remote() for r in self.replays]
         try:
             learner = ray.get(learner_ref, timeout=30)
-            replay = ray.get(replay_ref, timeout=30)
+            replay = shards.merge_stats(ray.get(replay_refs, timeout=30))
         except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
             raise BackendError(f"learner or replay actor failed: {exc}") from None
         if learner.get("error"):
@@ -388,7 +405,7 @@ class RayBackend:
                 self._kill_all([self.shells[g]])
             else:
                 self.shells[g].retire.remote(self.slots[i])
-            self.replay.retire_worker.remote(i)
+            self.replays[shards.shard_of(i, len(self.replays))].retire_worker.remote(i)
             sup.kill_sent(i)
             self._stats_refs[i], self._stats_sent[i] = None, None
         run_env_steps = self._start_env_steps + sum(w.env_steps for w in sup.workers)
@@ -432,7 +449,9 @@ class RayBackend:
         """(learner bytes, replay bytes); the learner pauses only while its state is copied."""
         ray = self.ray
         try:
-            return tuple(ray.get([self.learner.checkpoint.remote(), self.replay.snapshot.remote()], timeout=300))
+            learner, *parts = ray.get([self.learner.checkpoint.remote(), *(r.snapshot.remote() for r in self.replays)],
+                                      timeout=300)
+            return learner, store.stores_to_bytes(parts)
         except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
             raise BackendError(f"checkpoint failed: {exc}") from None
 
@@ -440,11 +459,13 @@ class RayBackend:
         """Node id of each actor."""
         ray = self.ray
         try:
-            learner, replay, *shells = ray.get([a.node_id.remote() for a in [self.learner, self.replay,
-                                                                              *self.shells]], timeout=30)
+            learner, *nodes = ray.get([a.node_id.remote() for a in [self.learner, *self.replays, *self.shells]],
+                                      timeout=30)
         except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as exc:
             raise BackendError(f"cannot ask the actors where they run: {exc}") from None
-        return {"learner": learner, "replay": replay, "workers": [shells[g] for g in self.shell_of]}
+        replays, shells = nodes[:len(self.replays)], nodes[len(self.replays):]
+        where = {"learner": learner, "replay": replays[0], "workers": [shells[g] for g in self.shell_of]}
+        return where if len(replays) == 1 else {**where, "replay_shards": replays}
 
     def describe(self) -> str:
         nodes = len(set(self.placement()["workers"]))
@@ -455,7 +476,7 @@ class RayBackend:
         """Stops every actor, and waits (up to ``STOP_WAIT_S``) until Ray reports each dead, so that a run
         started next on the same cluster finds their resources free (one actor's failure stops no other)."""
         ray = self.ray
-        actors = [*self.shells, self.learner, self.replay]
+        actors = [*self.shells, self.learner, *self.replays]
         stops = []
         for actor in [*self.shells, self.learner]:
             try:

@@ -32,7 +32,7 @@ def start(cfg: Config, node_ip: str) -> None:
     import ray
 
     res = cfg.resources
-    need = res.learner_cpus + res.replay_cpus + cfg.worker.num_workers * res.worker_cpus
+    need = res.learner_cpus + cfg.replay.shards * res.replay_cpus + cfg.worker.num_workers * res.worker_cpus
     concurrency = startup_concurrency(cfg)
     ray.init(address="local", _node_ip_address=node_ip, num_cpus=max(os.cpu_count() or 1, math.ceil(need)),
              logging_level="warning", log_to_driver=True,  # type: ignore[arg-type]  # Ray's stub: int only

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from a2cper_dist.algos.defaults import ON_POLICY
 from a2cper_dist.config import Config
+from a2cper_dist.replay.shards import ShardPicker
 from a2cper_dist.runtime.types import SampledBatch, Weights
 from a2cper_dist.runtime.worker import EnvWorker
 
@@ -261,37 +262,54 @@ class LearnerLoop:
     request for the next batches is already out while the current ones train, so a batch's priorities reach the
     replay before the request after that, as they did when each went on its own call.
 
+    ``replays``: the replay's shards (one unless ``replay.shards`` > 1). Each request goes to one, picked in
+    proportion to their priority masses (``replay.shards.ShardPicker``); a batch's priorities go to the shard it
+    came from, with the next request if that goes there too, else on their own call.
+
     ``publish``: called with the learner's new weights (the Ray shell puts them in the object store
     and wakes the long-polls; in-process they go on the board). ``lock``: held around each update,
     so that a checkpoint taken from another thread falls between two.
     """
 
-    def __init__(self, learner: Learner, replay: Any, transport: Transport, batches_per_call: int, prefetch: bool,
-                 publish: Callable[[Weights], None], lock: Any = None) -> None:
-        self.learner, self.replay, self.t = learner, replay, transport
+    def __init__(self, learner: Learner, replays: list[Any], transport: Transport, batches_per_call: int,
+                 prefetch: bool, publish: Callable[[Weights], None], lock: Any = None) -> None:
+        self.learner, self.replays, self.t = learner, replays, transport
         self.k, self.prefetch, self.publish = batches_per_call, prefetch, publish
         self.lock = lock if lock is not None else contextlib.nullcontext()
+        self.picker = ShardPicker(len(replays))
         self.next_sample: Any = None
-        self.priorities: tuple[Any, Any, Any] | None = None
-        """(indices, generations, priorities) of the last batches trained on, not sent yet."""
+        self.next_shard = 0
+        self.priorities: tuple[int, tuple[Any, Any, Any]] | None = None
+        """(shard, (indices, generations, priorities)) of the last batches trained on, not sent yet."""
+        self.sent: collections.deque = collections.deque()
+        """Priorities sent on their own (to a shard the next request did not go to), not answered yet."""
 
     def _request(self) -> Any:
+        shard = self.picker.pick()
         priorities, self.priorities = self.priorities, None
-        return self.t.call(self.replay, "sample", self.k, priorities)
+        if priorities is not None and priorities[0] != shard:
+            self.sent.append(self.t.call(self.replays[priorities[0]], "update_priorities", *priorities[1]))
+            priorities = None
+        self.next_shard = shard
+        return self.t.call(self.replays[shard], "sample", self.k, None if priorities is None else priorities[1])
 
     def step(self) -> bool:
         """One update if a sample has answered; False if none has yet."""
+        while self.sent and self.t.done(self.sent[0]):
+            self.t.get(self.sent.popleft())  # raises what the replay raised on them
         if self.next_sample is None:
             self.next_sample = self._request()
         if not self.t.done(self.next_sample):
             return False
         sampled: SampledBatch = self.t.get(self.next_sample)  # raises what the replay raised on the priorities too
+        shard = self.next_shard
+        self.picker.observe(shard, sampled.mass)
         self.next_sample = self._request() if self.prefetch else None
         with self.lock:
             before = self.learner.updates
             prios = self.learner.update(sampled)
         if prios is not None:
-            self.priorities = (sampled.indices, sampled.generations, prios)
+            self.priorities = (shard, (sampled.indices, sampled.generations, prios))
         if self.learner.should_publish(before):
             self.publish(self.learner.publish())
         return True
@@ -300,11 +318,12 @@ class LearnerLoop:
         """Sends the priorities not sent yet on their own and waits for the replay to take them (before a checkpoint
         of the replay that must hold them)."""
         if self.priorities is not None:
-            priorities, self.priorities = self.priorities, None
-            handle = self.t.call(self.replay, "update_priorities", *priorities)
-            while not self.t.done(handle, 1.0):
+            (shard, priorities), self.priorities = self.priorities, None
+            self.sent.append(self.t.call(self.replays[shard], "update_priorities", *priorities))
+        while self.sent:
+            while not self.t.done(self.sent[0], 1.0):
                 pass
-            self.t.get(handle)
+            self.t.get(self.sent.popleft())
 
     def wait(self, timeout: float) -> None:
         """Waits up to ``timeout`` for the sample in flight."""

@@ -64,12 +64,15 @@ class SampledBatch(NamedTuple):
     indices: [K, B] int64 replay slots.
     generations: [K, B] int64 insert counters of those slots (to drop stale priority updates).
     weights: [K, B] float32 importance weights, max 1 within each batch.
+    mass: the store's priority mass when it sampled them (0 where it has none): how the learner weighs replay
+    shards (``replay.shards.ShardPicker``).
     """
 
     data: TransitionBatch
     indices: np.ndarray
     generations: np.ndarray
     weights: np.ndarray
+    mass: float = 0.0
 
 
 class Weights(NamedTuple):

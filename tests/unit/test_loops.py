@@ -112,7 +112,7 @@ def test_the_learner_samples_ahead_with_prefetch_and_sends_the_priorities_with_t
             store.add(chunk)
     replay = LocalActor(Recording(), {"sample": lambda k, *_: store.limiter.can_sample(k)})
     published: list[Weights] = []
-    loop = LearnerLoop(Learner(cfg, info.encoder.dim, info.num_actions), replay, t, 1, prefetch, published.append)
+    loop = LearnerLoop(Learner(cfg, info.encoder.dim, info.num_actions), [replay], t, 1, prefetch, published.append)
     assert loop.step() and loop.step()
     # one call per update: the first batch's priorities go with the request after the one already out (prefetch)
     expected = ["sample", "sample", "priorities+sample"] if prefetch else ["sample", "priorities+sample"]
@@ -138,8 +138,8 @@ def test_the_in_process_backend_runs_the_shared_loops():
     assert min(s.weights_version for s in snap.workers) >= 1  # the workers adopted published weights
     # One replay behind every loop, the backend's own, and what the learner trained on came through the
     # workers' pushes (whole chunks) into it.
-    loops = [*backend.worker_loops, backend.learner_loop]
-    assert all(loop.replay.obj.store is backend.replay for loop in loops)
+    assert all(loop.replay.obj.store is backend.replay for loop in backend.worker_loops)
+    assert [r.obj.store for r in backend.learner_loop.replays] == [backend.replay]
     assert backend.learner_loop.learner is backend.learner
     assert snap.replay["inserted"] > 0 and snap.replay["inserted"] % cfg.worker.chunk_size == 0
     assert snap.replay["sampled"] >= snap.learner["updates"] * cfg.learner.batch_size > 0
@@ -233,7 +233,7 @@ def test_an_exception_in_the_replay_s_priority_update_fails_the_learner_loop():
             return store.sample(k)
 
     replay = LocalActor(BrokenPriorities(), {"sample": lambda k, *_: store.limiter.can_sample(k)})
-    loop = LearnerLoop(Learner(cfg, info.encoder.dim, info.num_actions), replay, LocalTransport(), 1, True,
+    loop = LearnerLoop(Learner(cfg, info.encoder.dim, info.num_actions), [replay], LocalTransport(), 1, True,
                        lambda weights: None)
     with pytest.raises(ValueError, match="priorities of the wrong shape"):
         for _ in range(5):  # before: every update trained on, the error never read

@@ -75,7 +75,7 @@ def backend(workers: list[Actor], learner: Actor | None = None, clock: Clock | N
     b = RayBackend.__new__(RayBackend)  # the wiring without a cluster: what _poll_workers and the getters use
     b.ray, b.cfg = FakeRay(), config.load(None, [])
     b.supervisor = Supervisor(len(workers), 1_000, 5.0, clock or time.monotonic)
-    b.workers, b.learner, b.replay = workers, learner or Actor(), Actor()
+    b.workers, b.learner, b.replays = workers, learner or Actor(), [Actor()]
     b.shells, b.groups = workers, [[i] for i in range(len(workers))]
     b.shell_of, b.slots = list(range(len(workers))), [0] * len(workers)
     b._stats_refs, b._stats_sent = [None] * len(workers), [None] * len(workers)
@@ -113,7 +113,7 @@ def test_a_retired_worker_is_killed_for_good_once_and_the_replay_drops_its_pushe
     b.supervisor.answered(1, stats(0), None, True, "b")  # worker 1 is fine
     assert b.supervisor.alive() == 1
     b._poll_workers()
-    assert b.ray.killed == [(workers[0], True)] and b.replay.retire_worker.calls == [(0,)]
+    assert b.ray.killed == [(workers[0], True)] and b.replays[0].retire_worker.calls == [(0,)]
     b._poll_workers()
     assert b.ray.killed == [(workers[0], True)]  # once
     assert len(workers[0].stats.calls) == 0 and len(workers[1].stats.calls) == 1  # nobody asks it any more
@@ -203,7 +203,7 @@ def test_actors_that_do_not_start_while_the_cluster_has_room_are_started_once_mo
     b = RayBackend(config.load(None, ["worker.num_workers=2"]), check_env("CartPole-v1"), "x:1", "127.0.0.2")
     assert [a.kind for a in made] == ["replay", "learner", "worker", "worker"] * 2
     assert [a for a, _ in fake.killed] == made[:4]  # the first set, all of it, for good
-    assert b.learner is made[5] and b.replay is made[4] and b.workers == made[6:]
+    assert b.learner is made[5] and b.replays == [made[4]] and b.workers == made[6:]
     assert "(learner)" in capsys.readouterr().out
 
 
@@ -217,7 +217,7 @@ def test_on_its_own_ray_a_run_creates_the_workers_first_and_on_a_cluster_the_rep
     made, _ = started(monkeypatch, {"CPU": 4.0}, never_ready="none", embedded=True)
     b = RayBackend(cfg, check_env("CartPole-v1"), None, "127.0.0.2")
     assert [a.kind for a in made] == ["worker", "worker", "replay", "learner"]
-    assert b.replay is made[2] and b.learner is made[3] and b.workers == made[:2]
+    assert b.replays == [made[2]] and b.learner is made[3] and b.workers == made[:2]
     made, _ = started(monkeypatch, {"CPU": 4.0}, never_ready="none", embedded=False)
     RayBackend(cfg, check_env("CartPole-v1"), "x:1", "127.0.0.2")
     assert [a.kind for a in made] == ["replay", "learner", "worker", "worker"]
@@ -371,11 +371,11 @@ def test_a_retired_worker_of_a_shared_shell_stops_alone_until_its_shell_has_no_l
     for j in (0, 2, 3):
         sup.answered(j, stats(0), None, True, "a")  # the others are fine
     b._poll_workers()
-    assert shells[0].retire.calls == [(1,)] and b.ray.killed == [] and b.replay.retire_worker.calls == [(1,)]
+    assert shells[0].retire.calls == [(1,)] and b.ray.killed == [] and b.replays[0].retire_worker.calls == [(1,)]
     sup.failed(0, "ActorDiedError", dead=True)
     b._poll_workers()
     assert b.ray.killed == [(shells[0], True)] and shells[0].retire.calls == [(1,)]
-    assert b.replay.retire_worker.calls == [(1,), (0,)] and shells[1].retire.calls == []
+    assert b.replays[0].retire_worker.calls == [(1,), (0,)] and shells[1].retire.calls == []
 
 
 def test_many_more_worker_processes_than_cpus_get_a_hint_to_share_them() -> None:
