@@ -7,7 +7,8 @@
 # The grid is an image: the conv stem's 2x2 patches make 25 cell tokens (network.image_tokens 36).
 # Result, seed 0 (docs/results.md, MinAtar section; bench/results/minatar-breakout-seed0.json): greedy eval
 # 3.5 at 25k env steps, 5.7 at 150k (random play 0.38), in 1,379 s; this project's DQN with these settings
-# (and epsilon over 100k env steps) reached 8.5 at 150k.
+# (and epsilon over 100k env steps) reached 8.5 at 150k; the MinAtar paper's DQN settings (bench/peers/minatar_dqn.py,
+# 24 Dec) 5.7.
 run:
   env_id: a2cper_dist.research.minatar_env:MinAtar/Breakout-v1
   # What a bounded run fits on a 2-core machine shared with others (about 25 minutes; the MinAtar paper's

@@ -230,8 +230,7 @@ class RayBackend:
             message = (f"actors not running after {STARTUP_TIMEOUT_S:.0f} s ({', '.join(late)}); the cluster may lack "
                        f"resources (learner {need.learner_cpus} CPU {dict(need.learner_resources) or ''}, "
                        f"{self.cfg.replay.shards} replay x {need.replay_cpus} CPU {dict(need.replay_resources) or ''}, "
-                       f"{n} workers x "
-                       f"{need.worker_cpus} CPU); available: {free}")
+                       f"{n} workers x {need.worker_cpus} CPU); available: {free}")
             if attempt == 2 or not fits(self._demands(late), free):
                 raise BackendError(message)
             # The cluster had room: in the compose test a resumed learner's lease waited for ever on its argument
@@ -256,7 +255,7 @@ class RayBackend:
         dim = info.encoder.dim
         run_id = uuid.uuid4().hex[:12]
         learner_name = f"a2cper-learner-{run_id}"
-        replay_names = [f"a2cper-replay-{run_id}-{s}" for s in range(cfg.replay.shards)]
+        replay_ids = [f"a2cper-replay-{run_id}-{s}" for s in range(cfg.replay.shards)]
         states = store.shard_bytes(resume.replay, cfg, "checkpoint replay.msgpack") if resume else \
             [None] * cfg.replay.shards
         # Inside a placement group (a tune trial's) the workers stay in it; SPREAD would take them out.
@@ -267,13 +266,13 @@ class RayBackend:
         def central() -> None:
             self.replays = [Replay.options(name=name).remote(shards.shard_config(cfg, s), dim, info.num_actions,
                                                              state)
-                            for s, (name, state) in enumerate(zip(replay_names, states))]
+                            for s, (name, state) in enumerate(zip(replay_ids, states))]
             self.learner = Learner_.options(name=learner_name).remote(cfg, dim, info.num_actions, self.replays,
                                                                       resume.learner if resume else None)
 
         def shells() -> None:
             self.shells = [Worker.options(scheduling_strategy=spread, num_cpus=cfg.resources.worker_cpus * len(idx))
-                           .remote(cfg, idx, replay_names, learner_name, [shares[i] for i in idx], segment(resume),
+                           .remote(cfg, idx, replay_ids, learner_name, [shares[i] for i in idx], segment(resume),
                                    start)
                            for idx in self.groups]
 
