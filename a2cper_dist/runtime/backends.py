@@ -264,8 +264,10 @@ class RayBackend:
         shares = [w.share for w in self.supervisor.workers]
 
         def central() -> None:
-            self.replays = [Replay.options(name=name).remote(shards.shard_config(cfg, s), dim, info.num_actions,
-                                                             state)
+            # Several shards spread over the nodes as the workers do (their point is CPU on more than one node).
+            where = spread if cfg.replay.shards > 1 else None
+            self.replays = [Replay.options(name=name, scheduling_strategy=where)
+                            .remote(shards.shard_config(cfg, s), dim, info.num_actions, state)
                             for s, (name, state) in enumerate(zip(replay_ids, states))]
             self.learner = Learner_.options(name=learner_name).remote(cfg, dim, info.num_actions, self.replays,
                                                                       resume.learner if resume else None)

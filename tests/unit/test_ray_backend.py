@@ -170,10 +170,13 @@ def started(monkeypatch: pytest.MonkeyPatch, free: dict[str, float], never_ready
             self.kind = kind
 
         def options(self, **kwargs: Any) -> Cls:
+            self.kwargs = kwargs
             return self
 
         def remote(self, *args: Any) -> Actor:
             actor = Actor()
+            actor.options, actor.args = getattr(self, "kwargs", {}), args
+            self.kwargs = {}
             first = self.kind == never_ready and not any(a.kind == self.kind for a in made)
             actor.kind, actor.ready = self.kind, Method(lambda: Ref(True, ready=not first))
             made.append(actor)
@@ -221,6 +224,24 @@ def test_on_its_own_ray_a_run_creates_the_workers_first_and_on_a_cluster_the_rep
     made, _ = started(monkeypatch, {"CPU": 4.0}, never_ready="none", embedded=False)
     RayBackend(cfg, check_env("CartPole-v1"), "x:1", "127.0.0.2")
     assert [a.kind for a in made] == ["replay", "learner", "worker", "worker"]
+
+
+def test_replay_shards_are_actors_of_their_own_spread_over_the_nodes_and_the_learner_gets_them_all(
+        monkeypatch) -> None:
+    from a2cper_dist.runtime.envs import check_env
+
+    cfg = config.load(None, ["worker.num_workers=4", "replay.shards=2", "replay.capacity=1000", "replay.min_size=200"])
+    made, _ = started(monkeypatch, {"CPU": 4.0}, never_ready="none", embedded=False)
+    b = RayBackend(cfg, check_env("CartPole-v1"), "x:1", "127.0.0.2")
+    assert [a.kind for a in made] == ["replay", "replay", "learner", *["worker"] * 4]
+    assert b.replays == made[:2] and all(r.options["scheduling_strategy"] == "SPREAD" for r in b.replays)
+    assert [r.args[0].replay.capacity for r in b.replays] == [500, 500]  # each its share
+    assert made[2].args[3] == b.replays  # the learner samples from both
+    assert made[3].args[2] == [r.options["name"] for r in b.replays]  # each shell finds them by name
+    one = config.load(None, ["worker.num_workers=2"])
+    made, _ = started(monkeypatch, {"CPU": 4.0}, never_ready="none", embedded=False)
+    RayBackend(one, check_env("CartPole-v1"), "x:1", "127.0.0.2")
+    assert made[0].options["scheduling_strategy"] is None  # one replay: placed as before
 
 
 def test_a_fresh_run_hands_every_shell_the_learners_initial_weights_once(monkeypatch) -> None:
