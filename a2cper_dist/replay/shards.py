@@ -48,6 +48,9 @@ def shard_config(cfg: Config, shard: int) -> Config:
     return dataclasses.replace(cfg, replay=replay, run=run)
 
 
+STARVED_PICKS = 16
+
+
 class ShardPicker:
     """Which shard the next sample request goes to: smooth weighted round robin over the shards' priority masses.
 
@@ -60,15 +63,29 @@ class ShardPicker:
     def __init__(self, shards: int) -> None:
         self.mass = np.ones(shards)
         self.credit = np.zeros(shards)
+        self.resting = np.zeros(shards, np.int64)
+        """Picks each shard sits out after its rate limiter held a request back (``starved``)."""
 
     def observe(self, shard: int, mass: float) -> None:
         if math.isfinite(mass) and mass > 0:
             self.mass[shard] = mass
 
+    def starved(self, shard: int) -> None:
+        """Shard ``shard`` could not serve (its rate limiter: no new inserts for now): the others take its share for
+        the next ``STARVED_PICKS`` picks. A shard whose workers are spent or retired serves no more than that."""
+        self.resting[shard] = STARVED_PICKS
+        self.credit[shard] = 0.0
+
     def pick(self) -> int:
-        self.credit += self.mass / self.mass.sum()
-        shard = int(np.argmax(self.credit))
+        able = self.resting == 0
+        if not able.any():  # every shard held back: ask them in turn again
+            self.resting[:] = 0
+            able[:] = True
+        share = np.where(able, self.mass, 0.0)
+        self.credit += share / share.sum()
+        shard = int(np.argmax(np.where(able, self.credit, -np.inf)))
         self.credit[shard] -= 1.0
+        self.resting = np.maximum(self.resting - 1, 0)
         return shard
 
 

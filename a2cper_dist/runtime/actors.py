@@ -86,17 +86,22 @@ class ReplayShell:
             self.retired.add(worker)
             cond.notify_all()
 
-    async def sample(self, num_batches: int, priorities: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-                     ) -> SampledBatch:
+    async def sample(self, num_batches: int, priorities: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                     wait_s: float | None = None) -> SampledBatch | None:
         """``num_batches`` batches once the rate limiter lets them out; ``priorities`` (indices, generations,
-        priorities of earlier batches: ``LearnerLoop`` sends them with its next request) are applied first."""
+        priorities of earlier batches: ``LearnerLoop`` sends them with its next request) are applied first.
+        ``wait_s``: wait at most this long, then answer None (a replay shard: the learner asks another)."""
         if priorities is not None:
             self.replay.update_priorities(*priorities)
         cond = self._condition()
         async with cond:
             if not self.replay.limiter.can_sample(num_batches):
                 self.replay.limiter.sample_waits += 1
-                await cond.wait_for(lambda: self.replay.limiter.can_sample(num_batches))
+                try:
+                    await asyncio.wait_for(cond.wait_for(lambda: self.replay.limiter.can_sample(num_batches)),
+                                           wait_s)
+                except asyncio.TimeoutError:
+                    return None
             out = self.replay.sample(num_batches)
             cond.notify_all()
         return out

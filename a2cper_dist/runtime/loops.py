@@ -170,9 +170,13 @@ class LocalReplay:
     def add(self, batch: Any, worker: int | None = None) -> Any:
         return self.store.add(batch)
 
-    def sample(self, num_batches: int, priorities: tuple[Any, Any, Any] | None = None) -> Any:
+    def sample(self, num_batches: int, priorities: tuple[Any, Any, Any] | None = None,
+               wait_s: float | None = None) -> Any:
+        """With ``wait_s`` (a replay shard) a sample the rate limiter holds back answers None at once."""
         if priorities is not None:
             self.store.update_priorities(*priorities)
+        if wait_s is not None and not self.store.limiter.can_sample(num_batches):
+            return None
         return self.store.sample(num_batches)
 
     def update_priorities(self, *args: Any) -> Any:
@@ -181,8 +185,11 @@ class LocalReplay:
 
 def local_replay(replay: Any) -> LocalActor:
     """The replay store in-process: an add waits for the rate limiter to let it in, a sample to let it out."""
+    def may_sample(k: int, priorities: Any = None, wait_s: float | None = None) -> bool:
+        return wait_s is not None or replay.limiter.can_sample(k)
+
     return LocalActor(LocalReplay(replay), {"add": lambda batch, *_: replay.limiter.can_insert(),
-                                            "sample": lambda k, *_: replay.limiter.can_sample(k)})
+                                            "sample": may_sample})
 
 
 # -- the loops ---------------------------------------------------------------------------------------
@@ -254,6 +261,10 @@ class WorkerLoop:
         self.held = None
 
 
+SHARD_WAIT_S = 0.05
+"""How long a replay shard holds a sample request its rate limiter does not let out before it answers None."""
+
+
 class LearnerLoop:
     """The learner's loop: sample, update, priorities back, publish.
 
@@ -291,7 +302,13 @@ class LearnerLoop:
             self.sent.append(self.t.call(self.replays[priorities[0]], "update_priorities", *priorities[1]))
             priorities = None
         self.next_shard = shard
-        return self.t.call(self.replays[shard], "sample", self.k, None if priorities is None else priorities[1])
+        args: tuple = (self.k, None if priorities is None else priorities[1])
+        if len(self.replays) > 1:
+            # A shard whose rate limiter holds the learner back (its workers are spent, retired, or slower)
+            # answers None after SHARD_WAIT_S rather than wait for inserts that may never come; the learner then
+            # asks the others (ShardPicker.starved).
+            args += (SHARD_WAIT_S,)
+        return self.t.call(self.replays[shard], "sample", *args)
 
     def step(self) -> bool:
         """One update if a sample has answered; False if none has yet."""
@@ -301,8 +318,12 @@ class LearnerLoop:
             self.next_sample = self._request()
         if not self.t.done(self.next_sample):
             return False
-        sampled: SampledBatch = self.t.get(self.next_sample)  # raises what the replay raised on the priorities too
+        sampled: SampledBatch | None = self.t.get(self.next_sample)  # raises what the replay raised on priorities
         shard = self.next_shard
+        if sampled is None:  # a shard held back by its rate limiter: ask the next one
+            self.picker.starved(shard)
+            self.next_sample = self._request()
+            return False
         self.picker.observe(shard, sampled.mass)
         self.next_sample = self._request() if self.prefetch else None
         with self.lock:

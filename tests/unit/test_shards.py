@@ -33,6 +33,17 @@ def test_the_picker_ignores_a_mass_that_is_not_a_positive_number() -> None:
     assert [picker.pick() for _ in range(4)] in ([0, 1, 0, 1], [1, 0, 1, 0])
 
 
+def test_a_starved_shard_sits_out_its_picks_and_then_is_asked_again() -> None:
+    picker = shards.ShardPicker(3)
+    picker.starved(1)
+    first = [picker.pick() for _ in range(shards.STARVED_PICKS)]
+    assert 1 not in first and first.count(0) == first.count(2) == shards.STARVED_PICKS // 2
+    assert 1 in [picker.pick() for _ in range(3)]
+    for s in range(3):
+        picker.starved(s)
+    assert picker.pick() in (0, 1, 2)  # every shard held back: they are asked in turn again
+
+
 def test_drawn_through_the_picker_every_transition_comes_as_often_as_from_one_replay_of_all() -> None:
     """Two shards whose priorities differ: a transition's frequency is its priority over the total of both."""
     cfg = config.load(None, ["replay.capacity=64", "replay.min_size=32", "learner.batch_size=32", "replay.shards=2",
@@ -140,3 +151,24 @@ def test_a_run_on_two_shards_feeds_each_from_its_workers_samples_both_and_resume
             np.testing.assert_array_equal(x[: ra.size], y[: rb.size])
     with pytest.raises(SerializationError, match="--set replay.shards=2"):
         launch.check_checkpoint(ck, config.load(None, ["run.in_process=true", "replay.min_size=500"]), info)
+
+
+def test_a_shard_whose_inserts_stopped_does_not_stall_the_learner() -> None:
+    """Shard 1's worker is spent (or retired): its rate limiter holds every sample back for good. The learner,
+    which would wait on it for ever, takes its batches from shard 0 (the deadlock the Ray test found: the learner
+    parked on shard 1, shard 0's worker parked on its insert because the learner was not sampling shard 0)."""
+    from a2cper_dist.runtime.learner import Learner
+    from a2cper_dist.runtime.loops import LearnerLoop, LocalTransport, local_replay
+
+    cfg = config.load(None, ["replay.shards=2", "worker.num_workers=2", "replay.capacity=2000", "replay.min_size=200",
+                             "learner.batch_size=32", "learner.replay_ratio=0.5", "replay.rate_tolerance=4",
+                             "learner.compile=eager"])
+    parts = store.make_stores(cfg, OBS_DIM, NUM_ACTIONS)
+    rng = np.random.default_rng(2)
+    parts[0].add(random_transitions(rng, 1000))  # room for (1000 - 100) * 0.5 + 4 updates
+    parts[1].add(random_transitions(rng, 100))  # its min_size: 4 updates, then never more
+    loop = LearnerLoop(Learner(cfg, OBS_DIM, NUM_ACTIONS), [local_replay(p) for p in parts], LocalTransport(), 1, True,
+                       lambda weights: None)
+    updates = sum(loop.step() for _ in range(300))
+    assert updates >= 100 and parts[1].limiter.updates <= 4 + 1 and parts[0].limiter.updates >= 95
+    assert parts[1].limiter.sample_waits == 0  # in-process nothing waits: a held-back request answers None at once
