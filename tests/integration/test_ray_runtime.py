@@ -69,7 +69,7 @@ def test_stopping_the_learner_wakes_the_parked_weight_polls_at_once(ray_cluster)
     cfg = config.load(None, ["replay.min_size=128", "learner.batch_size=32", "learner.compile=eager"])
     Replay, Learner, _ = remote_classes(cfg)
     replay = Replay.remote(cfg, 4, 2)
-    learner = Learner.remote(cfg, 4, 2, replay)
+    learner = Learner.remote(cfg, 4, 2, [replay])
     ray.get(learner.ready.remote(), timeout=60)
     parked = [learner.wait_newer_weights_ref.remote(10**9, 60.0) for _ in range(3)]  # no such version: they wait
     assert not ray.wait(parked, num_returns=3, timeout=1.0)[0]
