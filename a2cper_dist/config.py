@@ -509,7 +509,8 @@ def validate(cfg: Config) -> None:
         _check(w.num_workers % rp.shards == 0,
                f"replay.shards ({rp.shards}) must divide worker.num_workers ({w.num_workers}), so that every shard "
                "gets the same share of the data")
-        _check(rp.capacity // rp.shards >= rp.min_size / rp.shards and rp.capacity // rp.shards >= lr.batch_size,
+        # each shard's min_size as replay.shards.shard_config sets it
+        _check(rp.capacity // rp.shards >= max(math.ceil(rp.min_size / rp.shards), lr.batch_size),
                f"replay.capacity ({rp.capacity}) split over replay.shards ({rp.shards}) leaves each shard fewer "
                f"slots than learner.batch_size ({lr.batch_size}) or its share of replay.min_size ({rp.min_size})")
     _check(rp.rate_tolerance >= lr.batches_per_call,

@@ -119,9 +119,9 @@ class Sampler:
 
     def actor_roles(self, backend: Any) -> None:
         ray = backend.ray
-        from a2cper_dist.runtime.backends import replay_names
+        from a2cper_dist.runtime.backends import replay_labels
 
-        actors = {**dict(zip(replay_names(len(backend.replays)), backend.replays)), "learner": backend.learner,
+        actors = {**dict(zip(replay_labels(len(backend.replays)), backend.replays)), "learner": backend.learner,
                   **{f"worker {i}": w for i, w in enumerate(backend.workers)}}
         for name, actor in actors.items():
             try:

@@ -55,7 +55,7 @@ def stores_to_bytes(parts: list[bytes]) -> bytes:
 
 def stores_from_bytes(data: bytes, cfg: Config, obs_dim: int, num_actions: int, source: str) -> list[Store]:
     """Each shard's store from a checkpoint's replay bytes (``from_bytes`` for each, with its shard's config)."""
-    parts = shards.split_snapshots(data, cfg.replay.shards, cfg.checkpoint.max_bytes, source)
+    parts = shard_bytes(data, cfg, source)
     return [from_bytes(part, shards.shard_config(cfg, s), obs_dim, num_actions,
                        source if len(parts) == 1 else f"{source} (shard {s})") for s, part in enumerate(parts)]
 

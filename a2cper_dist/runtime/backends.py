@@ -83,8 +83,8 @@ def shell_groups(num_workers: int, per_process: int) -> list[list[int]]:
     return [list(range(first, min(first + per_process, num_workers))) for first in range(0, num_workers, per_process)]
 
 
-def replay_names(shards: int) -> list[str]:
-    """The replay actors' names in messages: ``replay``, or ``replay 0`` ... with several shards."""
+def replay_labels(shards: int) -> list[str]:
+    """The replay actors' labels in messages: ``replay``, or ``replay 0`` ... with several shards."""
     return ["replay"] if shards == 1 else [f"replay {s}" for s in range(shards)]
 
 
@@ -316,7 +316,7 @@ class RayBackend:
             return [], {}
         except ray.exceptions.GetTimeoutError:
             _, waiting = ray.wait(refs, num_returns=len(refs), timeout=1, fetch_local=False)
-            names = [*replay_names(len(self.replays)), "learner", *(shell_name(idx) for idx in self.groups)]
+            names = [*replay_labels(len(self.replays)), "learner", *(shell_name(idx) for idx in self.groups)]
             # read before the kills give the started actors' resources back
             return [name for name, ref in zip(names, refs) if ref in waiting], ray.available_resources()
         except ray.exceptions.RayActorError as exc:

@@ -296,7 +296,7 @@ class LearnerLoop:
         """Priorities sent on their own (to a shard the next request did not go to), not answered yet."""
 
     def _request(self) -> Any:
-        shard = self.picker.pick()
+        shard = self.picker.pick() if len(self.replays) > 1 else 0
         priorities, self.priorities = self.priorities, None
         if priorities is not None and priorities[0] != shard:
             self.sent.append(self.t.call(self.replays[priorities[0]], "update_priorities", *priorities[1]))
@@ -324,7 +324,8 @@ class LearnerLoop:
             self.picker.starved(shard)
             self.next_sample = self._request()
             return False
-        self.picker.observe(shard, sampled.mass)
+        if len(self.replays) > 1:
+            self.picker.observe(shard, sampled.mass)
         self.next_sample = self._request() if self.prefetch else None
         with self.lock:
             before = self.learner.updates
