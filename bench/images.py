@@ -1,6 +1,6 @@
 """``bench.run``'s image rows: the update and the learner's memory at an image observation beside the mlp encoder
 (the image flattened), the replay's bytes per transition (uint8 against the float32 rows images, and Dicts with
-an image part, had before), and
+an image part, had before; a Dict with a real part as its split rows), and
 one EnvWorker's env steps/s on an image env beside CartPole, all in one run.
 
     python -m bench.images              # these rows alone, JSON in bench/results/ (bench.run includes them)
@@ -25,6 +25,27 @@ IMAGES = {"10x10x4": Image(10, 10, 4, "hwc", 1.0), "24x24x3": Image(24, 24, 3, "
 """MinAtar's grid (bools) and a small RGB frame."""
 IMAGE_ENV = "tests.synthetic_envs:MarkedCell-v0"
 """A 10x10x2 uint8 image env whose step is as cheap as CartPole's (the rows then show the acting's cost)."""
+
+
+def camera_and_joints() -> Features:
+    """A robot's 84x84x3 camera frame beside 7 joint angles: a float32 row whose image columns the replay keeps as
+    uint8 (``replay/rows.SplitRows``)."""
+    import gymnasium as gym
+
+    from a2cper_dist.runtime.envs import ObsEncoder
+
+    return ObsEncoder(gym.spaces.Dict({"camera": gym.spaces.Box(0, 255, (84, 84, 3), np.uint8),
+                                       "joints": gym.spaces.Box(-np.pi, np.pi, (7,), np.float32)})).dim
+
+
+def stored_bytes_per_transition(f: int, obs_type: type | None = None, capacity: int = 256) -> float:
+    """Bytes a ``PrioritizedReplay`` allocates per slot for these features (its arrays, generations and tree)."""
+    from a2cper_dist.config import ReplayConfig
+    from a2cper_dist.replay.prioritized import PrioritizedReplay
+
+    replay = PrioritizedReplay(ReplayConfig(capacity=capacity, min_size=1), f, NUM_ACTIONS, 32, 1.0, 1000,
+                               obs_type=obs_type)
+    return (sum(a.nbytes for a in replay.storage) + replay.generation.nbytes + replay.tree.nodes.nbytes) / capacity
 
 
 def minigrid_dict() -> Features:
@@ -123,6 +144,11 @@ def bench_images(report: Report, timing: Timing) -> dict[str, Any]:
     per_transition["minigrid-dict"] = {"uint8": now, "float32": before}
     report.add("images", "replay bytes per transition, Dict of a 7x7x3 image and a Discrete(4) (MiniGrid's)", now,
                "bytes", before, "the same Dict as float32 rows (before)", note="obs + next_obs + mu + 6 scalars")
+    f = camera_and_joints()  # a float32 row: the camera's columns stored as uint8 beside the angles' floats
+    now, before = stored_bytes_per_transition(f), stored_bytes_per_transition(f, np.float32)
+    per_transition["camera-joints-dict"] = {"split": now, "float32": before}
+    report.add("images", "replay bytes per transition, Dict of an 84x84x3 camera and 7 joint angles (stored)", now,
+               "bytes", before, "the same Dict as float32 rows (before)", note="the replay's arrays per slot")
     width = 4
     image_rate, cartpole_rate = worker_rate(IMAGE_ENV, width, timing), worker_rate("CartPole-v1", width, timing)
     report.add("images", f"EnvWorker, MarkedCell-v0 (10x10x2 uint8) x{width}, attention (conv stem)", image_rate,

@@ -212,3 +212,30 @@ class MarkedCellAndCue(MarkedCell):
 
 
 gym.register("MarkedCellAndCue-v0", entry_point=MarkedCellAndCue, reward_threshold=19.0)
+
+
+class MarkedCellAndSign(MarkedCell):
+    """A Dict of ``MarkedCell``'s image (``frame``) and a real-valued cue (``sign``, a Box of one float in [-1, 1],
+    at -1 or 1): the rewarded action is the domino's orientation when the sign is positive,
+    the other one when it is negative. The row is float32 (the cue is real), so the replay keeps the frame's
+    columns as uint8 beside the cue's float (``replay/rows.SplitRows``)."""
+
+    observation_space = gym.spaces.Dict({"frame": gym.spaces.Box(0, 255, (GRID, GRID, 2), np.uint8),
+                                         "sign": gym.spaces.Box(-1.0, 1.0, (1,), np.float32)})
+
+    def __init__(self, length: int = 20, render_mode: str | None = None) -> None:
+        super().__init__(length, render_mode)
+        self.flip = False
+
+    def _draw(self) -> dict:  # type: ignore[override]
+        frame = super()._draw()
+        self.flip = bool(self.np_random.integers(2))
+        return {"frame": frame, "sign": np.array([-1.0 if self.flip else 1.0], np.float32)}
+
+    def step(self, action):
+        reward = float(int(action) == int(self.standing) ^ self.flip)
+        self.t += 1
+        return self._draw(), reward, self.t >= self.length, False, {}
+
+
+gym.register("MarkedCellAndSign-v0", entry_point=MarkedCellAndSign, reward_threshold=19.0)

@@ -110,15 +110,44 @@ UINT8_CATEGORIES = 256
 """A categorical part's values (``offsets[k] + value``) fit a ``uint8`` row up to this many embedding rows."""
 
 
+def _fits_uint8(part: Part) -> bool:
+    """Whether a part's values fit a ``uint8``: an image's, or a categorical part's of at most ``UINT8_CATEGORIES``."""
+    return image_of(part.features) is not None or 0 < sum(cardinalities(part.features)) <= UINT8_CATEGORIES
+
+
 def obs_dtype(num_features: int) -> type:
     """The dtype of an observation's rows on the data path: ``uint8`` for an image, and for a Dict or Tuple with an
     image part whose other parts are images or categorical of at most ``UINT8_CATEGORIES`` values (MiniGrid's
-    ``image`` and ``direction``); else ``float32`` (a part of real values needs the floats)."""
+    ``image`` and ``direction``); else ``float32`` (a part of real values needs the floats: the replay then keeps
+    the other parts' columns as ``uint8`` beside them, ``byte_spans``)."""
     if image_of(num_features) is not None:
         return np.uint8
     layout = parts(num_features)
-    if any(image_of(p.features) is not None for p in layout) and all(
-            image_of(p.features) is not None or 0 < sum(cardinalities(p.features)) <= UINT8_CATEGORIES
-            for p in layout):
+    if any(image_of(p.features) is not None for p in layout) and all(map(_fits_uint8, layout)):
         return np.uint8
     return np.float32
+
+
+def byte_spans(num_features: int) -> tuple[tuple[int, int], ...]:
+    """The column spans ``(start, stop)`` of a float32 row (``obs_dtype``) that the replay stores as ``uint8``: a
+    Dict's or Tuple's image parts and small categorical parts beside a part of real values (an image and a
+    robot's joint angles), neighbouring parts merged. () for every other observation, whose rows the replay
+    stores whole (an image part makes the row worth splitting: without one the floats are most of it)."""
+    layout = parts(num_features)
+    if obs_dtype(num_features) != np.float32 or not any(image_of(p.features) is not None for p in layout):
+        return ()
+    spans: list[tuple[int, int]] = []
+    for p in filter(_fits_uint8, layout):
+        if spans and spans[-1][1] == p.offset:
+            spans[-1] = (spans[-1][0], p.offset + p.width)
+        else:
+            spans.append((p.offset, p.offset + p.width))
+    return tuple(spans)
+
+
+def row_bytes(num_features: int) -> int:
+    """Bytes one observation's row takes in the replay: a byte for each ``uint8`` column, four for each float32."""
+    if obs_dtype(num_features) == np.uint8:
+        return int(num_features)
+    stored_as_bytes = sum(stop - start for start, stop in byte_spans(num_features))
+    return stored_as_bytes + 4 * (int(num_features) - stored_as_bytes)

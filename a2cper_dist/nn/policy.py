@@ -10,7 +10,7 @@ import torch
 
 from a2cper_dist.config import Config, ConfigError, NetworkConfig
 from a2cper_dist.nn import forms
-from a2cper_dist.nn.features import obs_dtype
+from a2cper_dist.nn.features import row_bytes
 from a2cper_dist.nn.networks import (
     STEM_CHANNELS,
     Actor,
@@ -78,9 +78,9 @@ def encoder_floats(net: NetworkConfig, obs_dim: int) -> tuple[int, int]:
 
 
 def replay_bytes_per_transition(obs_dim: int, num_actions: int) -> int:
-    """Bytes one stored transition takes: two observations (an image's uint8 values, a quarter of float32's),
-    the behaviour probabilities, and six scalars with the sum-tree's leaf and generation."""
-    return 2 * obs_dim * np.dtype(obs_dtype(obs_dim)).itemsize + 4 * (num_actions + 6)
+    """Bytes one stored transition takes: two observations (``features.row_bytes``: an image's uint8 values, a
+    quarter of float32's), the behaviour probabilities, and six scalars with the sum-tree's leaf and generation."""
+    return 2 * row_bytes(obs_dim) + 4 * (num_actions + 6)
 
 
 def planned_bytes(cfg: Config, obs_dim: int, num_actions: int) -> dict[str, int]:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from a2cper_dist.config import ReplayConfig
-from a2cper_dist.nn.features import obs_dtype
 from a2cper_dist.nn.numpy_maths import importance_weights, linear_schedule
+from a2cper_dist.replay.rows import make_rows
 from a2cper_dist.replay.sumtree import SumTree
 from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
 
@@ -65,17 +65,17 @@ class PrioritizedReplay:
     def __init__(self, cfg: ReplayConfig, obs_dim: int, num_actions: int, batch_size: int, replay_ratio: float,
                  total_env_steps: int, seed: int = 0, obs_type: type | None = None) -> None:
         """``obs_type``: the dtype of the stored observations (default ``features.obs_dtype(obs_dim)``: uint8
-        for an image, a quarter of float32's bytes, else float32)."""
+        for an image, a quarter of float32's bytes, else float32; a float32 row with an image part keeps
+        that part's columns as uint8: ``rows.make_rows``)."""
         self.cfg = cfg
-        obs_type = obs_type or obs_dtype(obs_dim)
         self.batch_size = batch_size
         self.total_env_steps = total_env_steps
         cap = cfg.capacity
         self.storage = TransitionBatch(
-            obs=np.zeros((cap, obs_dim), obs_type),
+            obs=make_rows(cap, obs_dim, obs_type),  # type: ignore[arg-type]  # SplitRows reads as an array
             action=np.zeros(cap, np.int64),
             reward=np.zeros(cap, np.float32),
-            next_obs=np.zeros((cap, obs_dim), obs_type),
+            next_obs=make_rows(cap, obs_dim, obs_type),  # type: ignore[arg-type]
             discount=np.zeros(cap, np.float32),
             terminated=np.zeros(cap, np.float32),
             behaviour_probs=np.zeros((cap, num_actions), np.float32),

@@ -23,9 +23,10 @@ from typing import Any
 import numpy as np
 
 from a2cper_dist.config import ReplayConfig
-from a2cper_dist.nn.features import obs_dtype, parts
+from a2cper_dist.nn.features import parts
 from a2cper_dist.persist.serialization import SerializationError, pack, read_file, unpack, write_atomic
 from a2cper_dist.replay.prioritized import PrioritizedReplay
+from a2cper_dist.replay.rows import SPLIT, SplitRows, rows_kind
 from a2cper_dist.runtime.types import TransitionBatch
 
 KIND = "replay"
@@ -36,8 +37,11 @@ priorities were already raised to. The other fields (beta0, eps, min_size, rate_
 prioritized) are taken from the new config, and so are ``batch_size``, ``replay_ratio`` and
 ``total_env_steps`` when ``restore`` is given them (see there)."""
 
-OBS_DTYPES = ("float32", "uint8")
-"""What the stored observations may be: features, or an image's values (snapshots without ``obs_dtype``: float32)."""
+OBS_DTYPES = ("float32", "uint8", SPLIT)
+"""What the stored observations may be: features, an image's values, or a float32 row kept as its ``uint8`` and
+``float32`` columns (``rows.SplitRows``: each obs is then ``{"bytes": ..., "reals": ...}``); snapshots without
+``obs_dtype``: float32."""
+OBS_FIELDS = ("obs", "next_obs")
 MAX_ACTIONS = 4096
 """Bounds the storage a snapshot can make the reader allocate, with the obs check below."""
 
@@ -52,13 +56,13 @@ def snapshot(replay: PrioritizedReplay) -> dict:
     return {
         "replay_config": dataclasses.asdict(replay.cfg),
         "obs_dim": int(replay.storage.obs.shape[1]),
-        "obs_dtype": str(replay.storage.obs.dtype),
+        "obs_dtype": SPLIT if isinstance(replay.storage.obs, SplitRows) else str(replay.storage.obs.dtype),
         "num_actions": int(replay.storage.behaviour_probs.shape[1]),
         "batch_size": int(replay.batch_size),
         "total_env_steps": int(replay.total_env_steps),
         "replay_ratio": float(replay.limiter.ratio),
         "size": int(size),
-        "storage": {name: np.array(arr[:size]) for name, arr in zip(TransitionBatch._fields, replay.storage)},
+        "storage": {name: _rows_state(arr, size) for name, arr in zip(TransitionBatch._fields, replay.storage)},
         "generation": np.array(replay.generation[:size]),
         "priorities": np.array(tree.nodes[tree.size : tree.size + size]),
         "max_priority": float(replay.max_priority),
@@ -70,6 +74,12 @@ def snapshot(replay: PrioritizedReplay) -> dict:
         # PCG64's state holds 128-bit ints; serialization.pack writes them as its bigint ext.
         "rng": replay.rng.bit_generator.state,
     }
+
+
+def _rows_state(rows: np.ndarray | SplitRows, size: int) -> np.ndarray | dict[str, np.ndarray]:
+    if isinstance(rows, SplitRows):
+        return {"bytes": np.array(rows.bytes[:size]), "reals": np.array(rows.reals[:size])}
+    return np.array(rows[:size])
 
 
 def _field(state: dict, key: str, types: tuple[type, ...], source: str) -> Any:
@@ -126,11 +136,14 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
     if stored_dtype not in OBS_DTYPES:
         raise SerializationError(f"{source}: replay snapshot obs_dtype {stored_dtype!r} is not one of "
                                  f"{', '.join(OBS_DTYPES)}")
-    want = np.dtype(obs_dtype(obs_dim)) if obs_dim is not None else np.dtype(stored_dtype)
-    # A Dict with an image part was stored as float32 before its rows became uint8 (features.obs_dtype): its
-    # values are the same integers, converted below (and checked to be).
-    widened = want == np.uint8 and stored_dtype == "float32" and obs_dim is not None and bool(parts(obs_dim))
-    if want != np.dtype(stored_dtype) and not widened:
+    if stored_dtype == SPLIT and obs_dim is None:
+        raise SerializationError(f"{source}: replay snapshot stores split observations, which need the observation's "
+                                 "features to restore (obs_dim)")
+    want = rows_kind(obs_dim) if obs_dim is not None else stored_dtype
+    # A Dict with an image part was stored as float32 rows before its rows became uint8 (features.obs_dtype) or its
+    # image columns uint8 (rows.SplitRows): its values are the same integers, converted below (and checked to be).
+    widened = want in ("uint8", SPLIT) and stored_dtype == "float32" and obs_dim is not None and bool(parts(obs_dim))
+    if want != stored_dtype and not widened:
         raise SerializationError(f"{source}: replay snapshot stores {stored_dtype} observations, expected {want}")
     stored_actions = _count(state, "num_actions", source)
     if num_actions is not None and stored_actions != num_actions:
@@ -169,23 +182,36 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
     # Checked before allocating: with size > 0 the stored obs array bounds obs_dim by the file's bytes.
     # (An empty snapshot's obs_dim is bounded by nothing: pass obs_dim when the file is not trusted.)
     obs = storage["obs"]
-    if not (isinstance(obs, np.ndarray) and obs.shape == (size, stored_obs_dim)):
+    if stored_dtype == SPLIT:
+        obs = obs.get("bytes") if isinstance(obs, dict) else obs
+        if not (isinstance(obs, np.ndarray) and obs.ndim == 2 and len(obs) == size and obs.shape[1] <= stored_obs_dim):
+            got = obs.shape if isinstance(obs, np.ndarray) else type(obs).__name__
+            raise SerializationError(f"{source}: replay snapshot 'storage.obs.bytes' is {got}, "
+                                     f"expected {size} rows of at most {stored_obs_dim}")
+    elif not (isinstance(obs, np.ndarray) and obs.shape == (size, stored_obs_dim)):
         got = obs.shape if isinstance(obs, np.ndarray) else type(obs).__name__
         raise SerializationError(f"{source}: replay snapshot 'storage.obs' is {got}, "
                                  f"expected ({size}, {stored_obs_dim})")
 
-    replay = PrioritizedReplay(cfg, stored_obs_dim, stored_actions, stored_batch_size, stored_ratio,
-                               stored_total_env_steps, obs_type=want.type)
+    replay = PrioritizedReplay(cfg, stored_obs_dim if obs_dim is None else obs_dim, stored_actions,
+                               stored_batch_size, stored_ratio, stored_total_env_steps,
+                               obs_type=None if want == SPLIT else np.dtype(want).type)
 
     for name, dst in zip(TransitionBatch._fields, replay.storage):
-        if widened and name in ("obs", "next_obs"):
-            stored = _array(storage[name], f"storage.{name}", np.zeros((0, stored_obs_dim), np.float32), size, source)
-            if not np.array_equal(stored, np.clip(np.round(stored), 0, 255)):
-                raise SerializationError(f"{source}: replay snapshot 'storage.{name}' holds values that are not "
-                                         "integers in [0, 255], which this observation's uint8 rows need")
-            dst[:size] = stored
-            continue
-        dst[:size] = _array(storage[name], f"storage.{name}", dst, size, source)
+        if name not in OBS_FIELDS:
+            dst[:size] = _array(storage[name], f"storage.{name}", dst, size, source)
+        elif widened:
+            _restore_widened(dst, _array(storage[name], f"storage.{name}", np.zeros((0, stored_obs_dim), np.float32),
+                                         size, source), size, f"{source}: replay snapshot 'storage.{name}'")
+        elif isinstance(dst, SplitRows):
+            split = storage[name]
+            if not isinstance(split, dict) or set(split) != {"bytes", "reals"}:
+                raise SerializationError(f"{source}: replay snapshot 'storage.{name}' is not the split rows' "
+                                         "bytes and reals")
+            dst.bytes[:size] = _array(split["bytes"], f"storage.{name}.bytes", dst.bytes, size, source)
+            dst.reals[:size] = _array(split["reals"], f"storage.{name}.reals", dst.reals, size, source)
+        else:
+            dst[:size] = _array(storage[name], f"storage.{name}", dst, size, source)
 
     generation = _array(state.get("generation"), "generation", replay.generation, size, source)
     # Slot s holds the newest insert g < inserted with g = s (mod capacity).
@@ -222,6 +248,17 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
     except (TypeError, ValueError, KeyError, OverflowError) as e:
         raise SerializationError(f"{source}: replay snapshot rng state is invalid ({type(e).__name__}: {e})") from None
     return replay
+
+
+def _restore_widened(dst: np.ndarray | SplitRows, stored: np.ndarray, size: int, what: str) -> None:
+    """Float32 rows an earlier version wrote, into uint8 rows or a ``SplitRows``: its uint8 columns' values must be
+    integers in [0, 255] (refused, not rounded)."""
+    spans = dst.spans if isinstance(dst, SplitRows) else ((0, stored.shape[1]),)
+    for a, b in spans:
+        if not np.array_equal(stored[:, a:b], np.clip(np.round(stored[:, a:b]), 0, 255)):
+            raise SerializationError(f"{what} holds values that are not integers in [0, 255], which this "
+                                     "observation's uint8 columns need")
+    dst[:size] = stored
 
 
 def to_bytes(replay: PrioritizedReplay) -> bytes:

@@ -47,3 +47,22 @@ def test_an_image_beside_a_cue_is_read_through_its_stem(tmp_path):
     frames[[1, 3], 4:6, 4, 0] = 255  # standing
     assert policy.act({"cue": np.array([0, 0, 1, 1]), "frame": frames}).tolist() == [0, 1, 1, 0]
     assert policy.attention({"cue": np.zeros(4, np.int64), "frame": frames}).shape == (4, 4, 26, 26)  # cue + 25 cells
+
+
+def test_an_image_beside_a_real_valued_cue_learns_through_the_replays_split_rows(tmp_path):
+    """MarkedCellAndSign-v0: the same frame beside a float whose sign flips the rewarded action. The row is float32,
+    and the replay stores the frame's 200 columns as uint8 beside the cue's float (``replay/rows.SplitRows``: 201
+    bytes a row, not 804); the learner reads the rows back as the floats they were. Measured 2026-12-25 with these
+    settings: 18.0 after 3,000 env steps (15.0 after 2,000); with the replay's rows stored whole as float32, the
+    same in-process run gives 18.0 too: the split changes no value the learner reads."""
+    env = "tests.synthetic_envs:MarkedCellAndSign-v0"
+    summary = train(env, workers=2, run_dir=tmp_path / "run", in_process=True, seed=0, total_env_steps=3000,
+                    early_stop=False, eval={"episodes": 10, "every_env_steps": 1000}, replay={"min_size": 500},
+                    learner={"gamma": 0.5}, echo=lambda line: None)
+    assert summary["eval_return_mean"] >= 16.0  # either part alone: 10 of 20
+    policy = load_policy(summary["run_dir"], env_id=env)
+    frames = np.zeros((4, 10, 10, 2), np.uint8)
+    frames[[0, 2], 4, 4:6, 0] = 255  # lying
+    frames[[1, 3], 4:6, 4, 0] = 255  # standing
+    signs = np.array([[0.7], [0.7], [-0.7], [-0.7]], np.float32)
+    assert policy.act({"frame": frames, "sign": signs}).tolist() == [0, 1, 1, 0]

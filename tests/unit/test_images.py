@@ -11,13 +11,14 @@ import torch
 from a2cper_dist import config
 from a2cper_dist.config import ConfigError, ReplayConfig
 from a2cper_dist.nn import policy
-from a2cper_dist.nn.features import Features, Image, obs_dtype
+from a2cper_dist.nn.features import Features, Image, byte_spans, obs_dtype, row_bytes
 from a2cper_dist.nn.networks import ConvTokenizer, patch_size
 from a2cper_dist.persist.serialization import SerializationError
 from a2cper_dist.replay import onpolicy
 from a2cper_dist.replay import snapshot as replay_snapshot
 from a2cper_dist.replay.onpolicy import OnPolicyQueue
 from a2cper_dist.replay.prioritized import PrioritizedReplay
+from a2cper_dist.replay.rows import SplitRows
 from a2cper_dist.runtime.envs import EnvError, ObsEncoder, check_env
 from a2cper_dist.runtime.nstep import NStepBuilder
 from a2cper_dist.runtime.types import TransitionBatch
@@ -244,6 +245,83 @@ def test_a_dict_with_an_image_part_is_stored_as_uint8_and_an_older_float32_snaps
     older.storage.obs[3, 5] = 0.5  # not a uint8 value: refused, not rounded
     with pytest.raises(SerializationError, match="not integers in \\[0, 255\\]"):
         replay_snapshot.from_bytes(replay_snapshot.to_bytes(older), cfg, 1 << 20, obs_dim=f)
+
+
+ROBOT = gym.spaces.Dict({"camera": gym.spaces.Box(0, 255, (4, 4, 3), np.uint8), "grip": gym.spaces.Discrete(3),
+                         "joints": gym.spaces.Box(-np.pi, np.pi, (5,), np.float32),
+                         "wrist": gym.spaces.Box(0, 255, (2, 2, 1), np.uint8)})
+"""Key order camera, grip, joints, wrist: uint8 columns on both sides of the real part."""
+
+
+def _robot_rows(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.concatenate([rng.integers(0, 256, (n, 48)), rng.integers(0, 3, (n, 1)),
+                           rng.uniform(-np.pi, np.pi, (n, 5)), rng.integers(0, 256, (n, 4))], 1).astype(np.float32)
+
+
+def test_a_dict_with_a_real_part_keeps_its_image_and_small_categorical_columns_as_uint8() -> None:
+    """A camera and a wrist image beside joint angles and a gripper state: the row is float32 (the angles need it);
+    the replay keeps the 53 columns that fit a byte as uint8 and the 5 angles as float32 (73 bytes a row, not 232),
+    and gives back the float32 rows it was given, to the bit."""
+    f = ObsEncoder(ROBOT).dim
+    assert [(p.key, p.offset, p.width) for p in f.parts] == [("camera", 0, 48), ("grip", 48, 1), ("joints", 49, 5),
+                                                             ("wrist", 54, 4)]
+    assert obs_dtype(f) is np.float32 and byte_spans(f) == ((0, 49), (54, 58)) and row_bytes(f) == 53 + 4 * 5
+    assert byte_spans(ObsEncoder(MINIGRID).dim) == () and byte_spans(12) == ()  # uint8 rows, and plain features
+    no_image = gym.spaces.Dict({"d": gym.spaces.Discrete(3), "x": gym.spaces.Box(-1, 1, (2,))})
+    assert byte_spans(ObsEncoder(no_image).dim) == ()  # no image part: the floats are most of the row
+
+    cfg = ReplayConfig(capacity=8, min_size=1)
+    replay = PrioritizedReplay(cfg, f, 2, 4, 1.0, 100)
+    assert isinstance(replay.storage.obs, SplitRows) and replay.storage.obs.nbytes == 8 * 73
+    whole = PrioritizedReplay(cfg, f, 2, 4, 1.0, 100, obs_type=np.float32)  # one float32 array, as before
+    assert whole.storage.obs.nbytes == 8 * 232
+    rows = _robot_rows(11)
+    batch = TransitionBatch(rows, np.arange(11), np.arange(11, dtype=np.float32), rows[::-1].copy(),
+                            np.full(11, 0.9, np.float32), np.zeros(11, np.float32), np.full((11, 2), 0.5, np.float32))
+    for r in (replay, whole):
+        r.add(batch)
+    np.testing.assert_array_equal(replay.storage.obs[:8], rows[[8, 9, 10, 3, 4, 5, 6, 7]])  # the ring wrapped
+    np.testing.assert_array_equal(replay.storage.next_obs[2:5], whole.storage.next_obs[2:5])
+    a, b = replay.sample(3), whole.sample(3)  # the same seed: the same draws
+    np.testing.assert_array_equal(a.indices, b.indices)
+    assert a.data.obs.dtype == np.float32 and a.data.obs.shape == (3, 4, 58)
+    np.testing.assert_array_equal(a.data.obs, b.data.obs)
+    np.testing.assert_array_equal(a.data.next_obs, b.data.next_obs)
+    assert policy.replay_bytes_per_transition(f, 2) == 2 * 73 + 4 * 8
+
+
+def test_a_split_replays_snapshot_keeps_the_split_and_an_older_whole_float_snapshot_restores() -> None:
+    f = ObsEncoder(ROBOT).dim
+    cfg = ReplayConfig(capacity=8, min_size=1)
+    rows = _robot_rows(6, seed=1)
+    batch = TransitionBatch(rows, np.arange(6), np.ones(6, np.float32), rows + 0, np.full(6, 0.9, np.float32),
+                            np.zeros(6, np.float32), np.full((6, 2), 0.5, np.float32))
+    replay = PrioritizedReplay(cfg, f, 2, 4, 1.0, 100)
+    replay.add(batch)
+    data = replay_snapshot.to_bytes(replay)
+    whole = PrioritizedReplay(cfg, f, 2, 4, 1.0, 100, obs_type=np.float32)
+    whole.add(batch)
+    saved = len(replay_snapshot.to_bytes(whole)) - len(data)
+    assert 6 * 2 * 53 * 3 - 100 <= saved <= 6 * 2 * 53 * 3  # 3 of 4 bytes of 53 columns, twice a row (less two keys)
+    back = replay_snapshot.from_bytes(data, cfg, 1 << 20, obs_dim=f)
+    assert isinstance(back.storage.obs, SplitRows)
+    np.testing.assert_array_equal(back.storage.obs[:6], rows)
+    np.testing.assert_array_equal(back.storage.next_obs[:6], rows)
+    with pytest.raises(SerializationError, match="need the observation's features"):
+        replay_snapshot.from_bytes(data, cfg, 1 << 20)
+    with pytest.raises(SerializationError, match="stores split observations, expected float32"):
+        replay_snapshot.from_bytes(data, cfg, 1 << 20, obs_dim=Features(58))
+
+    older = replay_snapshot.from_bytes(replay_snapshot.to_bytes(whole), cfg, 1 << 20, obs_dim=f)  # widened
+    assert isinstance(older.storage.obs, SplitRows)
+    np.testing.assert_array_equal(older.storage.obs[:6], rows)
+    whole.storage.obs[2, 50] = 0.25  # a joint angle: any float
+    np.testing.assert_array_equal(replay_snapshot.from_bytes(replay_snapshot.to_bytes(whole), cfg, 1 << 20,
+                                                             obs_dim=f).storage.obs[2], whole.storage.obs[2])
+    whole.storage.obs[2, 55] = 0.5  # a wrist pixel: not a uint8 value, refused rather than rounded
+    with pytest.raises(SerializationError, match="not integers in \\[0, 255\\]"):
+        replay_snapshot.from_bytes(replay_snapshot.to_bytes(whole), cfg, 1 << 20, obs_dim=f)
 
 
 def test_a_learner_updates_on_a_dicts_uint8_rows_as_on_their_float_copy() -> None:
