@@ -48,6 +48,31 @@ def stored_bytes_per_transition(f: int, obs_type: type | None = None, capacity: 
     return (sum(a.nbytes for a in replay.storage) + replay.generation.nbytes + replay.tree.nodes.nbytes) / capacity
 
 
+def sample_to_tensors(f: int, obs_type: type | None, timing: Timing, capacity: int = 2048) -> tuple[float, float, int]:
+    """One learner request (``batches_per_call`` batches of ``batch_size``) from a full replay: the replay's
+    milliseconds to sample it, the learner's to make its float32 tensors (``Learner._tensors``, the packed rows'
+    unpack included), and the bytes of its observations as the replay hands them out (what Ray's object store
+    copies between the two)."""
+    from a2cper_dist.config import ReplayConfig
+    from a2cper_dist.replay.prioritized import PrioritizedReplay
+    from a2cper_dist.runtime.learner import Learner
+
+    cfg = cfg_with("learner.compile=eager")
+    replay = PrioritizedReplay(ReplayConfig(capacity=capacity, min_size=1), f, NUM_ACTIONS, cfg.learner.batch_size,
+                               1.0, 10 ** 9, obs_type=obs_type)
+    rng = np.random.default_rng(0)
+    rows = rng.integers(0, 256, (capacity, int(f))).astype(np.float32)  # the joints' columns: any floats will do
+    replay.add(TransitionBatch(rows, np.zeros(capacity, np.int64), np.zeros(capacity, np.float32), rows,
+                               np.ones(capacity, np.float32), np.zeros(capacity, np.float32),
+                               np.full((capacity, NUM_ACTIONS), 1.0 / NUM_ACTIONS, np.float32)))
+    learner = Learner(cfg, f, NUM_ACTIONS)
+    k = cfg.learner.batches_per_call
+    sent = replay.sample(k).data
+    replay_ms = 1000.0 / timing.rate(lambda: replay.sample(k))
+    learner_ms = 1000.0 / timing.rate(lambda: learner._tensors(sent))
+    return replay_ms, learner_ms, int(sent.obs.nbytes + sent.next_obs.nbytes)
+
+
 def minigrid_dict() -> Features:
     """MiniGrid's ``image`` and ``direction`` as the encoder lays them out."""
     import gymnasium as gym
@@ -149,6 +174,22 @@ def bench_images(report: Report, timing: Timing) -> dict[str, Any]:
     per_transition["camera-joints-dict"] = {"split": now, "float32": before}
     report.add("images", "replay bytes per transition, Dict of an 84x84x3 camera and 7 joint angles (stored)", now,
                "bytes", before, "the same Dict as float32 rows (before)", note="the replay's arrays per slot")
+    rounds: dict[str, list[tuple[float, float, int]]] = {"packed": [], "float32": []}
+    for _ in range(3):  # in turn, so that a busy machine slows both alike
+        for key, obs_type in (("packed", None), ("float32", np.float32)):
+            rounds[key].append(sample_to_tensors(f, obs_type, timing))
+    (replay_ms, learner_ms, sent), (replay_whole, learner_whole, sent_whole) = (
+        tuple(np.median([r[i] for r in rounds[key]]) for i in range(3)) for key in ("packed", "float32"))
+    what = "camera and joints Dict, a learner request (4 x 128)"
+    report.add("images", f"replay: sample, {what}, packed rows", replay_ms, "ms/request", replay_whole,
+               "the same Dict as float32 rows (before)", note="the replay actor's share")
+    report.add("images", f"learner: tensors and unpack, {what}, packed rows", learner_ms, "ms/request",
+               learner_whole, "float32 rows' tensors (before)", note="the learner's share")
+    report.add("images", f"bytes of its observations, {what}, packed", sent, "bytes", sent_whole,
+               "the same Dict as float32 rows (before)", note="obs + next_obs, replay to learner")
+    per_transition["camera-joints-request"] = {"replay_ms": replay_ms, "learner_ms": learner_ms, "bytes": sent,
+                                               "replay_ms_float32": replay_whole, "learner_ms_float32": learner_whole,
+                                               "bytes_float32": sent_whole}
     width = 4
     image_rate, cartpole_rate = worker_rate(IMAGE_ENV, width, timing), worker_rate("CartPole-v1", width, timing)
     report.add("images", f"EnvWorker, MarkedCell-v0 (10x10x2 uint8) x{width}, attention (conv stem)", image_rate,

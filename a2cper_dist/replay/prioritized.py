@@ -6,7 +6,7 @@ import numpy as np
 
 from a2cper_dist.config import ReplayConfig
 from a2cper_dist.nn.numpy_maths import importance_weights, linear_schedule
-from a2cper_dist.replay.rows import make_rows
+from a2cper_dist.replay.rows import SplitRows, make_rows
 from a2cper_dist.replay.sumtree import SumTree
 from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
 
@@ -135,7 +135,8 @@ class PrioritizedReplay:
         self.inserted += n
 
     def sample(self, num_batches: int = 1) -> SampledBatch:
-        """K batches of ``batch_size``; indices and weights are [K, B]."""
+        """K batches of ``batch_size``; indices and weights are [K, B]. Observations stored as ``rows.SplitRows``
+        come packed (``rows.Packing``: [K, B, width] uint8), which ``runtime/learner.Learner`` unpacks."""
         k, b = num_batches, self.batch_size
         if self.cfg.prioritized:
             idx = np.stack([self.tree.sample(b, self.rng) for _ in range(k)])
@@ -146,7 +147,8 @@ class PrioritizedReplay:
             weights = np.ones((k, b), np.float32)
         self.limiter.updates += k
         self.sampled += k * b
-        data = TransitionBatch(*(a[idx] for a in self.storage))
+        # Split rows go out packed (rows.Packing; the learner unpacks them): a quarter of their image's float bytes.
+        data = TransitionBatch(*(a.packed(idx) if isinstance(a, SplitRows) else a[idx] for a in self.storage))
         return SampledBatch(data, idx, self.generation[idx], weights, float(self.tree.total))
 
     def update_priorities(self, indices: np.ndarray, generations: np.ndarray, priorities: np.ndarray) -> int:

@@ -1,4 +1,5 @@
-"""The replay's observation rows: one array, or a float32 row kept as uint8 and float32 columns. No Ray."""
+"""The replay's observation rows: one array, or a float32 row kept as uint8 and float32 columns, and how such rows
+travel packed (worker to replay, replay to learner). No Ray, no torch."""
 
 from __future__ import annotations
 
@@ -7,21 +8,83 @@ import numpy as np
 from a2cper_dist.nn.features import byte_spans, obs_dtype
 
 
+class Packing:
+    """How a float32 row with ``uint8`` columns (``features.byte_spans``) travels as bytes: its ``uint8`` columns,
+    then its real columns' float32 values as little-endian bytes, ``width = bytes + 4 * reals`` ``uint8`` a row.
+
+    The worker pushes such rows packed and the replay hands them to the learner packed, which unpacks them
+    (``runtime/learner.py``): a quarter of the float32 rows' bytes on the wire for the image columns.
+    """
+
+    def __init__(self, num_features: int, spans: tuple[tuple[int, int], ...]) -> None:
+        self.num_features = int(num_features)
+        self.spans = spans
+        self.real_spans = _complement(spans, self.num_features)
+        self.num_bytes = sum(b - a for a, b in spans)
+        self.num_reals = self.num_features - self.num_bytes
+        self.width = self.num_bytes + 4 * self.num_reals
+
+    def columns(self):
+        """(row span, column span among the bytes or the reals, 0 for the bytes and 1 for the reals), each span."""
+        for spans, which in ((self.spans, 0), (self.real_spans, 1)):
+            at = 0
+            for a, b in spans:
+                yield (a, b), (at, at + b - a), which
+                at += b - a
+
+    def pack(self, rows: np.ndarray) -> np.ndarray:
+        """[..., F] float32 rows -> [..., width] uint8."""
+        return self.join(*self.split(rows))
+
+    def split(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """[..., F] float32 rows, or [..., width] packed ones -> ([..., bytes] uint8, [..., reals] float32)."""
+        if rows.dtype == np.uint8 and rows.shape[-1] == self.width:
+            reals = np.ascontiguousarray(rows[..., self.num_bytes:]).view("<f4").astype(np.float32, copy=False)
+            return rows[..., :self.num_bytes], reals
+        if rows.shape[-1] != self.num_features:
+            raise ValueError(f"rows of {rows.shape[-1]} values are neither {self.num_features} features nor "
+                             f"{self.width} packed bytes")
+        parts: tuple[list[np.ndarray], list[np.ndarray]] = ([], [])
+        for (a, b), _, which in self.columns():
+            parts[which].append(rows[..., a:b])
+        return (np.concatenate(parts[0], -1).astype(np.uint8),
+                np.concatenate(parts[1], -1).astype(np.float32, copy=False))
+
+    def join(self, byte_cols: np.ndarray, reals: np.ndarray) -> np.ndarray:
+        """([..., bytes] uint8, [..., reals] float32) -> [..., width] uint8 packed rows."""
+        return np.concatenate([byte_cols, np.ascontiguousarray(reals, "<f4").view(np.uint8)], -1)
+
+    def unpack(self, packed: np.ndarray) -> np.ndarray:
+        """[..., width] uint8 packed rows -> [..., F] float32, the rows that were packed, to the bit."""
+        got = self.split(packed)
+        out = np.empty((*packed.shape[:-1], self.num_features), np.float32)
+        for (a, b), (c, d), which in self.columns():
+            out[..., a:b] = got[which][..., c:d]
+        return out
+
+
+def packing(num_features: int) -> Packing | None:
+    """The ``Packing`` of this observation's rows, or None where they travel as they are (``features.byte_spans``)."""
+    spans = byte_spans(num_features)
+    return Packing(num_features, spans) if spans else None
+
+
 class SplitRows:
     """``[capacity, F]`` float32 rows stored as two arrays: the columns of ``spans`` as ``uint8`` (a Dict's image
     and small categorical parts), the rest as ``float32`` (its real-valued parts).
 
-    Reads and writes take and give whole float32 rows, as one ``[capacity, F]`` array would: ``rows[idx]``
-    (``idx`` an index array of any shape, or a slice) and ``rows[slots] = values``. A written value in a
-    ``uint8`` column must be an integer in [0, 255] (an image's value, or a categorical part's embedding row,
-    which ``runtime/envs.ObsEncoder`` gives): it is stored as it is, not rounded or checked.
+    ``rows[idx]`` (``idx`` an index array of any shape, or a slice) gives whole float32 rows, as one
+    ``[capacity, F]`` array would, and ``packed(idx)`` the same rows packed (``Packing``); ``rows[slots] = values``
+    takes float32 rows or packed ones. A value in a ``uint8`` column must be an integer in [0, 255] (an image's
+    value, or a categorical part's embedding row, which ``runtime/envs.ObsEncoder`` gives): it is stored as it
+    is, not rounded or checked.
     """
 
     def __init__(self, capacity: int, num_features: int, spans: tuple[tuple[int, int], ...]) -> None:
+        self.packing = Packing(num_features, spans)
         self.spans = spans
-        self.real_spans = _complement(spans, int(num_features))
-        self.bytes = np.zeros((capacity, sum(b - a for a, b in spans)), np.uint8)
-        self.reals = np.zeros((capacity, sum(b - a for a, b in self.real_spans)), np.float32)
+        self.bytes = np.zeros((capacity, self.packing.num_bytes), np.uint8)
+        self.reals = np.zeros((capacity, self.packing.num_reals), np.float32)
         self.shape = (capacity, int(num_features))
         self.dtype = np.dtype(np.float32)
 
@@ -32,26 +95,15 @@ class SplitRows:
     def __len__(self) -> int:
         return self.shape[0]
 
-    def _columns(self):
-        """(row span, column span in ``bytes`` or ``reals``, which of the two) for each span."""
-        for spans, which in ((self.spans, 0), (self.real_spans, 1)):
-            at = 0
-            for a, b in spans:
-                yield (a, b), (at, at + b - a), which
-                at += b - a
-
     def __getitem__(self, idx) -> np.ndarray:
-        got = (self.bytes[idx], self.reals[idx])  # one gather of each array's rows
-        out = np.empty((*got[0].shape[:-1], self.shape[1]), np.float32)
-        for (a, b), (c, d), which in self._columns():
-            out[..., a:b] = got[which][..., c:d]
-        return out
+        return self.packing.unpack(self.packed(idx))
+
+    def packed(self, idx) -> np.ndarray:
+        """The rows at ``idx`` packed: [..., ``packing.width``] uint8 (one gather of each array)."""
+        return self.packing.join(self.bytes[idx], self.reals[idx])
 
     def __setitem__(self, slots, values: np.ndarray) -> None:
-        values = np.asarray(values)
-        stores = (self.bytes, self.reals)
-        for (a, b), (c, d), which in self._columns():
-            stores[which][slots, c:d] = values[..., a:b]
+        self.bytes[slots], self.reals[slots] = self.packing.split(np.asarray(values))
 
 
 def _complement(spans: tuple[tuple[int, int], ...], width: int) -> tuple[tuple[int, int], ...]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from typing import cast
 
 import numpy as np
 import torch
@@ -11,6 +12,7 @@ from a2cper_dist import algos
 from a2cper_dist.algos.base import Algorithm, priorities_or_none
 from a2cper_dist.config import Config
 from a2cper_dist.nn.policy import numpy_form, state_to_numpy
+from a2cper_dist.replay.rows import Packing, packing
 from a2cper_dist.runtime import seeding
 from a2cper_dist.runtime.types import SampledBatch, TensorBatch, TransitionBatch, Weights
 from a2cper_dist.telemetry import heap
@@ -55,6 +57,7 @@ class Learner:
         """``auto_compile`` is what ``learner.compile: auto`` means here (the Ray shell: ``background``)."""
         self.cfg = cfg
         self.obs_dim = obs_dim
+        self.packing = packing(obs_dim)  # the replay's split rows come packed: uint8, where rows are float32
         torch.set_num_threads(cfg.learner.torch_threads)
         heap.fix_mmap_threshold(cfg.learner.malloc_mmap_threshold)
         self.device = pick_device(cfg.learner.device)
@@ -72,7 +75,24 @@ class Learner:
         return self.algo.updates
 
     def _tensors(self, data: TransitionBatch) -> TensorBatch:
-        return TensorBatch(*(torch.tensor(a, device=self.device) for a in data))  # copies: Ray arrays are read-only
+        if self.packing is not None and data.obs.dtype == np.uint8 and self.device.type == "cpu":
+            # The replay's split rows come packed (rows.Packing): unpacked into new arrays, which need no copy.
+            data = data.with_obs(self.packing.unpack(data.obs), self.packing.unpack(data.next_obs))
+            return TensorBatch(*(torch.from_numpy(a) if a is data.obs or a is data.next_obs
+                                 else torch.tensor(a, device=self.device) for a in data))
+        tensors = TensorBatch(*(torch.tensor(a, device=self.device) for a in data))  # copies: Ray arrays are read-only
+        if self.packing is None or data.obs.dtype != np.uint8:
+            return tensors
+        return tensors.with_obs(self._unpack(tensors.obs), self._unpack(tensors.next_obs))  # on the device
+
+    def _unpack(self, packed: torch.Tensor) -> torch.Tensor:
+        """``rows.Packing.unpack`` on the learner's device: [..., width] uint8 -> [..., F] float32."""
+        p = cast(Packing, self.packing)
+        got = (packed[..., :p.num_bytes], packed[..., p.num_bytes:].contiguous().view(torch.float32))
+        out = torch.empty((*packed.shape[:-1], p.num_features), dtype=torch.float32, device=packed.device)
+        for (a, b), (c, d), which in p.columns():
+            out[..., a:b] = got[which][..., c:d]
+        return out
 
     def update(self, sampled: SampledBatch) -> np.ndarray | None:
         """Runs one update per batch in ``sampled``; returns new priorities [K, B] (None when on-policy).

@@ -41,6 +41,11 @@ class TransitionBatch(NamedTuple):
     def slice(self, start: int, stop: int) -> TransitionBatch:
         return TransitionBatch(*(a[start:stop] for a in self))
 
+    def with_obs(self, obs, next_obs):  # type: ignore[no-untyped-def]  # arrays here, tensors on the learner
+        """The same batch with other observations (``_replace`` cannot: ``__len__`` counts transitions)."""
+        return type(self)(obs, self.action, self.reward, next_obs, self.discount, self.terminated,
+                          self.behaviour_probs)
+
 
 if TYPE_CHECKING:
     class TensorBatch(NamedTuple):
@@ -53,6 +58,8 @@ if TYPE_CHECKING:
         discount: torch.Tensor
         terminated: torch.Tensor
         behaviour_probs: torch.Tensor
+
+        def with_obs(self, obs: torch.Tensor, next_obs: torch.Tensor) -> TensorBatch: ...
 else:
     TensorBatch = TransitionBatch  # one class at run time: the learner fills it with tensors
 

@@ -12,9 +12,11 @@ from typing import cast
 import numpy as np
 
 from a2cper_dist.algos import acting
+from a2cper_dist.algos.defaults import ON_POLICY
 from a2cper_dist.config import Config
 from a2cper_dist.nn.features import stem_images
 from a2cper_dist.nn.numpy_net import NumpyPolicy
+from a2cper_dist.replay.rows import packing
 from a2cper_dist.runtime import seeding
 from a2cper_dist.runtime.envs import check_env, make_vector_env
 from a2cper_dist.runtime.nstep import NStepBuilder
@@ -54,6 +56,8 @@ class EnvWorker:
         self.policy = make_policy(self.seed)
         self.old_policy: NumpyPolicy | None = None
         """``staleness=episode``: the weights the envs still in an episode begun before ``policy`` act with."""
+        # A float32 row with uint8 columns goes to the replay packed (rows.Packing); the on-policy queue takes rows.
+        self.packing = packing(info.encoder.dim) if cfg.run.algo not in ON_POLICY else None
         self.builder = NStepBuilder(e, info.encoder.dim, acting.n_step(cfg, info), cfg.learner.gamma, info.num_actions)
         raw, _ = self.envs.reset(seed=cast("list[int | None]", env_seeds))
         self.obs = self.encode(raw)
@@ -185,11 +189,16 @@ class EnvWorker:
             return []
         data = TransitionBatch.concat(self.pending)
         whole = (len(data) // size) * size
-        chunks = [data.slice(i, i + size) for i in range(0, whole, size)]
+        chunks = [self._packed(data.slice(i, i + size)) for i in range(0, whole, size)]
         rest = data.slice(whole, len(data))
         self.pending = [rest] if len(rest) else []
         self.pending_len = len(rest)
         return chunks
+
+    def _packed(self, chunk: TransitionBatch) -> TransitionBatch:
+        if self.packing is None:
+            return chunk
+        return chunk.with_obs(self.packing.pack(chunk.obs), self.packing.pack(chunk.next_obs))
 
     def stats(self) -> EpisodeStats:
         """Counters and the episodes finished since the last call."""

@@ -42,6 +42,38 @@ def test_replay_actor_waits_for_min_size_then_samples(ray_cluster):
     ray.kill(replay)
 
 
+def test_a_split_observations_packed_rows_go_through_the_replay_actor_and_its_snapshot(ray_cluster):
+    """A camera beside joint angles: the features reach the actor whole (its parts say which columns are bytes),
+    the worker's packed rows go in, come out packed, and unpack to the rows; the actor's snapshot restores them."""
+    import gymnasium as gym
+
+    from a2cper_dist.replay import store
+    from a2cper_dist.replay.rows import SplitRows, packing
+    from a2cper_dist.runtime.envs import ObsEncoder
+
+    ray = ray_cluster
+    f = ObsEncoder(gym.spaces.Dict({"camera": gym.spaces.Box(0, 255, (4, 4, 3), np.uint8),
+                                    "joints": gym.spaces.Box(-np.pi, np.pi, (5,), np.float32)})).dim
+    pk = packing(f)
+    cfg = config.load(None, ["replay.min_size=64", "learner.batch_size=16", "replay.capacity=256"])
+    Replay, _, _ = remote_classes(cfg)
+    replay = Replay.remote(cfg, f, 2)
+    rng = np.random.default_rng(0)
+    rows = np.concatenate([rng.integers(0, 256, (64, 48)), rng.uniform(-np.pi, np.pi, (64, 5))], 1).astype(np.float32)
+    n = len(rows)
+    ray.get(replay.add.remote(TransitionBatch(pk.pack(rows), np.zeros(n, np.int64), np.ones(n, np.float32),
+                                              pk.pack(rows[::-1]), np.full(n, 0.99, np.float32),
+                                              np.zeros(n, np.float32), np.full((n, 2), 0.5, np.float32))), timeout=60)
+    sampled = ray.get(replay.sample.remote(1), timeout=10)
+    assert sampled.data.obs.dtype == np.uint8 and sampled.data.obs.shape == (1, 16, 48 + 4 * 5)
+    np.testing.assert_array_equal(pk.unpack(sampled.data.obs)[0], rows[sampled.indices[0]])
+    np.testing.assert_array_equal(pk.unpack(sampled.data.next_obs)[0], rows[::-1][sampled.indices[0]])
+    (back,) = store.stores_from_bytes(ray.get(replay.snapshot.remote(), timeout=10), cfg, f, 2, "test")
+    assert isinstance(back.storage.obs, SplitRows)
+    np.testing.assert_array_equal(back.storage.obs[:n], rows)
+    ray.kill(replay)
+
+
 def test_the_replay_drops_the_pushes_of_a_retired_worker_those_parked_by_the_rate_limiter_too(ray_cluster):
     ray = ray_cluster
     cfg = config.load(None, ["replay.min_size=128", "learner.batch_size=32", "replay.capacity=10000"])

@@ -285,10 +285,64 @@ def test_a_dict_with_a_real_part_keeps_its_image_and_small_categorical_columns_a
     np.testing.assert_array_equal(replay.storage.next_obs[2:5], whole.storage.next_obs[2:5])
     a, b = replay.sample(3), whole.sample(3)  # the same seed: the same draws
     np.testing.assert_array_equal(a.indices, b.indices)
-    assert a.data.obs.dtype == np.float32 and a.data.obs.shape == (3, 4, 58)
-    np.testing.assert_array_equal(a.data.obs, b.data.obs)
-    np.testing.assert_array_equal(a.data.next_obs, b.data.next_obs)
+    packing = replay.storage.obs.packing
+    assert a.data.obs.dtype == np.uint8 and a.data.obs.shape == (3, 4, 53 + 4 * 5)  # packed for the learner
+    np.testing.assert_array_equal(packing.unpack(a.data.obs), b.data.obs)
+    np.testing.assert_array_equal(packing.unpack(a.data.next_obs), b.data.next_obs)
     assert policy.replay_bytes_per_transition(f, 2) == 2 * 73 + 4 * 8
+
+
+def test_split_rows_travel_packed_from_the_worker_and_the_learner_unpacks_them_to_the_bit() -> None:
+    """A worker's chunk of such rows goes out packed (73 bytes a row, not 232), the replay takes packed rows as it
+    takes float32 ones, and the learner's unpack on torch gives the float32 rows that were packed."""
+    from a2cper_dist.replay.rows import packing
+    from a2cper_dist.runtime.learner import Learner
+
+    f = ObsEncoder(ROBOT).dim
+    pk = packing(f)
+    assert pk is not None and pk.width == 73 and packing(ObsEncoder(MINIGRID).dim) is None and packing(12) is None
+    rows = _robot_rows(6, seed=2)
+    rows[0, 49:54] = [np.nan, -0.0, 1e-38, -3.0e38, np.pi]  # any float32, to the bit
+    packed = pk.pack(rows)
+    assert packed.dtype == np.uint8 and packed.shape == (6, 73)
+    np.testing.assert_array_equal(pk.unpack(packed).view(np.uint32), rows.view(np.uint32))
+    replay = PrioritizedReplay(ReplayConfig(capacity=8, min_size=1), f, 2, 4, 1.0, 100)
+    replay.storage.obs[:3] = packed[:3]
+    replay.storage.obs[3:6] = rows[3:]
+    np.testing.assert_array_equal(replay.storage.obs[:6].view(np.uint32), rows.view(np.uint32))
+    with pytest.raises(ValueError, match="neither 58 features nor 73 packed bytes"):
+        replay.storage.obs[:1] = rows[:1, :57]
+
+    learner = Learner(config.load(None, ["learner.compile=eager"]), f, 2)
+    n = 6
+    zeros = np.zeros((1, n), np.float32)
+    data = TransitionBatch(packed[None], np.zeros((1, n), np.int64), zeros, packed[None], zeros + 1, zeros,
+                           np.full((1, n, 2), 0.5, np.float32))
+    tensors = learner._tensors(data)
+    assert tensors.obs.dtype == torch.float32 and tensors.obs.shape == (1, n, 58)
+    np.testing.assert_array_equal(tensors.obs[0].numpy().view(np.uint32), rows.view(np.uint32))
+    on_device = learner._unpack(torch.from_numpy(packed[None]))  # the unpack a GPU learner runs on its device
+    np.testing.assert_array_equal(on_device[0].numpy().view(np.uint32), rows.view(np.uint32))
+    floats = learner._tensors(data.with_obs(rows[None], rows[None]))  # float32 rows: as they are
+    np.testing.assert_array_equal(floats.next_obs[0].numpy().view(np.uint32), rows.view(np.uint32))
+
+
+def test_a_worker_pushes_a_split_observations_rows_packed_and_an_on_policy_one_its_rows() -> None:
+    import tests.synthetic_envs  # noqa: F401  (registers the env)
+    from a2cper_dist.runtime.worker import EnvWorker
+
+    env = "tests.synthetic_envs:MarkedCellAndSign-v0"
+    for algo, dtype, width in (("a2cper", np.uint8, 200 + 4), ("ac", np.float32, 201)):
+        cfg = config.load(None, [f"run.env_id={env}", f"run.algo={algo}", "worker.chunk_size=8",
+                                 "worker.envs_per_worker=2"])
+        worker = EnvWorker(cfg, 0)
+        chunks = []
+        while not chunks:
+            worker.step()
+            chunks = worker.take_chunks()
+        assert chunks[0].obs.dtype == dtype and chunks[0].obs.shape == (8, width), algo
+        assert chunks[0].next_obs.dtype == dtype
+        worker.close()
 
 
 def test_a_split_replays_snapshot_keeps_the_split_and_an_older_whole_float_snapshot_restores() -> None:
