@@ -1,6 +1,6 @@
 """``bench.run``'s image rows: the update and the learner's memory at an image observation beside the mlp encoder
 (the image flattened), the replay's bytes per transition (uint8 against the float32 rows images, and Dicts with
-an image part, had before; a Dict with a real part as its split rows), and
+an image part, had before; a Dict with a real part as its packed rows), and
 one EnvWorker's env steps/s on an image env beside CartPole, all in one run.
 
     python -m bench.images              # these rows alone, JSON in bench/results/ (bench.run includes them)
@@ -29,7 +29,7 @@ IMAGE_ENV = "tests.synthetic_envs:MarkedCell-v0"
 
 def camera_and_joints() -> Features:
     """A robot's 84x84x3 camera frame beside 7 joint angles: a float32 row whose image columns the replay keeps as
-    uint8 (``replay/rows.SplitRows``)."""
+    uint8 (``replay/rows.PackedRows``)."""
     import gymnasium as gym
 
     from a2cper_dist.runtime.envs import ObsEncoder
@@ -48,11 +48,13 @@ def stored_bytes_per_transition(f: int, obs_type: type | None = None, capacity: 
     return (sum(a.nbytes for a in replay.storage) + replay.generation.nbytes + replay.tree.nodes.nbytes) / capacity
 
 
-def sample_to_tensors(f: int, obs_type: type | None, timing: Timing, capacity: int = 2048) -> tuple[float, float, int]:
+def sample_to_tensors(f: int, obs_type: type | None, timing: Timing,
+                      capacity: int = 2048) -> tuple[float, float, int, float]:
     """One learner request (``batches_per_call`` batches of ``batch_size``) from a full replay: the replay's
     milliseconds to sample it, the learner's to make its float32 tensors (``Learner._tensors``, the packed rows'
-    unpack included), and the bytes of its observations as the replay hands them out (what Ray's object store
-    copies between the two)."""
+    unpack included), the bytes of its observations as the replay hands them out (what Ray's object store
+    copies between the two), and the milliseconds of ``torch.tensor`` copies of the same batch (what
+    ``_tensors`` did before 25 Dec)."""
     from a2cper_dist.config import ReplayConfig
     from a2cper_dist.replay.prioritized import PrioritizedReplay
     from a2cper_dist.runtime.learner import Learner
@@ -70,7 +72,8 @@ def sample_to_tensors(f: int, obs_type: type | None, timing: Timing, capacity: i
     sent = replay.sample(k).data
     replay_ms = 1000.0 / timing.rate(lambda: replay.sample(k))
     learner_ms = 1000.0 / timing.rate(lambda: learner._tensors(sent))
-    return replay_ms, learner_ms, int(sent.obs.nbytes + sent.next_obs.nbytes)
+    torch_ms = 1000.0 / timing.rate(lambda: [torch.tensor(a) for a in sent])
+    return replay_ms, learner_ms, int(sent.obs.nbytes + sent.next_obs.nbytes), torch_ms
 
 
 def minigrid_dict() -> Features:
@@ -169,27 +172,29 @@ def bench_images(report: Report, timing: Timing) -> dict[str, Any]:
     per_transition["minigrid-dict"] = {"uint8": now, "float32": before}
     report.add("images", "replay bytes per transition, Dict of a 7x7x3 image and a Discrete(4) (MiniGrid's)", now,
                "bytes", before, "the same Dict as float32 rows (before)", note="obs + next_obs + mu + 6 scalars")
-    f = camera_and_joints()  # a float32 row: the camera's columns stored as uint8 beside the angles' floats
+    f = camera_and_joints()  # a float32 row: the camera's columns stored as uint8 beside the angles' float bytes
     now, before = stored_bytes_per_transition(f), stored_bytes_per_transition(f, np.float32)
-    per_transition["camera-joints-dict"] = {"split": now, "float32": before}
+    per_transition["camera-joints-dict"] = {"packed": now, "float32": before}
     report.add("images", "replay bytes per transition, Dict of an 84x84x3 camera and 7 joint angles (stored)", now,
                "bytes", before, "the same Dict as float32 rows (before)", note="the replay's arrays per slot")
-    rounds: dict[str, list[tuple[float, float, int]]] = {"packed": [], "float32": []}
+    rounds: dict[str, list[tuple[float, float, int, float]]] = {"packed": [], "float32": []}
     for _ in range(3):  # in turn, so that a busy machine slows both alike
         for key, obs_type in (("packed", None), ("float32", np.float32)):
             rounds[key].append(sample_to_tensors(f, obs_type, timing))
-    (replay_ms, learner_ms, sent), (replay_whole, learner_whole, sent_whole) = (
-        tuple(np.median([r[i] for r in rounds[key]]) for i in range(3)) for key in ("packed", "float32"))
+    (replay_ms, learner_ms, sent, _), (replay_whole, learner_whole, sent_whole, torch_whole) = (
+        tuple(float(np.median([r[i] for r in rounds[key]])) for i in range(4)) for key in ("packed", "float32"))
     what = "camera and joints Dict, a learner request (4 x 128)"
     report.add("images", f"replay: sample, {what}, packed rows", replay_ms, "ms/request", replay_whole,
-               "the same Dict as float32 rows (before)", note="the replay actor's share")
+               "the same Dict as float32 rows", note="the replay actor's share")
     report.add("images", f"learner: tensors and unpack, {what}, packed rows", learner_ms, "ms/request",
-               learner_whole, "float32 rows' tensors (before)", note="the learner's share")
+               learner_whole, "the same Dict as float32 rows", note="the learner's share")
+    report.add("images", f"learner: tensors, {what}, float32 rows, numpy copies", learner_whole, "ms/request",
+               torch_whole, "torch.tensor copies (before)", note="the learner's share")
     report.add("images", f"bytes of its observations, {what}, packed", sent, "bytes", sent_whole,
-               "the same Dict as float32 rows (before)", note="obs + next_obs, replay to learner")
+               "the same Dict as float32 rows", note="obs + next_obs, replay to learner")
     per_transition["camera-joints-request"] = {"replay_ms": replay_ms, "learner_ms": learner_ms, "bytes": sent,
                                                "replay_ms_float32": replay_whole, "learner_ms_float32": learner_whole,
-                                               "bytes_float32": sent_whole}
+                                               "bytes_float32": sent_whole, "torch_tensor_ms_float32": torch_whole}
     width = 4
     image_rate, cartpole_rate = worker_rate(IMAGE_ENV, width, timing), worker_rate("CartPole-v1", width, timing)
     report.add("images", f"EnvWorker, MarkedCell-v0 (10x10x2 uint8) x{width}, attention (conv stem)", image_rate,

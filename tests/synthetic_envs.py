@@ -218,7 +218,7 @@ class MarkedCellAndSign(MarkedCell):
     """A Dict of ``MarkedCell``'s image (``frame``) and a real-valued cue (``sign``, a Box of one float in [-1, 1],
     at -1 or 1): the rewarded action is the domino's orientation when the sign is positive,
     the other one when it is negative. The row is float32 (the cue is real), so the replay keeps the frame's
-    columns as uint8 beside the cue's float (``replay/rows.SplitRows``)."""
+    columns as uint8 beside the cue's float bytes (``replay/rows.PackedRows``)."""
 
     observation_space = gym.spaces.Dict({"frame": gym.spaces.Box(0, 255, (GRID, GRID, 2), np.uint8),
                                          "sign": gym.spaces.Box(-1.0, 1.0, (1,), np.float32)})

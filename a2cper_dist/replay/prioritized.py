@@ -6,7 +6,7 @@ import numpy as np
 
 from a2cper_dist.config import ReplayConfig
 from a2cper_dist.nn.numpy_maths import importance_weights, linear_schedule
-from a2cper_dist.replay.rows import SplitRows, make_rows
+from a2cper_dist.replay.rows import PackedRows, make_rows
 from a2cper_dist.replay.sumtree import SumTree
 from a2cper_dist.runtime.types import SampledBatch, TransitionBatch
 
@@ -72,7 +72,7 @@ class PrioritizedReplay:
         self.total_env_steps = total_env_steps
         cap = cfg.capacity
         self.storage = TransitionBatch(
-            obs=make_rows(cap, obs_dim, obs_type),  # type: ignore[arg-type]  # SplitRows reads as an array
+            obs=make_rows(cap, obs_dim, obs_type),  # type: ignore[arg-type]  # PackedRows reads as an array
             action=np.zeros(cap, np.int64),
             reward=np.zeros(cap, np.float32),
             next_obs=make_rows(cap, obs_dim, obs_type),  # type: ignore[arg-type]
@@ -135,7 +135,7 @@ class PrioritizedReplay:
         self.inserted += n
 
     def sample(self, num_batches: int = 1) -> SampledBatch:
-        """K batches of ``batch_size``; indices and weights are [K, B]. Observations stored as ``rows.SplitRows``
+        """K batches of ``batch_size``; indices and weights are [K, B]. Observations stored as ``rows.PackedRows``
         come packed (``rows.Packing``: [K, B, width] uint8), which ``runtime/learner.Learner`` unpacks."""
         k, b = num_batches, self.batch_size
         if self.cfg.prioritized:
@@ -147,8 +147,8 @@ class PrioritizedReplay:
             weights = np.ones((k, b), np.float32)
         self.limiter.updates += k
         self.sampled += k * b
-        # Split rows go out packed (rows.Packing; the learner unpacks them): a quarter of their image's float bytes.
-        data = TransitionBatch(*(a.packed(idx) if isinstance(a, SplitRows) else a[idx] for a in self.storage))
+        # Packed rows go out packed (the learner unpacks them): a quarter of their image's float bytes.
+        data = TransitionBatch(*(a.packed(idx) if isinstance(a, PackedRows) else a[idx] for a in self.storage))
         return SampledBatch(data, idx, self.generation[idx], weights, float(self.tree.total))
 
     def update_priorities(self, indices: np.ndarray, generations: np.ndarray, priorities: np.ndarray) -> int:

@@ -1,5 +1,5 @@
-"""The replay's observation rows: one array, or a float32 row kept as uint8 and float32 columns, and how such rows
-travel packed (worker to replay, replay to learner). No Ray, no torch."""
+"""The replay's observation rows: one array, or a float32 row with uint8 columns kept packed, as such rows travel
+(worker to replay, replay to learner). No Ray, no torch."""
 
 from __future__ import annotations
 
@@ -69,12 +69,13 @@ def packing(num_features: int) -> Packing | None:
     return Packing(num_features, spans) if spans else None
 
 
-class SplitRows:
-    """``[capacity, F]`` float32 rows stored as two arrays: the columns of ``spans`` as ``uint8`` (a Dict's image
-    and small categorical parts), the rest as ``float32`` (its real-valued parts).
+class PackedRows:
+    """``[capacity, F]`` float32 rows stored packed (``Packing``): the columns of ``spans`` as ``uint8`` (a Dict's
+    image and small categorical parts), then the rest's float32 bytes (its real-valued parts), in one ``uint8``
+    array, ``data``.
 
     ``rows[idx]`` (``idx`` an index array of any shape, or a slice) gives whole float32 rows, as one
-    ``[capacity, F]`` array would, and ``packed(idx)`` the same rows packed (``Packing``); ``rows[slots] = values``
+    ``[capacity, F]`` array would, and ``packed(idx)`` the same rows packed (one gather); ``rows[slots] = values``
     takes float32 rows or packed ones. A value in a ``uint8`` column must be an integer in [0, 255] (an image's
     value, or a categorical part's embedding row, which ``runtime/envs.ObsEncoder`` gives): it is stored as it
     is, not rounded or checked.
@@ -83,27 +84,28 @@ class SplitRows:
     def __init__(self, capacity: int, num_features: int, spans: tuple[tuple[int, int], ...]) -> None:
         self.packing = Packing(num_features, spans)
         self.spans = spans
-        self.bytes = np.zeros((capacity, self.packing.num_bytes), np.uint8)
-        self.reals = np.zeros((capacity, self.packing.num_reals), np.float32)
+        self.data = np.zeros((capacity, self.packing.width), np.uint8)
         self.shape = (capacity, int(num_features))
         self.dtype = np.dtype(np.float32)
 
     @property
     def nbytes(self) -> int:
-        return self.bytes.nbytes + self.reals.nbytes
+        return self.data.nbytes
 
     def __len__(self) -> int:
         return self.shape[0]
 
     def __getitem__(self, idx) -> np.ndarray:
-        return self.packing.unpack(self.packed(idx))
+        return self.packing.unpack(self.data[idx])
 
     def packed(self, idx) -> np.ndarray:
-        """The rows at ``idx`` packed: [..., ``packing.width``] uint8 (one gather of each array)."""
-        return self.packing.join(self.bytes[idx], self.reals[idx])
+        """The rows at ``idx`` packed: [..., ``packing.width``] uint8."""
+        return self.data[idx]
 
     def __setitem__(self, slots, values: np.ndarray) -> None:
-        self.bytes[slots], self.reals[slots] = self.packing.split(np.asarray(values))
+        values = np.asarray(values)
+        self.data[slots] = values if values.dtype == np.uint8 and values.shape[-1] == self.packing.width \
+            else self.packing.pack(values)
 
 
 def _complement(spans: tuple[tuple[int, int], ...], width: int) -> tuple[tuple[int, int], ...]:
@@ -111,22 +113,22 @@ def _complement(spans: tuple[tuple[int, int], ...], width: int) -> tuple[tuple[i
     return tuple((a, b) for a, b in zip(edges[::2], edges[1::2]) if b > a)
 
 
-Rows = np.ndarray | SplitRows
+Rows = np.ndarray | PackedRows
 
 
-SPLIT = "split"
-"""What a replay snapshot calls ``SplitRows`` where it names an array's dtype (``rows_kind``)."""
+PACKED = "packed"
+"""What a replay snapshot calls ``PackedRows`` where it names an array's dtype (``rows_kind``)."""
 
 
 def rows_kind(num_features: int) -> str:
-    """How the replay stores this observation's rows: ``split`` (``SplitRows``), ``uint8`` or ``float32``."""
-    return SPLIT if byte_spans(num_features) else np.dtype(obs_dtype(num_features)).name
+    """How the replay stores this observation's rows: ``packed`` (``PackedRows``), ``uint8`` or ``float32``."""
+    return PACKED if byte_spans(num_features) else np.dtype(obs_dtype(num_features)).name
 
 
 def make_rows(capacity: int, num_features: int, obs_type: type | None = None) -> Rows:
-    """``capacity`` zeroed rows for this observation: a ``SplitRows`` where its float32 row has ``uint8`` columns
+    """``capacity`` zeroed rows for this observation: a ``PackedRows`` where its float32 row has ``uint8`` columns
     (``features.byte_spans``), else one array of ``features.obs_dtype``; ``obs_type`` makes it one array of
     that dtype whatever the observation is."""
     if obs_type is None and byte_spans(num_features):
-        return SplitRows(capacity, num_features, byte_spans(num_features))
+        return PackedRows(capacity, num_features, byte_spans(num_features))
     return np.zeros((capacity, int(num_features)), obs_type or obs_dtype(num_features))

@@ -26,7 +26,7 @@ from a2cper_dist.config import ReplayConfig
 from a2cper_dist.nn.features import parts
 from a2cper_dist.persist.serialization import SerializationError, pack, read_file, unpack, write_atomic
 from a2cper_dist.replay.prioritized import PrioritizedReplay
-from a2cper_dist.replay.rows import SPLIT, SplitRows, rows_kind
+from a2cper_dist.replay.rows import PACKED, PackedRows, rows_kind
 from a2cper_dist.runtime.types import TransitionBatch
 
 KIND = "replay"
@@ -37,9 +37,9 @@ priorities were already raised to. The other fields (beta0, eps, min_size, rate_
 prioritized) are taken from the new config, and so are ``batch_size``, ``replay_ratio`` and
 ``total_env_steps`` when ``restore`` is given them (see there)."""
 
-OBS_DTYPES = ("float32", "uint8", SPLIT)
-"""What the stored observations may be: features, an image's values, or a float32 row kept as its ``uint8`` and
-``float32`` columns (``rows.SplitRows``: each obs is then ``{"bytes": ..., "reals": ...}``); snapshots without
+OBS_DTYPES = ("float32", "uint8", PACKED)
+"""What the stored observations may be: features, an image's values, or a float32 row with ``uint8`` columns kept
+packed (``rows.PackedRows``: each obs is then the ``uint8`` array of its packed rows); snapshots without
 ``obs_dtype``: float32."""
 OBS_FIELDS = ("obs", "next_obs")
 MAX_ACTIONS = 4096
@@ -56,7 +56,7 @@ def snapshot(replay: PrioritizedReplay) -> dict:
     return {
         "replay_config": dataclasses.asdict(replay.cfg),
         "obs_dim": int(replay.storage.obs.shape[1]),
-        "obs_dtype": SPLIT if isinstance(replay.storage.obs, SplitRows) else str(replay.storage.obs.dtype),
+        "obs_dtype": PACKED if isinstance(replay.storage.obs, PackedRows) else str(replay.storage.obs.dtype),
         "num_actions": int(replay.storage.behaviour_probs.shape[1]),
         "batch_size": int(replay.batch_size),
         "total_env_steps": int(replay.total_env_steps),
@@ -76,10 +76,8 @@ def snapshot(replay: PrioritizedReplay) -> dict:
     }
 
 
-def _rows_state(rows: np.ndarray | SplitRows, size: int) -> np.ndarray | dict[str, np.ndarray]:
-    if isinstance(rows, SplitRows):
-        return {"bytes": np.array(rows.bytes[:size]), "reals": np.array(rows.reals[:size])}
-    return np.array(rows[:size])
+def _rows_state(rows: np.ndarray | PackedRows, size: int) -> np.ndarray:
+    return np.array(rows.data[:size] if isinstance(rows, PackedRows) else rows[:size])
 
 
 def _field(state: dict, key: str, types: tuple[type, ...], source: str) -> Any:
@@ -136,13 +134,13 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
     if stored_dtype not in OBS_DTYPES:
         raise SerializationError(f"{source}: replay snapshot obs_dtype {stored_dtype!r} is not one of "
                                  f"{', '.join(OBS_DTYPES)}")
-    if stored_dtype == SPLIT and obs_dim is None:
-        raise SerializationError(f"{source}: replay snapshot stores split observations, which need the observation's "
+    if stored_dtype == PACKED and obs_dim is None:
+        raise SerializationError(f"{source}: replay snapshot stores packed observations, which need the observation's "
                                  "features to restore (obs_dim)")
     want = rows_kind(obs_dim) if obs_dim is not None else stored_dtype
     # A Dict with an image part was stored as float32 rows before its rows became uint8 (features.obs_dtype) or its
-    # image columns uint8 (rows.SplitRows): its values are the same integers, converted below (and checked to be).
-    widened = want in ("uint8", SPLIT) and stored_dtype == "float32" and obs_dim is not None and bool(parts(obs_dim))
+    # image columns uint8 (rows.PackedRows): its values are the same integers, converted below (and checked to be).
+    widened = want in ("uint8", PACKED) and stored_dtype == "float32" and obs_dim is not None and bool(parts(obs_dim))
     if want != stored_dtype and not widened:
         raise SerializationError(f"{source}: replay snapshot stores {stored_dtype} observations, expected {want}")
     stored_actions = _count(state, "num_actions", source)
@@ -182,12 +180,12 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
     # Checked before allocating: with size > 0 the stored obs array bounds obs_dim by the file's bytes.
     # (An empty snapshot's obs_dim is bounded by nothing: pass obs_dim when the file is not trusted.)
     obs = storage["obs"]
-    if stored_dtype == SPLIT:
-        obs = obs.get("bytes") if isinstance(obs, dict) else obs
-        if not (isinstance(obs, np.ndarray) and obs.ndim == 2 and len(obs) == size and obs.shape[1] <= stored_obs_dim):
+    if stored_dtype == PACKED:  # obs_dim is given (above): its packed width bounds the rows
+        if not (isinstance(obs, np.ndarray) and obs.ndim == 2 and len(obs) == size
+                and obs.shape[1] <= 4 * stored_obs_dim):
             got = obs.shape if isinstance(obs, np.ndarray) else type(obs).__name__
-            raise SerializationError(f"{source}: replay snapshot 'storage.obs.bytes' is {got}, "
-                                     f"expected {size} rows of at most {stored_obs_dim}")
+            raise SerializationError(f"{source}: replay snapshot 'storage.obs' is {got}, "
+                                     f"expected {size} packed rows of {stored_obs_dim} features")
     elif not (isinstance(obs, np.ndarray) and obs.shape == (size, stored_obs_dim)):
         got = obs.shape if isinstance(obs, np.ndarray) else type(obs).__name__
         raise SerializationError(f"{source}: replay snapshot 'storage.obs' is {got}, "
@@ -195,7 +193,7 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
 
     replay = PrioritizedReplay(cfg, stored_obs_dim if obs_dim is None else obs_dim, stored_actions,
                                stored_batch_size, stored_ratio, stored_total_env_steps,
-                               obs_type=None if want == SPLIT else np.dtype(want).type)
+                               obs_type=None if want == PACKED else np.dtype(want).type)
 
     for name, dst in zip(TransitionBatch._fields, replay.storage):
         if name not in OBS_FIELDS:
@@ -203,13 +201,8 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
         elif widened:
             _restore_widened(dst, _array(storage[name], f"storage.{name}", np.zeros((0, stored_obs_dim), np.float32),
                                          size, source), size, f"{source}: replay snapshot 'storage.{name}'")
-        elif isinstance(dst, SplitRows):
-            split = storage[name]
-            if not isinstance(split, dict) or set(split) != {"bytes", "reals"}:
-                raise SerializationError(f"{source}: replay snapshot 'storage.{name}' is not the split rows' "
-                                         "bytes and reals")
-            dst.bytes[:size] = _array(split["bytes"], f"storage.{name}.bytes", dst.bytes, size, source)
-            dst.reals[:size] = _array(split["reals"], f"storage.{name}.reals", dst.reals, size, source)
+        elif isinstance(dst, PackedRows):
+            dst.data[:size] = _array(storage[name], f"storage.{name}", dst.data, size, source)
         else:
             dst[:size] = _array(storage[name], f"storage.{name}", dst, size, source)
 
@@ -250,10 +243,10 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
     return replay
 
 
-def _restore_widened(dst: np.ndarray | SplitRows, stored: np.ndarray, size: int, what: str) -> None:
-    """Float32 rows an earlier version wrote, into uint8 rows or a ``SplitRows``: its uint8 columns' values must be
+def _restore_widened(dst: np.ndarray | PackedRows, stored: np.ndarray, size: int, what: str) -> None:
+    """Float32 rows an earlier version wrote, into uint8 rows or a ``PackedRows``: its uint8 columns' values must be
     integers in [0, 255] (refused, not rounded)."""
-    spans = dst.spans if isinstance(dst, SplitRows) else ((0, stored.shape[1]),)
+    spans = dst.spans if isinstance(dst, PackedRows) else ((0, stored.shape[1]),)
     for a, b in spans:
         if not np.array_equal(stored[:, a:b], np.clip(np.round(stored[:, a:b]), 0, 255)):
             raise SerializationError(f"{what} holds values that are not integers in [0, 255], which this "

@@ -75,15 +75,19 @@ class Learner:
         return self.algo.updates
 
     def _tensors(self, data: TransitionBatch) -> TensorBatch:
-        if self.packing is not None and data.obs.dtype == np.uint8 and self.device.type == "cpu":
-            # The replay's split rows come packed (rows.Packing): unpacked into new arrays, which need no copy.
-            data = data.with_obs(self.packing.unpack(data.obs), self.packing.unpack(data.next_obs))
-            return TensorBatch(*(torch.from_numpy(a) if a is data.obs or a is data.next_obs
-                                 else torch.tensor(a, device=self.device) for a in data))
-        tensors = TensorBatch(*(torch.tensor(a, device=self.device) for a in data))  # copies: Ray arrays are read-only
-        if self.packing is None or data.obs.dtype != np.uint8:
-            return tensors
-        return tensors.with_obs(self._unpack(tensors.obs), self._unpack(tensors.next_obs))  # on the device
+        """The batch as tensors on the learner's device; the replay's split rows come packed (``rows.Packing``) and
+        are unpacked here. Copies on a CPU learner: numpy's (several times torch.tensor's speed on wide rows; Ray's
+        arrays are read-only), none for the rows just unpacked."""
+        packing = self.packing if data.obs.dtype == np.uint8 else None  # a split observation's rows are float32
+        if self.device.type != "cpu":
+            tensors = TensorBatch(*(torch.tensor(a, device=self.device) for a in data))
+            if packing is None:
+                return tensors
+            return tensors.with_obs(self._unpack(tensors.obs), self._unpack(tensors.next_obs))
+        fresh = data.with_obs(np.array(data.obs), np.array(data.next_obs)) if packing is None \
+            else data.with_obs(packing.unpack(data.obs), packing.unpack(data.next_obs))
+        return TensorBatch(*(torch.from_numpy(a if a is fresh.obs or a is fresh.next_obs else np.array(a))
+                             for a in fresh))
 
     def _unpack(self, packed: torch.Tensor) -> torch.Tensor:
         """``rows.Packing.unpack`` on the learner's device: [..., width] uint8 -> [..., F] float32."""

@@ -42,13 +42,13 @@ def test_replay_actor_waits_for_min_size_then_samples(ray_cluster):
     ray.kill(replay)
 
 
-def test_a_split_observations_packed_rows_go_through_the_replay_actor_and_its_snapshot(ray_cluster):
+def test_a_packed_observations_rows_go_through_the_replay_actor_and_its_snapshot(ray_cluster):
     """A camera beside joint angles: the features reach the actor whole (its parts say which columns are bytes),
     the worker's packed rows go in, come out packed, and unpack to the rows; the actor's snapshot restores them."""
     import gymnasium as gym
 
     from a2cper_dist.replay import store
-    from a2cper_dist.replay.rows import SplitRows, packing
+    from a2cper_dist.replay.rows import PackedRows, packing
     from a2cper_dist.runtime.envs import ObsEncoder
 
     ray = ray_cluster
@@ -69,7 +69,7 @@ def test_a_split_observations_packed_rows_go_through_the_replay_actor_and_its_sn
     np.testing.assert_array_equal(pk.unpack(sampled.data.obs)[0], rows[sampled.indices[0]])
     np.testing.assert_array_equal(pk.unpack(sampled.data.next_obs)[0], rows[::-1][sampled.indices[0]])
     (back,) = store.stores_from_bytes(ray.get(replay.snapshot.remote(), timeout=10), cfg, f, 2, "test")
-    assert isinstance(back.storage.obs, SplitRows)
+    assert isinstance(back.storage.obs, PackedRows)
     np.testing.assert_array_equal(back.storage.obs[:n], rows)
     ray.kill(replay)
 

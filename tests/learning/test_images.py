@@ -49,12 +49,12 @@ def test_an_image_beside_a_cue_is_read_through_its_stem(tmp_path):
     assert policy.attention({"cue": np.zeros(4, np.int64), "frame": frames}).shape == (4, 4, 26, 26)  # cue + 25 cells
 
 
-def test_an_image_beside_a_real_valued_cue_learns_through_the_replays_split_rows(tmp_path):
+def test_an_image_beside_a_real_valued_cue_learns_through_the_replays_packed_rows(tmp_path):
     """MarkedCellAndSign-v0: the same frame beside a float whose sign flips the rewarded action. The row is float32,
-    and the replay stores the frame's 200 columns as uint8 beside the cue's float (``replay/rows.SplitRows``: 201
+    and the replay stores the frame's 200 columns as uint8 beside the cue's float (``replay/rows.PackedRows``: 204
     bytes a row, not 804); the learner reads the rows back as the floats they were. Measured 2026-12-25 with these
     settings: 18.0 after 3,000 env steps (15.0 after 2,000); with the replay's rows stored whole as float32, the
-    same in-process run gives 18.0 too: the split changes no value the learner reads."""
+    same in-process run gives 18.0 too: packing changes no value the learner reads."""
     env = "tests.synthetic_envs:MarkedCellAndSign-v0"
     summary = train(env, workers=2, run_dir=tmp_path / "run", in_process=True, seed=0, total_env_steps=3000,
                     early_stop=False, eval={"episodes": 10, "every_env_steps": 1000}, replay={"min_size": 500},

@@ -18,7 +18,7 @@ from a2cper_dist.replay import onpolicy
 from a2cper_dist.replay import snapshot as replay_snapshot
 from a2cper_dist.replay.onpolicy import OnPolicyQueue
 from a2cper_dist.replay.prioritized import PrioritizedReplay
-from a2cper_dist.replay.rows import SplitRows
+from a2cper_dist.replay.rows import PackedRows
 from a2cper_dist.runtime.envs import EnvError, ObsEncoder, check_env
 from a2cper_dist.runtime.nstep import NStepBuilder
 from a2cper_dist.runtime.types import TransitionBatch
@@ -273,7 +273,7 @@ def test_a_dict_with_a_real_part_keeps_its_image_and_small_categorical_columns_a
 
     cfg = ReplayConfig(capacity=8, min_size=1)
     replay = PrioritizedReplay(cfg, f, 2, 4, 1.0, 100)
-    assert isinstance(replay.storage.obs, SplitRows) and replay.storage.obs.nbytes == 8 * 73
+    assert isinstance(replay.storage.obs, PackedRows) and replay.storage.obs.nbytes == 8 * 73
     whole = PrioritizedReplay(cfg, f, 2, 4, 1.0, 100, obs_type=np.float32)  # one float32 array, as before
     assert whole.storage.obs.nbytes == 8 * 232
     rows = _robot_rows(11)
@@ -292,7 +292,7 @@ def test_a_dict_with_a_real_part_keeps_its_image_and_small_categorical_columns_a
     assert policy.replay_bytes_per_transition(f, 2) == 2 * 73 + 4 * 8
 
 
-def test_split_rows_travel_packed_from_the_worker_and_the_learner_unpacks_them_to_the_bit() -> None:
+def test_packed_rows_travel_from_the_worker_and_the_learner_unpacks_them_to_the_bit() -> None:
     """A worker's chunk of such rows goes out packed (73 bytes a row, not 232), the replay takes packed rows as it
     takes float32 ones, and the learner's unpack on torch gives the float32 rows that were packed."""
     from a2cper_dist.replay.rows import packing
@@ -327,7 +327,7 @@ def test_split_rows_travel_packed_from_the_worker_and_the_learner_unpacks_them_t
     np.testing.assert_array_equal(floats.next_obs[0].numpy().view(np.uint32), rows.view(np.uint32))
 
 
-def test_a_worker_pushes_a_split_observations_rows_packed_and_an_on_policy_one_its_rows() -> None:
+def test_a_worker_pushes_a_packed_observations_rows_packed_and_an_on_policy_one_its_rows() -> None:
     import tests.synthetic_envs  # noqa: F401  (registers the env)
     from a2cper_dist.runtime.worker import EnvWorker
 
@@ -345,7 +345,7 @@ def test_a_worker_pushes_a_split_observations_rows_packed_and_an_on_policy_one_i
         worker.close()
 
 
-def test_a_split_replays_snapshot_keeps_the_split_and_an_older_whole_float_snapshot_restores() -> None:
+def test_a_packed_replays_snapshot_keeps_it_packed_and_an_older_whole_float_snapshot_restores() -> None:
     f = ObsEncoder(ROBOT).dim
     cfg = ReplayConfig(capacity=8, min_size=1)
     rows = _robot_rows(6, seed=1)
@@ -357,18 +357,18 @@ def test_a_split_replays_snapshot_keeps_the_split_and_an_older_whole_float_snaps
     whole = PrioritizedReplay(cfg, f, 2, 4, 1.0, 100, obs_type=np.float32)
     whole.add(batch)
     saved = len(replay_snapshot.to_bytes(whole)) - len(data)
-    assert 6 * 2 * 53 * 3 - 100 <= saved <= 6 * 2 * 53 * 3  # 3 of 4 bytes of 53 columns, twice a row (less two keys)
+    assert abs(saved - 6 * 2 * 53 * 3) <= 16  # 3 of 4 bytes of 53 columns, twice a row (and headers)
     back = replay_snapshot.from_bytes(data, cfg, 1 << 20, obs_dim=f)
-    assert isinstance(back.storage.obs, SplitRows)
+    assert isinstance(back.storage.obs, PackedRows)
     np.testing.assert_array_equal(back.storage.obs[:6], rows)
     np.testing.assert_array_equal(back.storage.next_obs[:6], rows)
     with pytest.raises(SerializationError, match="need the observation's features"):
         replay_snapshot.from_bytes(data, cfg, 1 << 20)
-    with pytest.raises(SerializationError, match="stores split observations, expected float32"):
+    with pytest.raises(SerializationError, match="stores packed observations, expected float32"):
         replay_snapshot.from_bytes(data, cfg, 1 << 20, obs_dim=Features(58))
 
     older = replay_snapshot.from_bytes(replay_snapshot.to_bytes(whole), cfg, 1 << 20, obs_dim=f)  # widened
-    assert isinstance(older.storage.obs, SplitRows)
+    assert isinstance(older.storage.obs, PackedRows)
     np.testing.assert_array_equal(older.storage.obs[:6], rows)
     whole.storage.obs[2, 50] = 0.25  # a joint angle: any float
     np.testing.assert_array_equal(replay_snapshot.from_bytes(replay_snapshot.to_bytes(whole), cfg, 1 << 20,
