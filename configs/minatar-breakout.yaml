@@ -8,7 +8,8 @@
 # Result, seed 0 (docs/results.md, MinAtar section; bench/results/minatar-breakout-seed0.json): greedy eval
 # 3.5 at 25k env steps, 5.7 at 150k (random play 0.38), in 1,379 s; this project's DQN with these settings
 # (and epsilon over 100k env steps) reached 8.5 at 150k; the MinAtar paper's DQN settings (bench/peers/minatar_dqn.py,
-# 24 Dec) 5.7.
+# 24 Dec) 5.7. At 500k env steps (--set run.total_env_steps=500000, 25 Dec; minatar-breakout-500k-seed0-20261225.json)
+# 6.6 against that DQN's 17.4, with a quarter of its updates (this ratio's 125k against one a frame).
 run:
   env_id: a2cper_dist.research.minatar_env:MinAtar/Breakout-v1
   # What a bounded run fits on a 2-core machine shared with others (about 25 minutes; the MinAtar paper's
