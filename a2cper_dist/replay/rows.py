@@ -83,7 +83,6 @@ class PackedRows:
 
     def __init__(self, capacity: int, num_features: int, spans: tuple[tuple[int, int], ...]) -> None:
         self.packing = Packing(num_features, spans)
-        self.spans = spans
         self.data = np.zeros((capacity, self.packing.width), np.uint8)
         self.shape = (capacity, int(num_features))
         self.dtype = np.dtype(np.float32)

@@ -201,10 +201,9 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
         elif widened:
             _restore_widened(dst, _array(storage[name], f"storage.{name}", np.zeros((0, stored_obs_dim), np.float32),
                                          size, source), size, f"{source}: replay snapshot 'storage.{name}'")
-        elif isinstance(dst, PackedRows):
-            dst.data[:size] = _array(storage[name], f"storage.{name}", dst.data, size, source)
-        else:
-            dst[:size] = _array(storage[name], f"storage.{name}", dst, size, source)
+        else:  # packed rows: their uint8 array as stored
+            rows = dst.data if isinstance(dst, PackedRows) else dst
+            rows[:size] = _array(storage[name], f"storage.{name}", rows, size, source)
 
     generation = _array(state.get("generation"), "generation", replay.generation, size, source)
     # Slot s holds the newest insert g < inserted with g = s (mod capacity).
@@ -246,7 +245,7 @@ def restore(state: dict, cfg: ReplayConfig, *, obs_dim: int | None = None, num_a
 def _restore_widened(dst: np.ndarray | PackedRows, stored: np.ndarray, size: int, what: str) -> None:
     """Float32 rows an earlier version wrote, into uint8 rows or a ``PackedRows``: its uint8 columns' values must be
     integers in [0, 255] (refused, not rounded)."""
-    spans = dst.spans if isinstance(dst, PackedRows) else ((0, stored.shape[1]),)
+    spans = dst.packing.spans if isinstance(dst, PackedRows) else ((0, stored.shape[1]),)
     for a, b in spans:
         if not np.array_equal(stored[:, a:b], np.clip(np.round(stored[:, a:b]), 0, 255)):
             raise SerializationError(f"{what} holds values that are not integers in [0, 255], which this "

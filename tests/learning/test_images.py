@@ -18,10 +18,22 @@ pytestmark = pytest.mark.learning
 ENV = "tests.synthetic_envs:MarkedCell-v0"
 
 
+def _train(env: str, tmp_path, total_env_steps: int) -> dict:
+    return train(env, workers=2, run_dir=tmp_path / "run", in_process=True, seed=0, total_env_steps=total_env_steps,
+                 early_stop=False, eval={"episodes": 10, "every_env_steps": 1000}, replay={"min_size": 500},
+                 learner={"gamma": 0.5}, echo=lambda line: None)
+
+
+def _dominoes() -> np.ndarray:
+    """Four frames: a domino lying, standing, lying, standing, in the middle of the grid."""
+    frames = np.zeros((4, 10, 10, 2), np.uint8)
+    frames[[0, 2], 4, 4:6, 0] = 255
+    frames[[1, 3], 4:6, 4, 0] = 255
+    return frames
+
+
 def test_the_conv_stem_learns_a_dominos_orientation_wherever_it_lies(tmp_path):
-    summary = train(ENV, workers=2, run_dir=tmp_path / "run", in_process=True, seed=0, total_env_steps=2000,
-                    early_stop=False, eval={"episodes": 10, "every_env_steps": 1000}, replay={"min_size": 500},
-                    learner={"gamma": 0.5}, echo=lambda line: None)
+    summary = _train(ENV, tmp_path, 2000)
     assert summary["eval_return_mean"] >= 17.0
     policy = load_policy(summary["run_dir"], env_id=ENV)
     frames = np.zeros((2, 10, 10, 2), np.uint8)
@@ -37,14 +49,10 @@ def test_an_image_beside_a_cue_is_read_through_its_stem(tmp_path):
     with these settings: 20.0 after 2,000 env steps; ``network.encoder=mlp`` (the frame as flat features, as a Dict's
     image was to every encoder before) 9.9 after 3,000, as random acting."""
     env = "tests.synthetic_envs:MarkedCellAndCue-v0"
-    summary = train(env, workers=2, run_dir=tmp_path / "run", in_process=True, seed=0, total_env_steps=2000,
-                    early_stop=False, eval={"episodes": 10, "every_env_steps": 1000}, replay={"min_size": 500},
-                    learner={"gamma": 0.5}, echo=lambda line: None)
+    summary = _train(env, tmp_path, 2000)
     assert summary["eval_return_mean"] >= 17.0  # either part alone: 10 of 20
     policy = load_policy(summary["run_dir"], env_id=env)
-    frames = np.zeros((4, 10, 10, 2), np.uint8)
-    frames[[0, 2], 4, 4:6, 0] = 255  # lying
-    frames[[1, 3], 4:6, 4, 0] = 255  # standing
+    frames = _dominoes()  # lying, standing, lying, standing
     assert policy.act({"cue": np.array([0, 0, 1, 1]), "frame": frames}).tolist() == [0, 1, 1, 0]
     assert policy.attention({"cue": np.zeros(4, np.int64), "frame": frames}).shape == (4, 4, 26, 26)  # cue + 25 cells
 
@@ -56,13 +64,9 @@ def test_an_image_beside_a_real_valued_cue_learns_through_the_replays_packed_row
     settings: 18.0 after 3,000 env steps (15.0 after 2,000); with the replay's rows stored whole as float32, the
     same in-process run gives 18.0 too: packing changes no value the learner reads."""
     env = "tests.synthetic_envs:MarkedCellAndSign-v0"
-    summary = train(env, workers=2, run_dir=tmp_path / "run", in_process=True, seed=0, total_env_steps=3000,
-                    early_stop=False, eval={"episodes": 10, "every_env_steps": 1000}, replay={"min_size": 500},
-                    learner={"gamma": 0.5}, echo=lambda line: None)
+    summary = _train(env, tmp_path, 3000)
     assert summary["eval_return_mean"] >= 16.0  # either part alone: 10 of 20
     policy = load_policy(summary["run_dir"], env_id=env)
-    frames = np.zeros((4, 10, 10, 2), np.uint8)
-    frames[[0, 2], 4, 4:6, 0] = 255  # lying
-    frames[[1, 3], 4:6, 4, 0] = 255  # standing
+    frames = _dominoes()  # lying, standing, lying, standing
     signs = np.array([[0.7], [0.7], [-0.7], [-0.7]], np.float32)
     assert policy.act({"frame": frames, "sign": signs}).tolist() == [0, 1, 1, 0]
